@@ -1,0 +1,207 @@
+"""One agent = one MJCF file: parsing, checking and describing it.
+
+An agent file holds exactly one root body under ``<worldbody>``; its joints are the
+agent's configuration q_i (slide and hinge joints only, so nq = nv = m), and it has one
+actuator per DOF whose force is ``gain * gear * ctrl`` on exactly one joint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .errors import ModelError
+
+ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
+
+_JOINT_TYPE_NAMES = {
+    mujoco.mjtJoint.mjJNT_SLIDE: "slide",
+    mujoco.mjtJoint.mjJNT_HINGE: "hinge",
+    mujoco.mjtJoint.mjJNT_BALL: "ball",
+    mujoco.mjtJoint.mjJNT_FREE: "free",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentInfo:
+    """What formation_mj knows about one agent file.
+
+    Attributes:
+        path: the MJCF file.
+        dof: m, the number of DOFs (= joints, = actuators).
+        joint_names, joint_types: per DOF, in qpos order.
+        actuator_names: in actuator order.
+        act_dof: (m,) the local DOF that actuator k drives.
+        ctrl_gain: (m,) joint force per unit ctrl of the actuator on each DOF (gear * gain),
+            indexed by DOF.
+        body_names, body_masses: the bodies of the agent and their masses (kg).
+        total_mass: sum of body_masses.
+        constant_inertia: True when every joint is a slide joint, so M_i does not depend on
+            q_i (the bodies only translate).
+        ctrlrange: (m, 2) per actuator, or None when no actuator is ctrl-limited.
+    """
+
+    path: Path
+    dof: int
+    joint_names: tuple[str, ...]
+    joint_types: tuple[str, ...]
+    actuator_names: tuple[str, ...]
+    act_dof: np.ndarray
+    ctrl_gain: np.ndarray
+    body_names: tuple[str, ...]
+    body_masses: np.ndarray
+    total_mass: float
+    constant_inertia: bool
+    ctrlrange: np.ndarray | None
+
+    def describe(self) -> str:
+        """A human-readable summary, as printed by ``formation-mj info``."""
+        lines = [
+            f"agent: {self.path}",
+            f"  DOFs: {self.dof}",
+            "  joints: " + ", ".join(f"{n} ({t})" for n, t in zip(self.joint_names, self.joint_types)),
+            "  bodies: " + ", ".join(f"{n} {mass:.6g} kg" for n, mass in zip(self.body_names, self.body_masses)),
+            f"  total mass: {self.total_mass:.6g} kg",
+            "  actuators: " + ", ".join(
+                f"{a or '(unnamed)'} -> {self.joint_names[d]} (force/ctrl {self.ctrl_gain[d]:.6g})"
+                for a, d in zip(self.actuator_names, self.act_dof)),
+            f"  inertia: {'constant' if self.constant_inertia else 'configuration-dependent'}",
+            "  usable: yes (fully actuated, one actuator per DOF)",
+        ]
+        return "\n".join(lines)
+
+
+def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
+    """Finds an agent file: a bare name in ``assets/`` or a path (relative to ``base_dir``)."""
+    candidate = Path(model)
+    if candidate.suffix == "" and "/" not in model and "\\" not in model:
+        bundled = ASSETS_DIR / f"{model}.xml"
+        if bundled.exists():
+            return bundled
+    if not candidate.is_absolute() and base_dir is not None:
+        candidate = Path(base_dir) / candidate
+    return candidate
+
+
+def bundled_agents() -> list[str]:
+    """Names of the agent files shipped in ``assets/``."""
+    return sorted(p.stem for p in ASSETS_DIR.glob("*.xml"))
+
+
+def parse_agent(path: Path) -> mujoco.MjSpec:
+    """Parses a fresh MjSpec of one agent file (one per attach: a spec attaches once)."""
+    path = Path(path)
+    if not path.exists():
+        raise ModelError(path, "file not found")
+    if not path.is_file():
+        raise ModelError(path, "not a file")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ModelError(path, f"unreadable: {exc}") from None
+    if "<mujoco" not in text:
+        raise ModelError(path, "not an MJCF file (no <mujoco> element)")
+    try:
+        return mujoco.MjSpec.from_file(str(path))
+    except Exception as exc:  # mujoco raises ValueError with a multi-line message
+        raise ModelError(path, f"not valid MJCF: {_first_line(exc)}") from None
+
+
+def root_body(spec: mujoco.MjSpec, path: Path) -> mujoco.MjsBody:
+    """The agent's single root body (a direct child of the world body)."""
+    roots = []
+    body = spec.worldbody.first_body()
+    while body is not None:
+        roots.append(body)
+        body = spec.worldbody.next_body(body)
+    if len(roots) != 1:
+        raise ModelError(path, f"an agent file needs exactly one root body under <worldbody>, found {len(roots)}")
+    return roots[0]
+
+
+def inspect_agent(path: Path) -> AgentInfo:
+    """Parses, compiles and checks one agent file.
+
+    Raises:
+        ModelError: naming the file and the reason the agent cannot be used.
+    """
+    path = Path(path)
+    spec = parse_agent(path)
+    root_body(spec, path)
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise ModelError(path, f"does not compile: {_first_line(exc)}") from None
+    return _check_model(model, path)
+
+
+def _check_model(model: mujoco.MjModel, path: Path) -> AgentInfo:
+    if model.njnt == 0:
+        raise ModelError(path, "the agent has no joints, so no DOFs to control")
+    types = []
+    for j in range(model.njnt):
+        jtype = model.jnt_type[j]
+        name = _JOINT_TYPE_NAMES.get(jtype, str(jtype))
+        if jtype in (mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL):
+            raise ModelError(path, f"joint '{model.joint(j).name}' is a {name} joint; only slide and hinge "
+                                   "joints are supported (q_i must be a vector of m scalar coordinates)")
+        types.append(name)
+    m = model.nv
+    if model.neq:
+        raise ModelError(path, "equality constraints couple the agent's DOFs; an agent must be fully actuated "
+                               "and unconstrained")
+    if model.nu != m:
+        raise ModelError(path, f"not fully actuated: {m} DOFs but {model.nu} actuators (need one per DOF)")
+    act_dof = np.zeros(m, dtype=int)
+    ctrl_gain = np.zeros(m)
+    seen = {}
+    for a in range(model.nu):
+        label = model.actuator(a).name or f"#{a}"
+        if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+            raise ModelError(path, f"actuator '{label}' does not act on a joint; each actuator must drive one DOF")
+        if model.actuator_dyntype[a] != mujoco.mjtDyn.mjDYN_NONE:
+            raise ModelError(path, f"actuator '{label}' has activation dynamics; use a force actuator (motor)")
+        if model.actuator_gaintype[a] != mujoco.mjtGain.mjGAIN_FIXED:
+            raise ModelError(path, f"actuator '{label}' has a non-fixed gain; use a force actuator (motor)")
+        if model.actuator_biastype[a] != mujoco.mjtBias.mjBIAS_NONE and np.any(model.actuator_biasprm[a]):
+            raise ModelError(path, f"actuator '{label}' has a bias (position/velocity servo); use a motor")
+        gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
+        if gain == 0:
+            raise ModelError(path, f"actuator '{label}' has zero gain or gear")
+        dof = model.jnt_dofadr[model.actuator_trnid[a, 0]]
+        if dof in seen:
+            raise ModelError(path, f"actuators '{seen[dof]}' and '{label}' drive the same joint "
+                                   f"'{model.joint(model.dof_jntid[dof]).name}'; need one actuator per DOF")
+        seen[dof] = label
+        act_dof[a] = dof
+        ctrl_gain[dof] = gain
+    limited = model.actuator_ctrllimited.astype(bool)
+    ctrlrange = model.actuator_ctrlrange.copy() if limited.any() else None
+    if ctrlrange is not None:
+        ctrlrange[~limited] = (-np.inf, np.inf)
+    bodies = range(1, model.nbody)
+    masses = np.array([model.body_mass[b] for b in bodies])
+    if not np.all(model.body_mass[1:] >= 0) or masses.sum() <= 0:
+        raise ModelError(path, "the agent has no mass")
+    return AgentInfo(
+        path=path,
+        dof=m,
+        joint_names=tuple(model.joint(j).name for j in range(model.njnt)),
+        joint_types=tuple(types),
+        actuator_names=tuple(model.actuator(a).name for a in range(model.nu)),
+        act_dof=act_dof,
+        ctrl_gain=ctrl_gain,
+        body_names=tuple(model.body(b).name for b in bodies),
+        body_masses=masses,
+        total_mass=float(masses.sum()),
+        constant_inertia=all(t == "slide" for t in types),
+        ctrlrange=ctrlrange,
+    )
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__

@@ -1,0 +1,99 @@
+"""Controller registry.
+
+A controller is a module with
+
+* ``NAME``: its registry key (the scenario's ``controller.kind``);
+* ``parse_params(table, n, m, check) -> params``: turns the scenario's ``[controller]`` table
+  into a parameter object, raising through ``check`` (a :class:`~formation_mj.scenario.Checker`)
+  with the key path on bad input;
+* ``compute(t, x, ref, model, params) -> Output``: the law, a pure function of the measured
+  state ``x`` (:class:`State`), the reference sample ``ref`` ((3, n, m): position, velocity,
+  acceleration of q_a^d), the estimate-model terms ``model`` (:class:`GroupModel`) and the
+  parameters. It never steps MuJoCo.
+
+A new controller is one module plus one entry in :data:`REGISTRY`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..decomposition import Decomposition
+
+
+@dataclasses.dataclass
+class State:
+    """The measured state in both coordinate sets; every array (n, m).
+
+    qa: (q_L, q_E) with q_L the carried average state; qa_dot = S(q) qdot.
+    """
+
+    q: np.ndarray
+    qdot: np.ndarray
+    qa: np.ndarray
+    qa_dot: np.ndarray
+
+
+@dataclasses.dataclass
+class GroupModel:
+    """What the controller believes, evaluated at the measured state.
+
+    decomposition: S(q) and M_a from the estimate inertia blocks.
+    h: (n, m) estimate C qdot + g - passive per agent.
+    F_hat: (n, m) believed disturbance forces per agent (zero when unknown).
+    """
+
+    decomposition: Decomposition
+    h: np.ndarray
+    qdot: np.ndarray
+    F_hat: np.ndarray | None = None
+
+    def Ca_qdot_a(self) -> np.ndarray:
+        """C_a qdot_a in decomposed coordinates."""
+        return self.decomposition.Ca_qdot(self.h, self.qdot)
+
+    def Fa_hat(self) -> np.ndarray | None:
+        """F_a = S^-T F of (3.6), or None."""
+        if self.F_hat is None:
+            return None
+        return self.decomposition.S_inv_T(self.F_hat)
+
+
+@dataclasses.dataclass
+class Output:
+    """A controller's result: Ta (n, m) in decomposed coordinates, its Lyapunov function V,
+    and the sliding variable s (n, m) for sliding-mode laws."""
+
+    Ta: np.ndarray
+    V: float
+    s: np.ndarray | None = None
+
+
+def gain_array(value, n: int, m: int, *, L=None, E=None) -> np.ndarray:
+    """A per-coordinate gain (n, m) from a scalar, a per-DOF list (m,) or a full (n, m) list;
+    ``L`` / ``E`` (scalar or (m,)) override the average row / the formation rows."""
+    g = np.asarray(value, dtype=float)
+    if g.ndim == 0 or g.shape == (m,):
+        out = np.broadcast_to(g, (n, m)).copy()
+    else:
+        out = g.reshape(n, m).copy()
+    if L is not None:
+        out[0] = np.broadcast_to(np.asarray(L, dtype=float), (m,))
+    if E is not None:
+        out[1:] = np.broadcast_to(np.asarray(E, dtype=float), (m,))
+    return out
+
+
+from . import computed_torque, sliding_mode  # noqa: E402
+
+REGISTRY = {
+    computed_torque.NAME: computed_torque,
+    sliding_mode.NAME: sliding_mode,
+}
+
+
+def get(kind: str):
+    """The controller module registered as ``kind``."""
+    return REGISTRY[kind]

@@ -1,0 +1,72 @@
+"""From a validated :class:`~formation_mj.scenario.Scenario` to a :class:`~formation_mj.sim.Result`."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from . import controllers
+from .builder import Layout, World, build
+from .scenario import Scenario
+from .sim import Result, simulate
+from .terms import ModelTerms
+
+
+@dataclasses.dataclass(frozen=True)
+class Plant:
+    """The compiled plant of a scenario: the model, its layout and the agent's info."""
+
+    model: mujoco.MjModel
+    layout: Layout
+    info: object
+
+
+def world_of(scenario: Scenario) -> World:
+    s = scenario.sim
+    return World(timestep=s.timestep, integrator=s.integrator, gravity=s.gravity, contacts=s.contacts)
+
+
+def build_plant(scenario: Scenario) -> Plant:
+    """Composes the scenario's agents into the plant model."""
+    a = scenario.agents
+    model, layout, info = build(a.model, a.count, masses=a.masses, world=world_of(scenario))
+    return Plant(model=model, layout=layout, info=info)
+
+
+def build_estimate(scenario: Scenario) -> ModelTerms | None:
+    """The controller's model, compiled on its own; None when the estimate is exact."""
+    est = scenario.estimate
+    if est.exact:
+        return None
+    a = scenario.agents
+    path = est.model if est.model is not None else a.model
+    masses = est.masses if est.masses is not None else (a.masses if est.model is None else None)
+    model, layout, _ = build(path, a.count, masses=masses, world=world_of(scenario))
+    return ModelTerms(model, layout)
+
+
+def run(scenario: Scenario, *, plant: Plant | None = None, progress=None) -> Result:
+    """Runs a scenario headlessly and returns its :class:`~formation_mj.sim.Result`.
+
+    Args:
+        scenario: from :func:`~formation_mj.scenario.load_scenario` or
+            :func:`~formation_mj.scenario.scenario_from_dict`.
+        plant: an already built plant (else built here).
+        progress: optional callable(step, nsteps).
+    """
+    plant = plant or build_plant(scenario)
+    return simulate(
+        plant.model, plant.layout,
+        controller=controllers.get(scenario.controller),
+        params=scenario.controller_params,
+        reference=scenario.reference,
+        estimate=build_estimate(scenario),
+        q0=scenario.agents.initial_positions,
+        v0=scenario.agents.initial_velocities,
+        duration=scenario.duration,
+        control=scenario.sim.control,
+        control_period=scenario.sim.control_period,
+        progress=progress,
+    )

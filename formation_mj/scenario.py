@@ -1,0 +1,612 @@
+"""Scenario files: TOML data, validated up front, into a :class:`Scenario`.
+
+Scenario files are data: they are parsed with ``tomllib`` and nothing in them is evaluated.
+Every check runs before any simulation or output; a failure raises
+:class:`~formation_mj.errors.ScenarioError` naming the file, the dotted key path and the
+problem. The same validation applies to ``--set KEY=VALUE`` overrides and to scenarios built
+in code with :func:`scenario_from_dict`. The keys are documented in the README.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import math
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from . import controllers
+from .agents import AgentInfo, inspect_agent, resolve_agent_path
+from .builder import INTEGRATORS
+from .errors import ModelError, ScenarioError
+from .references import Formation, Polynomial, Reference, Sinusoids, Transition
+
+NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+# key -> allowed subkeys (None: a leaf); the schema for unknown-key detection.
+SCHEMA = {
+    "name": None, "description": None, "duration": None, "seed": None,
+    "sim": {"timestep", "integrator", "control", "control_period", "gravity", "contacts"},
+    "agents": {"model", "count", "masses", "initial_positions", "initial_velocities"},
+    "average": {"kind", "coefficients", "offset", "amplitude", "omega", "phase"},
+    "formation": {"initial", "transitions"},
+    "controller": None,  # checked per controller kind
+    "estimate": {"masses", "model"},
+    "output": {"video", "fps", "width", "height", "rerun"},
+    "metrics": {"threshold", "after"},
+}
+TRANSITION_KEYS = {"start", "end", "to"}
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    timestep: float
+    integrator: str
+    control: str
+    control_period: float
+    gravity: tuple
+    contacts: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentsConfig:
+    model: Path
+    info: AgentInfo
+    count: int
+    masses: np.ndarray | None
+    initial_positions: np.ndarray
+    initial_velocities: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimateConfig:
+    """What the controller believes: other masses and/or another agent file (None: exact)."""
+
+    masses: np.ndarray | None = None
+    model: Path | None = None
+
+    @property
+    def exact(self) -> bool:
+        return self.masses is None and self.model is None
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputConfig:
+    video: bool = False
+    fps: int = 30
+    width: int = 640
+    height: int = 480
+    rerun: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class MetricsConfig:
+    threshold: float = 1e-3
+    after: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Build it with :func:`load_scenario` or :func:`scenario_from_dict`."""
+
+    name: str
+    description: str
+    duration: float
+    seed: int
+    sim: SimConfig
+    agents: AgentsConfig
+    reference: Reference
+    controller: str
+    controller_params: object
+    estimate: EstimateConfig
+    output: OutputConfig
+    metrics: MetricsConfig
+    source: Path | None
+    resolved: dict
+
+    @property
+    def n(self) -> int:
+        return self.agents.count
+
+    @property
+    def m(self) -> int:
+        return self.agents.info.dof
+
+
+# ----------------------------------------------------------------------------- loading
+def load_scenario(path, overrides=None) -> Scenario:
+    """Reads and validates a TOML scenario file.
+
+    Args:
+        path: the file.
+        overrides: optional ``KEY=VALUE`` strings (dotted key paths, TOML values) applied
+            before validation, as ``formation-mj run --set`` does.
+
+    Raises:
+        ScenarioError: with file, key path and problem.
+    """
+    path = Path(path)
+    data = read_toml(path)
+    data = apply_overrides(data, overrides or (), source=path)
+    return scenario_from_dict(data, source=path, base_dir=path.parent)
+
+
+def read_toml(path: Path) -> dict:
+    """Parses a TOML file; syntax errors carry the line and column."""
+    if not path.exists():
+        raise ScenarioError(path, None, "file not found")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(path, None, f"unreadable: {exc.strerror}") from None
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ScenarioError(path, None, "not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(path, None, f"TOML syntax error: {exc}") from None
+
+
+_SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
+
+
+def apply_overrides(data: dict, overrides, *, source=None) -> dict:
+    """Applies ``KEY=VALUE`` overrides (a deep copy of ``data`` is returned)."""
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ScenarioError(source, f"--set {item}", "expected KEY=VALUE")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        value = parse_override_value(text.strip(), source, key)
+        segments = key.split(".")
+        target = data
+        for pos, seg in enumerate(segments):
+            mt = _SEGMENT.match(seg)
+            if not mt:
+                raise ScenarioError(source, f"--set {key}", f"bad key path segment {seg!r}")
+            name, idx = mt.group(1), [int(i) for i in re.findall(r"\[(\d+)\]", mt.group(2))]
+            last = pos == len(segments) - 1
+            if not isinstance(target, dict):
+                raise ScenarioError(source, f"--set {key}", f"{'.'.join(segments[:pos])} is not a table")
+            if last and not idx:
+                target[name] = value
+                break
+            if name not in target:
+                if idx:
+                    raise ScenarioError(source, f"--set {key}", f"{name} does not exist, cannot index it")
+                target[name] = {}
+            target = target[name]
+            for j, i in enumerate(idx):
+                if not isinstance(target, list) or i >= len(target):
+                    raise ScenarioError(source, f"--set {key}", f"index [{i}] is out of range")
+                if last and j == len(idx) - 1:
+                    target[i] = value
+                else:
+                    target = target[i]
+    return data
+
+
+def parse_override_value(text: str, source, key: str):
+    """A TOML value; a bare word (e.g. ``sliding_mode``) is taken as a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.\-/]*", text):
+            return text
+        raise ScenarioError(source, f"--set {key}", f"value {text!r} is not a TOML value") from None
+
+
+# ----------------------------------------------------------------------------- checks
+class Checker:
+    """Typed, path-aware reads from a scenario table; every failure names the key path."""
+
+    def __init__(self, source, prefix: str = ""):
+        self.source = source
+        self.prefix = prefix
+
+    def sub(self, name: str) -> "Checker":
+        return Checker(self.source, self.key(name))
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def fail(self, name, problem: str):
+        raise ScenarioError(self.source, self.key(name) if name is not None else (self.prefix or None), problem)
+
+    def unknown(self, table: dict, allowed) -> None:
+        for k in table:
+            if k not in allowed:
+                close = difflib.get_close_matches(k, sorted(allowed), n=1, cutoff=0.6)
+                hint = f"; did you mean '{close[0]}'?" if close else f"; known keys: {', '.join(sorted(allowed))}"
+                self.fail(k, f"unknown key{hint}")
+
+    def table(self, data: dict, name: str, required: bool = False) -> dict:
+        if name not in data:
+            if required:
+                self.fail(name, "missing table")
+            return {}
+        value = data[name]
+        if not isinstance(value, dict):
+            self.fail(name, f"expected a table, got {_typename(value)}")
+        return value
+
+    def number(self, table, name, *, default=None, required=False, positive=False, nonneg=False):
+        if name not in table:
+            if required or default is None and required:
+                self.fail(name, "missing")
+            return default
+        v = table[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(name, f"expected a number, got {_typename(v)}")
+        if not math.isfinite(v):
+            self.fail(name, f"{v} is not finite")
+        if positive and v <= 0:
+            self.fail(name, f"{_fmt(v)} must be positive")
+        if nonneg and v < 0:
+            self.fail(name, f"{_fmt(v)} must not be negative")
+        return float(v)
+
+    def positive(self, table, name, *, default=None, required=False):
+        return self.number(table, name, default=default, required=required, positive=True)
+
+    def integer(self, table, name, *, default=None, required=False, minimum=None, maximum=None):
+        if name not in table:
+            if required:
+                self.fail(name, "missing")
+            return default
+        v = table[name]
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(name, f"expected an integer, got {_typename(v)}")
+        if minimum is not None and v < minimum:
+            self.fail(name, f"{v} must be at least {minimum}")
+        if maximum is not None and v > maximum:
+            self.fail(name, f"{v} must be at most {maximum}")
+        return v
+
+    def boolean(self, table, name, *, default):
+        if name not in table:
+            return default
+        v = table[name]
+        if not isinstance(v, bool):
+            self.fail(name, f"expected true or false, got {_typename(v)}")
+        return v
+
+    def string(self, table, name, *, default=None, required=False):
+        if name not in table:
+            if required:
+                self.fail(name, "missing")
+            return default
+        v = table[name]
+        if not isinstance(v, str):
+            self.fail(name, f"expected a string, got {_typename(v)}")
+        return v
+
+    def choice(self, table, name, choices, *, default=None, required=False):
+        v = self.string(table, name, default=default, required=required)
+        if v is not None and v not in choices:
+            close = difflib.get_close_matches(v, list(choices), n=1, cutoff=0.5)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            self.fail(name, f"{v!r} is not one of {', '.join(choices)}{hint}")
+        return v
+
+    def array(self, table, name, shape, *, required=False, default=None, what=None,
+              positive=False, nonneg=False) -> np.ndarray | None:
+        """A numeric array of exactly ``shape`` (None entries in shape match any length)."""
+        if name not in table:
+            if required:
+                self.fail(name, "missing")
+            return default
+        return self.array_value(table[name], name, shape, what=what, positive=positive, nonneg=nonneg)
+
+    def array_value(self, v, name, shape, *, what=None, positive=False, nonneg=False):
+        arr = _numeric_array(v)
+        if arr is None:
+            self.fail(name, f"expected {'a list of numbers' if len(shape) == 1 else 'a list of lists of numbers'}"
+                            f", got {_short(v)}")
+        if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
+            want = " x ".join("any" if s is None else str(s) for s in shape)
+            got = " x ".join(str(s) for s in arr.shape) if arr.ndim else "a scalar"
+            self.fail(name, f"expected shape {want}{f' ({what})' if what else ''}, got {got}")
+        if not np.all(np.isfinite(arr)):
+            self.fail(name, "all values must be finite")
+        if positive and np.any(arr <= 0):
+            self.fail(name, f"all values must be positive, got {_fmt(arr[arr <= 0][0])}")
+        if nonneg and np.any(arr < 0):
+            self.fail(name, f"values must not be negative, got {_fmt(arr[arr < 0][0])}")
+        return arr
+
+    def gain(self, table, name, n, m, *, default=None, required=False, allow_zero=False):
+        """A gain: a number, a per-DOF list (m) or, when n > 1, a full (n, m) list."""
+        if name not in table:
+            if required:
+                self.fail(name, "missing")
+            return default
+        v = table[name]
+        arr = _numeric_array(v)
+        if arr is None or not (arr.ndim == 0 or arr.shape == (m,) or (n > 1 and arr.shape == (n, m))):
+            full = f" or {n} x {m} (one row per decomposed coordinate)" if n > 1 else ""
+            self.fail(name, f"expected a number, a list of {m} (one per DOF){full}, got {_short(v)}")
+        if not np.all(np.isfinite(arr)):
+            self.fail(name, "all values must be finite")
+        bad = arr < 0 if allow_zero else arr <= 0
+        if np.any(bad):
+            rule = "must not be negative" if allow_zero else "must be positive for the law to be stable"
+            self.fail(name, f"{_fmt(np.atleast_1d(arr)[np.atleast_1d(bad)][0])} {rule}")
+        return arr
+
+
+def _numeric_array(v):
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, (int, float)):
+        return np.asarray(float(v))
+    if not isinstance(v, list):
+        return None
+    try:
+        flat = _flatten(v)
+    except TypeError:
+        return None
+    if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in flat):
+        return None
+    try:
+        arr = np.array(v, dtype=float)
+    except (ValueError, TypeError):
+        return None
+    if arr.dtype == object:
+        return None
+    return arr
+
+
+def _flatten(v):
+    out = []
+    for x in v:
+        if isinstance(x, list):
+            out.extend(_flatten(x))
+        elif isinstance(x, dict):
+            raise TypeError
+        else:
+            out.append(x)
+    return out
+
+
+def _typename(v) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
+            dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _short(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _fmt(v) -> str:
+    return f"{float(v):g}"
+
+
+# ----------------------------------------------------------------------------- building
+def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
+    """Validates a scenario given as plain data (the TOML document as a dict).
+
+    Relative model paths resolve against ``base_dir`` (default: the current directory).
+    """
+    if not isinstance(data, dict):
+        raise ScenarioError(source, None, "a scenario must be a table")
+    base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
+    c = Checker(source)
+    c.unknown(data, SCHEMA)
+    for section, keys in SCHEMA.items():
+        if keys is not None and section in data:
+            c.sub(section).unknown(c.table(data, section), keys)
+
+    name = c.string(data, "name", required=True)
+    if not NAME_RE.match(name) or name in (".", ".."):
+        c.fail("name", f"{name!r} may use only letters, digits, '_', '.' and '-' (it is a file stem, not a path)")
+    description = c.string(data, "description", default="")
+    duration = c.positive(data, "duration", required=True)
+    seed = c.integer(data, "seed", default=0, minimum=0)
+
+    # [sim]
+    st = c.table(data, "sim")
+    cs = c.sub("sim")
+    timestep = cs.positive(st, "timestep", default=0.01)
+    integrator = cs.choice(st, "integrator", tuple(INTEGRATORS), default="RK4")
+    control = cs.choice(st, "control", ("continuous", "sampled"), default="continuous")
+    control_period = cs.positive(st, "control_period", default=timestep)
+    ratio = control_period / timestep
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+        cs.fail("control_period", f"{_fmt(control_period)} is not a whole multiple of sim.timestep ({_fmt(timestep)})")
+    if control == "continuous" and "control_period" in st and round(ratio) != 1:
+        cs.fail("control_period", "only applies to sim.control = \"sampled\"")
+    gravity = cs.array(st, "gravity", (3,), default=np.array([0.0, 0.0, -9.81]))
+    contacts = cs.boolean(st, "contacts", default=False)
+    steps = duration / timestep
+    if steps > 5e7:
+        c.fail("duration", f"{_fmt(duration)} s at sim.timestep {_fmt(timestep)} is {steps:.3g} steps (more than 5e7)")
+    if steps < 1:
+        c.fail("duration", f"{_fmt(duration)} s is shorter than one timestep ({_fmt(timestep)} s)")
+
+    # [agents]
+    at = c.table(data, "agents", required=True)
+    ca = c.sub("agents")
+    model_name = ca.string(at, "model", required=True)
+    model_path = resolve_agent_path(model_name, base_dir)
+    try:
+        info = inspect_agent(model_path)
+    except ModelError as exc:
+        ca.fail("model", str(exc))
+    n = ca.integer(at, "count", required=True, minimum=1, maximum=100000)
+    m = info.dof
+    if n < 2:
+        ca.fail("count", "a formation needs at least 2 agents")
+    masses = ca.array(at, "masses", (n,), what="one per agent", positive=True)
+    q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}")
+    v0 = ca.array(at, "initial_velocities", (n, m), default=np.zeros((n, m)),
+                  what=f"count rows x {m} DOFs of {model_path.name}")
+
+    # [average]
+    avt = c.table(data, "average", required=True)
+    cav = c.sub("average")
+    kind = cav.choice(avt, "kind", ("polynomial", "sinusoids"), required=True)
+    if kind == "polynomial":
+        for k in ("offset", "amplitude", "omega", "phase"):
+            if k in avt:
+                cav.fail(k, "only applies to kind = \"sinusoids\"")
+        coeffs = cav.array(avt, "coefficients", (m, None), required=True, what=f"one row per DOF ({m})")
+        average = Polynomial(coeffs)
+    else:
+        if "coefficients" in avt:
+            cav.fail("coefficients", "only applies to kind = \"polynomial\"")
+        amp = cav.array(avt, "amplitude", (m, None), required=True, what=f"one row per DOF ({m})")
+        K = amp.shape[1]
+        omega = cav.array(avt, "omega", (m, K), required=True, what="same shape as amplitude")
+        phase = cav.array(avt, "phase", (m, K), default=np.zeros((m, K)), what="same shape as amplitude")
+        offset = cav.array(avt, "offset", (m,), default=np.zeros(m))
+        average = Sinusoids(offset=offset, amplitude=amp, omega=omega, phase=phase)
+
+    # [formation]
+    ft = c.table(data, "formation", required=True)
+    cf = c.sub("formation")
+    initial = cf.array(ft, "initial", (n - 1, m), required=True, what=f"count-1 rows q_i - q_(i+1) x {m} DOFs")
+    transitions = []
+    raw_tr = ft.get("transitions", [])
+    if not isinstance(raw_tr, list) or not all(isinstance(x, dict) for x in raw_tr):
+        cf.fail("transitions", "expected an array of tables ([[formation.transitions]])")
+    prev_end = None
+    for i, tr in enumerate(raw_tr):
+        ct = Checker(source, f"formation.transitions[{i}]")
+        ct.unknown(tr, TRANSITION_KEYS)
+        start = ct.number(tr, "start", required=True, nonneg=True)
+        end = ct.number(tr, "end", required=True)
+        if end <= start:
+            ct.fail("end", f"{_fmt(end)} must be after start ({_fmt(start)})")
+        if prev_end is not None and start < prev_end:
+            ct.fail("start", f"{_fmt(start)} is before the previous transition's end ({_fmt(prev_end)})")
+        to = ct.array(tr, "to", (n - 1, m), required=True, what=f"count-1 rows x {m} DOFs")
+        transitions.append(Transition(start=start, end=end, to=to))
+        prev_end = end
+    reference = Reference(average=average, formation=Formation(initial=initial, transitions=tuple(transitions)))
+
+    # [controller]
+    ct_table = c.table(data, "controller", required=True)
+    cc = c.sub("controller")
+    ckind = cc.choice(ct_table, "kind", tuple(controllers.REGISTRY), required=True)
+    module = controllers.get(ckind)
+    cc.unknown(ct_table, module.KEYS)
+    params = module.parse_params(ct_table, n, m, cc)
+    if ckind == "computed_torque":
+        _check_ct_discrete_stability(cc, params, timestep, integrator, control, control_period)
+
+    # [estimate]
+    et = c.table(data, "estimate")
+    ce = c.sub("estimate")
+    est_masses = ce.array(et, "masses", (n,), what="one per agent", positive=True)
+    est_model = None
+    if "model" in et:
+        est_model = resolve_agent_path(ce.string(et, "model"), base_dir)
+        try:
+            est_info = inspect_agent(est_model)
+        except ModelError as exc:
+            ce.fail("model", str(exc))
+        if est_info.dof != m or est_info.joint_types != info.joint_types:
+            ce.fail("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "
+                             f"{list(info.joint_types)}")
+    estimate = EstimateConfig(masses=est_masses, model=est_model)
+
+    # [output], [metrics]
+    ot = c.table(data, "output")
+    co = c.sub("output")
+    output = OutputConfig(
+        video=co.boolean(ot, "video", default=False),
+        fps=co.integer(ot, "fps", default=30, minimum=1, maximum=240),
+        width=co.integer(ot, "width", default=640, minimum=16, maximum=4096),
+        height=co.integer(ot, "height", default=480, minimum=16, maximum=4096),
+        rerun=co.boolean(ot, "rerun", default=True),
+    )
+    mt = c.table(data, "metrics")
+    cm = c.sub("metrics")
+    metrics = MetricsConfig(threshold=cm.positive(mt, "threshold", default=1e-3),
+                            after=cm.number(mt, "after", default=None, nonneg=True))
+    if metrics.after is not None and metrics.after >= duration:
+        cm.fail("after", f"{_fmt(metrics.after)} must be before the end of the run ({_fmt(duration)} s)")
+
+    sim = SimConfig(timestep=timestep, integrator=integrator, control=control, control_period=control_period,
+                    gravity=tuple(float(g) for g in gravity), contacts=contacts)
+    agents = AgentsConfig(model=model_path, info=info, count=n, masses=masses, initial_positions=q0,
+                          initial_velocities=v0)
+    resolved = _resolved(data, name, description, duration, seed, sim, agents, reference, ckind, ct_table,
+                         estimate, output, metrics)
+    return Scenario(name=name, description=description, duration=duration, seed=seed, sim=sim, agents=agents,
+                    reference=reference, controller=ckind, controller_params=params, estimate=estimate,
+                    output=output, metrics=metrics, source=Path(source) if source is not None else None,
+                    resolved=resolved)
+
+
+def _check_ct_discrete_stability(cc: Checker, params, h, integrator, control, period) -> None:
+    """The linear error dynamics must be stable as the integrator (or the sampler) sees them."""
+    for kp, kv in {(float(a), float(b)) for a, b in zip(params.kp.ravel(), params.kv.ravel())}:
+        if control == "sampled":
+            T = period
+            Phi = np.array([[1 - T * T * kp / 2, T - T * T * kv / 2], [-T * kp, 1 - T * kv]])
+            rho = max(abs(np.linalg.eigvals(Phi)))
+            what = f"sampled every {_fmt(T)} s"
+        else:
+            lam = np.roots([1.0, kv, kp]) * h
+            if integrator == "RK4":
+                R = 1 + lam + lam ** 2 / 2 + lam ** 3 / 6 + lam ** 4 / 24
+            elif integrator == "Euler":
+                R = 1 + lam  # semi-implicit Euler is close to this for the damped oscillator
+            else:
+                R = 1 / (1 - lam)
+            rho = max(abs(R))
+            what = f"with {integrator} at sim.timestep {_fmt(h)}"
+        if rho >= 1:
+            cc.fail("kp", f"kp = {_fmt(kp)}, kv = {_fmt(kv)} give unstable error dynamics {what} "
+                          f"(amplification {rho:.3g} >= 1); lower the gains or the timestep")
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _resolved(data, name, description, duration, seed, sim, agents, reference, ckind, ct_table, estimate,
+              output, metrics) -> dict:
+    avg = reference.average
+    if isinstance(avg, Polynomial):
+        average = {"kind": "polynomial", "coefficients": _plain(avg.coefficients)}
+    else:
+        average = {"kind": "sinusoids", "offset": _plain(avg.offset), "amplitude": _plain(avg.amplitude),
+                   "omega": _plain(avg.omega), "phase": _plain(avg.phase)}
+    out = {
+        "name": name, "description": description, "duration": duration, "seed": seed,
+        "sim": {k: _plain(v) for k, v in dataclasses.asdict(sim).items()},
+        "agents": {"model": str(agents.model), "count": agents.count,
+                   "masses": _plain(agents.masses) if agents.masses is not None
+                   else [agents.info.total_mass] * agents.count,
+                   "initial_positions": _plain(agents.initial_positions),
+                   "initial_velocities": _plain(agents.initial_velocities)},
+        "average": average,
+        "formation": {"initial": _plain(reference.formation.initial),
+                      "transitions": [{"start": t.start, "end": t.end, "to": _plain(t.to)}
+                                      for t in reference.formation.transitions]},
+        "controller": copy.deepcopy(ct_table),
+        "output": dataclasses.asdict(output),
+        "metrics": dataclasses.asdict(metrics),
+    }
+    est = {}
+    if estimate.masses is not None:
+        est["masses"] = _plain(estimate.masses)
+    if estimate.model is not None:
+        est["model"] = str(estimate.model)
+    out["estimate"] = est
+    return out
