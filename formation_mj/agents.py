@@ -7,6 +7,7 @@ actuator per DOF whose force is ``gain * gear * ctrl`` on exactly one joint.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from pathlib import Path
 
@@ -18,10 +19,10 @@ from .errors import ModelError
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 
 _JOINT_TYPE_NAMES = {
-    mujoco.mjtJoint.mjJNT_SLIDE: "slide",
-    mujoco.mjtJoint.mjJNT_HINGE: "hinge",
-    mujoco.mjtJoint.mjJNT_BALL: "ball",
-    mujoco.mjtJoint.mjJNT_FREE: "free",
+    int(mujoco.mjtJoint.mjJNT_SLIDE): "slide",
+    int(mujoco.mjtJoint.mjJNT_HINGE): "hinge",
+    int(mujoco.mjtJoint.mjJNT_BALL): "ball",
+    int(mujoco.mjtJoint.mjJNT_FREE): "free",
 }
 
 
@@ -132,7 +133,7 @@ def inspect_agent(path: Path) -> AgentInfo:
     spec = parse_agent(path)
     root_body(spec, path)
     try:
-        model = spec.compile()
+        model = compile_spec(spec)
     except Exception as exc:
         raise ModelError(path, f"does not compile: {_first_line(exc)}") from None
     return _check_model(model, path)
@@ -143,9 +144,9 @@ def _check_model(model: mujoco.MjModel, path: Path) -> AgentInfo:
         raise ModelError(path, "the agent has no joints, so no DOFs to control")
     types = []
     for j in range(model.njnt):
-        jtype = model.jnt_type[j]
+        jtype = int(model.jnt_type[j])
         name = _JOINT_TYPE_NAMES.get(jtype, str(jtype))
-        if jtype in (mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL):
+        if name in ("free", "ball"):
             raise ModelError(path, f"joint '{model.joint(j).name}' is a {name} joint; only slide and hinge "
                                    "joints are supported (q_i must be a vector of m scalar coordinates)")
         types.append(name)
@@ -200,6 +201,27 @@ def _check_model(model: mujoco.MjModel, path: Path) -> AgentInfo:
         constant_inertia=all(t == "slide" for t in types),
         ctrlrange=ctrlrange,
     )
+
+
+@contextlib.contextmanager
+def no_control_callback():
+    """Suspends the process-global ``mjcb_control`` (the compiler runs a forward pass, and a
+    Python callback cannot be handed the model under construction)."""
+    previous = mujoco.get_mjcb_control()
+    if previous is None:
+        yield
+        return
+    mujoco.set_mjcb_control(None)
+    try:
+        yield
+    finally:
+        mujoco.set_mjcb_control(previous)
+
+
+def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
+    """``spec.compile()`` with any control callback suspended."""
+    with no_control_callback():
+        return spec.compile()
 
 
 def _first_line(exc: BaseException) -> str:

@@ -20,7 +20,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .agents import AgentInfo, inspect_agent, parse_agent, root_body
+from .agents import AgentInfo, compile_spec, inspect_agent, parse_agent, root_body
 from .errors import ModelError
 
 INTEGRATORS = {
@@ -141,7 +141,7 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
         child = parse_agent(agent_path)
         if masses is not None:
             if compiled_agent is None:
-                compiled_agent = parse_agent(agent_path).compile()
+                compiled_agent = compile_spec(parse_agent(agent_path))
             _scale_masses(child, compiled_agent, masses[i] / info.total_mass)
         frame = spec.worldbody.add_frame()
         frame.attach_body(root_body(child, agent_path), agent_prefix(i), "")
@@ -160,7 +160,7 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
         act.ctrllimited = 0
         act.actlimited = 0
     try:
-        model = spec.compile()
+        model = compile_spec(spec)
     except Exception as exc:
         raise ModelError(agent_path, f"the composed model does not compile: {str(exc).splitlines()[0]}") from None
     return model, _layout(model, info, count), info

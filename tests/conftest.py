@@ -1,0 +1,78 @@
+"""Shared helpers: scenario dictionaries built in code (the same validation as TOML files)."""
+
+from __future__ import annotations
+
+import copy
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+
+SEED = {
+    "name": "seed_test",
+    "duration": 20.0,
+    "sim": {"timestep": 0.01, "integrator": "RK4", "control": "continuous", "gravity": [0, 0, 0]},
+    "agents": {
+        "model": "point_mass", "count": 4, "masses": [42, 20, 32, 12],
+        "initial_positions": [[0, 0], [-2, -1], [-3, 2], [-1, 3]],
+    },
+    "average": {"kind": "polynomial", "coefficients": [[0, 0, 0.05], [0, 0, 0.05]]},
+    "formation": {
+        "initial": [[0, 10], [0, 10], [0, 10]],
+        "transitions": [
+            {"start": 10.0, "end": 21.0, "to": [[0, 10], [-10, -10], [0, 10]]},
+            {"start": 31.0, "end": 45.0, "to": [[0, 10], [-20, -10], [0, 10]]},
+        ],
+    },
+    "controller": {"kind": "computed_torque", "kp": 10.0, "kv": 5.0},
+}
+
+SMC = {"kind": "sliding_mode", "lambda": 2.0, "gamma": 200.0, "m1": 120.0, "m2": 0.0,
+       "switching": "saturation", "boundary_layer": 1.0}
+
+
+def seed(**changes) -> dict:
+    """A copy of the seed ch. 6 scenario with top-level keys / sections replaced or updated."""
+    d = copy.deepcopy(SEED)
+    for k, v in changes.items():
+        if isinstance(v, dict) and isinstance(d.get(k), dict) and not v.pop("_replace", False):
+            d[k].update(v)
+        else:
+            d[k] = v
+    return d
+
+
+def rk4_amplification(kp: float, kv: float, h: float) -> np.ndarray:
+    """R(hA) for the error dynamics e'' + kv e' + kp e = 0, A = [[0, 1], [-kp, -kv]]."""
+    A = np.array([[0.0, 1.0], [-kp, -kv]]) * h
+    I = np.eye(2)
+    return I + A + A @ A / 2 + A @ A @ A / 6 + A @ A @ A @ A / 24
+
+
+def analytic_error(kp: float, kv: float, t: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """exp(A t) x0 for each t (x0 = (e0, edot0)); returns (len(t), 2)."""
+    A = np.array([[0.0, 1.0], [-kp, -kv]])
+    return _expm2(A, np.asarray(t, dtype=float)) @ x0
+
+
+@pytest.fixture
+def seed_dict():
+    return seed()
+
+
+def _expm2(A: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """exp(A t) for a 2 x 2 A and each t, by Putzer's formula (handles a double eigenvalue)."""
+    tr, det = np.trace(A), np.linalg.det(A)
+    disc = np.sqrt(complex(tr * tr / 4 - det))
+    l1, l2 = tr / 2 + disc, tr / 2 - disc
+    e1 = np.exp(l1 * t)
+    if abs(l1 - l2) > 1e-9 * max(1.0, abs(l1)):
+        f = (e1 - np.exp(l2 * t)) / (l1 - l2)
+    else:
+        f = t * e1
+    I = np.eye(2)
+    return np.real(e1[:, None, None] * I + f[:, None, None] * (A - l1 * I))

@@ -1,0 +1,109 @@
+"""Model builder: composition, prefixes, layouts, mass scaling and rejection of unusable agents."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from formation_mj.agents import ASSETS_DIR, inspect_agent
+from formation_mj.builder import World, agent_prefix, build
+from formation_mj.errors import ModelError
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+@pytest.mark.parametrize("agent,m", [("point_mass", 2), ("planar_body_offset", 3), ("point_mass_3d", 3)])
+def test_composition_sizes_prefixes_and_slices(n, agent, m):
+    model, layout, info = build(ASSETS_DIR / f"{agent}.xml", n)
+    assert info.dof == m
+    assert model.nv == model.nq == n * m
+    assert model.nu == n * m + m  # one actuator per DOF plus m zero-force q_L integrators
+    assert model.na == m
+    for i in range(n):
+        for k, jn in enumerate(info.joint_names):
+            jid = model.joint(agent_prefix(i) + jn).id
+            assert model.jnt_dofadr[jid] == layout.dof_adr[i, k] == i * m + k
+        # agent i's actuators drive agent i's DOFs only
+        for a in layout.act_adr[i]:
+            dof = model.jnt_dofadr[model.actuator_trnid[a, 0]]
+            assert i * m <= dof < (i + 1) * m
+        assert all(model.body(b).name.startswith(agent_prefix(i)) for b in layout.body_ids[i])
+    for k in range(m):
+        act = model.actuator(f"formation/qL{k}")
+        assert act.gainprm[0] == 0  # bookkeeping only: no force on the plant
+        assert model.actuator_dyntype[act.id] == mujoco.mjtDyn.mjDYN_INTEGRATOR
+
+
+def test_mass_scaling_sets_total_mass_and_scales_inertia():
+    masses = [42.0, 20.0, 32.0]
+    model, layout, _ = build(ASSETS_DIR / "planar_body_offset.xml", 3, masses=masses)
+    base, _, _ = build(ASSETS_DIR / "planar_body_offset.xml", 1)
+    for i, mass in enumerate(masses):
+        bodies = layout.body_ids[i]
+        assert model.body_mass[bodies].sum() == pytest.approx(mass, rel=1e-14)
+        np.testing.assert_allclose(model.body_inertia[bodies[0]], base.body_inertia[1] * mass, rtol=1e-14)
+        np.testing.assert_array_equal(model.body_ipos[bodies[0]], base.body_ipos[1])
+
+
+def test_world_options_are_applied():
+    model, _, _ = build(ASSETS_DIR / "point_mass.xml", 2,
+                        world=World(timestep=0.002, integrator="implicitfast", gravity=(0, 0, -1.5)))
+    assert model.opt.timestep == 0.002
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    np.testing.assert_array_equal(model.opt.gravity, [0, 0, -1.5])
+    assert model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+
+
+def test_gear_map_follows_actuator_order():
+    info = inspect_agent(ASSETS_DIR / "damped_geared.xml")
+    assert info.actuator_names == ("fy", "fx")
+    np.testing.assert_array_equal(info.act_dof, [1, 0])
+    np.testing.assert_array_equal(info.ctrl_gain, [4.0, -2.5])
+
+
+AGENT = """<mujoco><worldbody><body name="b">{joints}<geom type="sphere" size="0.1" mass="1"/></body></worldbody>
+<actuator>{actuators}</actuator></mujoco>"""
+
+
+def _write(tmp_path, joints, actuators, name="agent.xml"):
+    p = tmp_path / name
+    p.write_text(AGENT.format(joints=joints, actuators=actuators))
+    return p
+
+
+@pytest.mark.parametrize("joints,actuators,message", [
+    ('<joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>',
+     '<motor joint="x"/>', "not fully actuated: 2 DOFs but 1 actuators"),
+    ('<joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>',
+     '<motor joint="x"/><motor joint="x"/>', "drive the same joint 'x'"),
+    ('<freejoint name="f"/>', '<motor joint="f"/>' * 6, "is a free joint"),
+    ('<joint name="b" type="ball"/>', '<motor joint="b"/>' * 3, "is a ball joint"),
+    ('<joint name="x" type="slide" axis="1 0 0"/>', '<position joint="x" kp="10"/>', "has a bias"),
+    ('<joint name="x" type="slide" axis="1 0 0"/>', '<motor joint="x" gear="0"/>', "zero gain or gear"),
+    ('', '', "has no joints"),
+])
+def test_unusable_agents_are_rejected_naming_file_and_reason(tmp_path, joints, actuators, message):
+    path = _write(tmp_path, joints, actuators)
+    with pytest.raises(ModelError) as exc:
+        build(path, 2)
+    assert message in str(exc.value)
+    assert str(path) in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+def test_missing_and_non_mjcf_files_are_rejected(tmp_path):
+    with pytest.raises(ModelError, match="file not found"):
+        inspect_agent(tmp_path / "nope.xml")
+    bad = tmp_path / "bad.xml"
+    bad.write_text("hello")
+    with pytest.raises(ModelError, match="not an MJCF file"):
+        inspect_agent(bad)
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody><body></worldbody></mujoco>")
+    with pytest.raises(ModelError, match="not valid MJCF"):
+        inspect_agent(broken)
+    two = tmp_path / "two.xml"
+    two.write_text('<mujoco><worldbody><body><joint type="slide"/><geom size=".1"/></body>'
+                   '<body><geom size=".1"/></body></worldbody><actuator><motor joint="0"/></actuator></mujoco>')
+    with pytest.raises(ModelError, match="exactly one root body"):
+        inspect_agent(two)
