@@ -47,7 +47,7 @@ def build_estimate(scenario: Scenario) -> ModelTerms | None:
     return ModelTerms(model, layout)
 
 
-def run(scenario: Scenario, *, plant: Plant | None = None, progress=None) -> Result:
+def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_interrupt: bool = False) -> Result:
     """Runs a scenario headlessly and returns its :class:`~formation_mj.sim.Result`.
 
     Args:
@@ -55,6 +55,7 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None) -> Res
             :func:`~formation_mj.scenario.scenario_from_dict`.
         plant: an already built plant (else built here).
         progress: optional callable(step, nsteps).
+        catch_interrupt: return the completed part of the run on Ctrl-C (the CLI does).
     """
     plant = plant or build_plant(scenario)
     return simulate(
@@ -69,4 +70,5 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None) -> Res
         control=scenario.sim.control,
         control_period=scenario.sim.control_period,
         progress=progress,
+        catch_interrupt=catch_interrupt,
     )

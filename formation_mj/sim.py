@@ -55,6 +55,8 @@ class Result:
         V: (N,) the controller's Lyapunov function.
         diverged: None, or (time, reason) when the run stopped early (arrays are truncated to
             the last valid step).
+        interrupted: None, or the time at which Ctrl-C stopped the run (``simulate`` with
+            ``catch_interrupt=True``; arrays are truncated to the completed steps).
         wall_time: seconds spent in the stepping loop.
     """
 
@@ -71,6 +73,7 @@ class Result:
     T: np.ndarray
     V: np.ndarray
     diverged: tuple | None = None
+    interrupted: float | None = None
     wall_time: float = 0.0
 
     ARRAYS = ("t", "q", "qvel", "qa", "qa_des", "e", "edot", "s", "u", "ua", "T", "V")
@@ -105,7 +108,7 @@ class _Recorder:
 def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, reference,
              estimate: ModelTerms | None, q0: np.ndarray, v0: np.ndarray, duration: float,
              control: str = "continuous", control_period: float | None = None,
-             progress=None) -> Result:
+             progress=None, catch_interrupt: bool = False) -> Result:
     """Runs one closed-loop simulation.
 
     Args:
@@ -121,6 +124,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         control: 'continuous' or 'sampled'.
         control_period: seconds, a whole multiple of the timestep (sampled only).
         progress: optional callable(step, nsteps) called every few hundred steps.
+        catch_interrupt: on KeyboardInterrupt return the completed steps (with
+            ``Result.interrupted`` set) instead of raising.
 
     Returns:
         A :class:`Result`.
@@ -215,6 +220,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
 
     previous = mujoco.get_mjcb_control()
     diverged = None
+    interrupted = None
     rows = nsteps + 1
     start = _time.perf_counter()
     mujoco.set_mjcb_control(callback)
@@ -235,10 +241,16 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             state["row"] = nsteps
             state["step"] = nsteps
             mujoco.mj_forward(model, d)
+    except KeyboardInterrupt:
+        if not catch_interrupt:
+            raise
+        rows = max(1, state["step"])  # rows 0..step-1 are complete
+        interrupted = float(rec.t[rows - 1])
     finally:
         mujoco.set_mjcb_control(previous)
     result = rec.result(rows)
     result.diverged = diverged
+    result.interrupted = interrupted
     result.wall_time = _time.perf_counter() - start
     if progress is not None:
         progress(nsteps if diverged is None else rows - 1, nsteps)

@@ -1,0 +1,245 @@
+"""The ``formation-mj`` command line (also ``python -m formation_mj``).
+
+Exit codes: 0 success; 2 invalid input; 3 the simulation diverged; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import FormationError
+
+SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+EXIT_OK, EXIT_INVALID, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 2, 3, 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2."""
+
+    def error(self, message):
+        print(f"error: {self.prog}: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(EXIT_INVALID)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="formation-mj", description="Formation control of multiple dynamical systems on MuJoCo.")
+    p.add_argument("--version", action="version", version=f"formation-mj {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    r = sub.add_parser("run", help="run scenarios headlessly and write NAME.rrd/.npz/.json (and .mp4)")
+    r.add_argument("scenarios", nargs="+", metavar="SCENARIO", type=Path)
+    r.add_argument("--out", type=Path, default=Path("runs"), help="output directory (default: runs/)")
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value (dotted key, TOML value); repeatable")
+    r.add_argument("--video", action="store_true", help="also render NAME.mp4 (same as output.video = true)")
+    r.add_argument("--no-rerun", action="store_true", help="do not write the .rrd recording")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no metrics table")
+
+    v = sub.add_parser("validate", help="check scenario files without running them")
+    v.add_argument("scenarios", nargs="+", metavar="SCENARIO", type=Path)
+    v.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+
+    sub.add_parser("list", help="list the bundled scenarios")
+
+    i = sub.add_parser("info", help="describe an agent MJCF file and whether it can be used")
+    i.add_argument("agent", metavar="AGENT.xml")
+
+    w = sub.add_parser("view", help="open a recording in the rerun viewer")
+    w.add_argument("recording", metavar="RUN.rrd", type=Path)
+    w.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 and print its URL")
+    w.add_argument("--port", type=int, default=9090, help="web viewer port (default 9090)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"run": cmd_run, "validate": cmd_validate, "list": cmd_list, "info": cmd_info,
+                "view": cmd_view}[args.command](args)
+    except FormationError as exc:
+        _error(str(exc))
+        return exc.exit_code
+    except KeyboardInterrupt:
+        _error("interrupted")
+        return EXIT_INTERRUPTED
+
+
+def _error(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+
+
+def _load_all(paths, overrides):
+    from .scenario import load_scenario
+
+    scenarios, failed = [], False
+    for path in paths:
+        try:
+            scenarios.append(load_scenario(path, overrides))
+        except FormationError as exc:
+            _error(str(exc))
+            failed = True
+    return scenarios, failed
+
+
+def cmd_validate(args) -> int:
+    scenarios, failed = _load_all(args.scenarios, args.overrides)
+    for sc in scenarios:
+        print(f"ok: {sc.source} ({sc.name}: {sc.n} x {sc.agents.info.path.name}, {sc.controller})")
+    return EXIT_INVALID if failed else EXIT_OK
+
+
+def cmd_run(args) -> int:
+    scenarios, failed = _load_all(args.scenarios, args.overrides)
+    if failed:
+        return EXIT_INVALID
+    names = [sc.name for sc in scenarios]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        _error(f"name: {', '.join(sorted(dup))} is used by more than one scenario (outputs would collide)")
+        return EXIT_INVALID
+    out = args.out
+    if out.exists() and not out.is_dir():
+        _error(f"--out {out}: exists and is not a directory")
+        return EXIT_INVALID
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _error(f"--out {out}: cannot create it ({exc.strerror})")
+        return EXIT_INVALID
+    video_wanted = [args.video or sc.output.video for sc in scenarios]
+    if any(video_wanted):
+        from .video import check_gl
+
+        check_gl()
+    status = EXIT_OK
+    for sc, video in zip(scenarios, video_wanted):
+        code = _run_one(sc, out, video=video, rerun=sc.output.rerun and not args.no_rerun, quiet=args.quiet)
+        if code == EXIT_INTERRUPTED:
+            return code
+        status = max(status, code)
+    return status
+
+
+def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool) -> int:
+    from . import metrics as metrics_mod
+    from .runner import build_plant, run
+
+    plant = build_plant(sc)
+    bar = _progress(sc, quiet)
+    try:
+        result = run(sc, plant=plant, progress=bar.update if bar else None, catch_interrupt=True)
+    finally:
+        if bar:
+            bar.close()
+    m = metrics_mod.compute(result, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration)
+    m["interrupted"] = result.interrupted is not None
+    m["interrupted_time"] = result.interrupted
+    outputs = {}
+    try:
+        outputs["npz"] = _stage(out, sc.name, ".npz", lambda p: np.savez(p, **result.arrays()))
+        if rerun:
+            from .recording import write_recording
+
+            outputs["rrd"] = _stage(out, sc.name, ".rrd", lambda p: write_recording(p, sc, plant, result))
+        if video:
+            from .video import write_video
+
+            outputs["mp4"] = _stage(out, sc.name, ".mp4", lambda p: write_video(p, sc, plant, result))
+        doc = {"formation_mj": __version__, "scenario": sc.resolved, "metrics": m,
+               "outputs": {k: str(out / f"{sc.name}{'.' + k}") for k in outputs}}
+        outputs["json"] = _stage(out, sc.name, ".json",
+                                 lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))
+    except BaseException:
+        for tmp, _ in outputs.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    for tmp, final in outputs.values():  # all written: now replace earlier files together
+        os.replace(tmp, final)
+    if not quiet:
+        print(metrics_mod.table(m, f"{sc.name}: {sc.n} x {sc.agents.info.path.stem}, {sc.controller}, "
+                                   f"{sc.duration:g} s -> {out}/{sc.name}.*"))
+    if result.interrupted is not None:
+        _error(f"{sc.name}: interrupted at t = {result.interrupted:.4g} s; partial outputs written")
+        return EXIT_INTERRUPTED
+    if result.diverged is not None:
+        t, reason = result.diverged
+        _error(f"{sc.name}: the simulation diverged at t = {t:.4g} s ({reason}); partial outputs written")
+        return EXIT_DIVERGED
+    return EXIT_OK
+
+
+def _stage(out: Path, name: str, suffix: str, write):
+    """Writes a file under a temporary name (same suffix, for writers that need it)."""
+    final = out / f"{name}{suffix}"
+    tmp = out / f".{name}.tmp-{os.getpid()}{suffix}"
+    try:
+        write(tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return tmp, final
+
+
+def _progress(sc, quiet: bool):
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    steps = int(round(sc.duration / sc.sim.timestep))
+
+    class _Bar:
+        def __init__(self):
+            self.bar = tqdm(total=steps, desc=sc.name, unit="step", delay=2.0, file=sys.stderr,
+                            dynamic_ncols=True, leave=False)
+
+        def update(self, k, n):
+            self.bar.update(k - self.bar.n)
+
+        def close(self):
+            self.bar.close()
+
+    return _Bar()
+
+
+def cmd_list(args) -> int:
+    for path in sorted(SCENARIOS_DIR.glob("*.toml")):
+        try:
+            data = tomllib.loads(path.read_text())
+            desc = data.get("description", "") if isinstance(data.get("description", ""), str) else ""
+        except (OSError, tomllib.TOMLDecodeError):
+            desc = "(unreadable)"
+        print(f"{path.stem:<28} {desc}")
+    return EXIT_OK
+
+
+def cmd_info(args) -> int:
+    from .agents import inspect_agent, resolve_agent_path
+
+    info = inspect_agent(resolve_agent_path(args.agent, Path.cwd()))
+    print(info.describe())
+    return EXIT_OK
+
+
+def cmd_view(args) -> int:
+    if not args.recording.is_file():
+        _error(f"{args.recording}: no such recording")
+        return EXIT_INVALID
+    if not 1 <= args.port <= 65535:
+        _error(f"--port {args.port}: must be between 1 and 65535")
+        return EXIT_INVALID
+    from .viewer import view
+
+    return view(args.recording, web=args.web, port=args.port)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Run metrics: error levels, settling, effort and chattering, computed from a Result.
+
+All figures use the recorded step-boundary rows only. Errors are in decomposed coordinates
+(row 0 = e_L, rows 1.. = e_E).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .sim import Result
+
+
+def _trapz(y: np.ndarray, t: np.ndarray) -> float:
+    if len(t) < 2:
+        return 0.0
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
+    """The first time after which max |err| stays below ``threshold`` (None: never)."""
+    above = np.flatnonzero(err >= threshold)
+    if above.size == 0:
+        return float(t[0])
+    if above[-1] == len(t) - 1:
+        return None
+    return float(t[above[-1] + 1])
+
+
+def compute(result: Result, *, threshold: float = 1e-3, after: float | None = None,
+            duration: float | None = None) -> dict:
+    """The metrics of one run as a JSON-ready dict.
+
+    Args:
+        result: the run.
+        threshold: |e| level (m or rad) that defines the settling time.
+        after: start of the steady-state window (s); default the settling time, or the last
+            20 % of the run when it never settles.
+        duration: the scenario's duration (for the real-time factor).
+    """
+    t = result.t
+    e = np.abs(result.e)
+    per_row = e.max(axis=(1, 2))
+    eL = e[:, 0].max(axis=1)
+    eE = e[:, 1:].max(axis=(1, 2)) if e.shape[1] > 1 else np.zeros_like(eL)
+    ts = settling_time(t, per_row, threshold)
+    start = after if after is not None else (ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0]))
+    w = t >= start
+    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    T = result.T
+    effort = _trapz((T ** 2).sum(axis=(1, 2)), t)
+    tv = float(np.abs(np.diff(T, axis=0)).sum()) / span if span > 0 else 0.0
+    tv_a = float(np.abs(np.diff(result.ua, axis=0)).sum()) / span if span > 0 else 0.0
+    out = {
+        "max_abs_e_L": float(eL.max()),
+        "max_abs_e_E": float(eE.max()),
+        "settling_threshold": threshold,
+        "settling_time": ts,
+        "steady_window_start": float(start),
+        "max_abs_e_L_after": float(eL[w].max()) if w.any() else None,
+        "max_abs_e_E_after": float(eE[w].max()) if w.any() else None,
+        "steady_state_band": float(per_row[w].max()) if w.any() else None,
+        "rms_e": float(np.sqrt(np.mean(result.e ** 2))),
+        "rms_e_after": float(np.sqrt(np.mean(result.e[w] ** 2))) if w.any() else None,
+        "control_effort": effort,
+        "total_variation_T_per_s": tv,
+        "total_variation_Ta_per_s": tv_a,
+        "wall_time_s": result.wall_time,
+        "real_time_factor": (span / result.wall_time) if result.wall_time > 0 else None,
+        "diverged": result.diverged is not None,
+        "diverged_time": result.diverged[0] if result.diverged else None,
+        "diverged_reason": result.diverged[1] if result.diverged else None,
+        "steps": int(len(t) - 1),
+    }
+    if result.s is not None:
+        s = np.abs(result.s).max(axis=(1, 2))
+        out["max_abs_s"] = float(s.max())
+        out["max_abs_s_after"] = float(s[w].max()) if w.any() else None
+    return out
+
+
+ROWS = [
+    ("max |e_L|", "max_abs_e_L", "{:.3g}"),
+    ("max |e_E|", "max_abs_e_E", "{:.3g}"),
+    ("settling time [s]", "settling_time", "{:.3f}"),
+    ("steady window from [s]", "steady_window_start", "{:.3f}"),
+    ("max |e_L| after", "max_abs_e_L_after", "{:.3g}"),
+    ("max |e_E| after", "max_abs_e_E_after", "{:.3g}"),
+    ("max |s|", "max_abs_s", "{:.3g}"),
+    ("max |s| after", "max_abs_s_after", "{:.3g}"),
+    ("RMS e", "rms_e", "{:.3g}"),
+    ("effort int |T|^2 dt", "control_effort", "{:.4g}"),
+    ("TV(T) per s", "total_variation_T_per_s", "{:.4g}"),
+    ("wall time [s]", "wall_time_s", "{:.2f}"),
+    ("real-time factor", "real_time_factor", "{:.1f}"),
+]
+
+
+def table(metrics: dict, title: str) -> str:
+    """A compact console table."""
+    lines = [title]
+    for label, key, fmt in ROWS:
+        if key not in metrics:
+            continue
+        v = metrics[key]
+        lines.append(f"  {label:<24} {'never' if v is None else fmt.format(v)}")
+    if metrics.get("diverged"):
+        lines.append(f"  DIVERGED at t = {metrics['diverged_time']:.4g} s: {metrics['diverged_reason']}")
+    return "\n".join(lines)
