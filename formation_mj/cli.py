@@ -154,7 +154,7 @@ def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool) -> int:
             from .video import write_video
 
             outputs["mp4"] = _stage(out, sc.name, ".mp4", lambda p: write_video(p, sc, plant, result))
-        doc = {"formation_mj": __version__, "scenario": sc.resolved, "metrics": m,
+        doc = {"formation_mj": __version__, "scenario": sc.resolved, "metrics": _json_safe(m),
                "outputs": {k: str(out / f"{sc.name}{'.' + k}") for k in outputs}}
         outputs["json"] = _stage(out, sc.name, ".json",
                                  lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))
@@ -175,6 +175,17 @@ def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool) -> int:
         _error(f"{sc.name}: the simulation diverged at t = {t:.4g} s ({reason}); partial outputs written")
         return EXIT_DIVERGED
     return EXIT_OK
+
+
+def _json_safe(value):
+    """Non-finite floats (a diverged run's effort, say) become JSON null."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _stage(out: Path, name: str, suffix: str, write):

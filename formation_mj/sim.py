@@ -35,6 +35,7 @@ _BAD_WARNINGS = {
     mujoco.mjtWarning.mjWARN_BADQACC: "bad qacc (MuJoCo's instability warning)",
     mujoco.mjtWarning.mjWARN_BADQPOS: "bad qpos (MuJoCo's instability warning)",
     mujoco.mjtWarning.mjWARN_BADQVEL: "bad qvel (MuJoCo's instability warning)",
+    mujoco.mjtWarning.mjWARN_BADCTRL: "non-finite or huge ctrl (MuJoCo's instability warning)",
 }
 
 

@@ -1,0 +1,339 @@
+"""Scenario validation: one test per rule (exit status 2 and a one-line message naming the file,
+the key path and the problem), plus a property-based test over mutated scenarios."""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import formation_mj
+from formation_mj.cli import main
+from formation_mj.errors import ScenarioError
+from conftest import ROOT, SEED, seed
+
+SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
+
+
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        if value and all(isinstance(x, dict) for x in value):
+            raise TypeError("arrays of tables are written by dumps")
+        return "[" + ", ".join(_toml(x) for x in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
+    raise TypeError(type(value))
+
+
+def dumps(d: dict) -> str:
+    """A small TOML writer for the scenario shape (tables, arrays of tables, inline values)."""
+    lines = []
+    for k, v in d.items():
+        if not isinstance(v, dict) and not (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
+            lines.append(f"{k} = {_toml(v)}")
+    for k, v in d.items():
+        if isinstance(v, dict):
+            lines.append(f"[{k}]")
+            for kk, vv in v.items():
+                if isinstance(vv, list) and vv and all(isinstance(x, dict) for x in vv):
+                    continue
+                lines.append(f"{kk} = {_toml(vv)}")
+            for kk, vv in v.items():
+                if isinstance(vv, list) and vv and all(isinstance(x, dict) for x in vv):
+                    for item in vv:
+                        lines.append(f"[[{k}.{kk}]]")
+                        lines.extend(f"{a} = {_toml(b)}" for a, b in item.items())
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for item in v:
+                lines.append(f"[[{k}]]")
+                lines.extend(f"{a} = {_toml(b)}" for a, b in item.items())
+    return "\n".join(lines) + "\n"
+
+
+def _write(tmp_path, d, name="x.toml"):
+    p = tmp_path / name
+    p.write_text(dumps(d))
+    return p
+
+
+def _validate(capsys, path, *extra):
+    code = main(["validate", str(path), *extra])
+    err = capsys.readouterr().err
+    return code, err
+
+
+def _expect(capsys, path, key, fragment, *extra):
+    code, err = _validate(capsys, path, *extra)
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"error: {path}: {key}" if key else f"error: {path}: "), lines[0]
+    assert fragment in lines[0], lines[0]
+    assert "Traceback" not in err
+
+
+def test_the_bundled_scenarios_are_valid(capsys):
+    files = sorted((ROOT / "scenarios").glob("*.toml"))
+    assert len(files) >= 5
+    assert main(["validate", *map(str, files)]) == 0
+
+
+def test_dumps_round_trips_the_seed(tmp_path):
+    assert formation_mj.load_scenario(_write(tmp_path, seed())).n == 4
+
+
+def test_toml_syntax_error_has_line_and_column(tmp_path, capsys):
+    p = tmp_path / "bad.toml"
+    p.write_text('name = "x"\nduration = 5\n[sim\ntimestep = 0.01\n')
+    _expect(capsys, p, "", "TOML syntax error")
+    code, err = _validate(capsys, p)
+    assert "line 3" in err and "column" in err
+
+
+@pytest.mark.parametrize("where,key,hint", [
+    ((), "durration", "duration"),
+    (("sim",), "timestepp", "timestep"),
+    (("agents",), "initial_position", "initial_positions"),
+    (("controller",), "kpp", "kp"),
+])
+def test_unknown_keys_suggest_the_close_one(tmp_path, capsys, where, key, hint):
+    d = seed()
+    target = d
+    for w in where:
+        target = target[w]
+    target[key] = 1.0
+    path = ".".join((*where, key))
+    _expect(capsys, _write(tmp_path, d), path, f"did you mean '{hint}'?")
+
+
+def test_unknown_key_in_a_transition(tmp_path, capsys):
+    d = seed()
+    d["formation"]["transitions"][1]["stop"] = 40.0
+    _expect(capsys, _write(tmp_path, d), "formation.transitions[1].stop", "unknown key")
+
+
+@pytest.mark.parametrize("section,key,value,fragment", [
+    (None, "duration", "fifty", "expected a number, got a string"),
+    ("sim", "integrator", 4, "expected a string, got an integer"),
+    ("agents", "count", 4.5, "expected an integer, got a number"),
+    ("agents", "masses", "heavy", "expected a list of numbers"),
+    ("controller", "kp", [True, 1], "expected a number"),
+    ("sim", "contacts", "yes", "expected true or false"),
+    ("sim", "integrator", "RK5", "is not one of Euler, RK4, implicit, implicitfast; did you mean 'RK4'?"),
+])
+def test_wrong_types(tmp_path, capsys, section, key, value, fragment):
+    d = seed()
+    (d[section] if section else d)[key] = value
+    _expect(capsys, _write(tmp_path, d), f"{section}.{key}" if section else key, fragment)
+
+
+@pytest.mark.parametrize("section,key,value,fragment", [
+    ("agents", "initial_positions", [[0, 0], [1, 1], [2, 2]], "expected shape 4 x 2"),
+    ("agents", "initial_positions", [[0, 0, 0]] * 4, "expected shape 4 x 2"),
+    ("agents", "masses", [1, 2, 3], "expected shape 4"),
+    ("formation", "initial", [[0, 10], [0, 10]], "expected shape 3 x 2"),
+    ("average", "coefficients", [[0, 0, 0.05]], "expected shape 2 x any"),
+])
+def test_shapes(tmp_path, capsys, section, key, value, fragment):
+    d = seed()
+    d[section][key] = value
+    _expect(capsys, _write(tmp_path, d), f"{section}.{key}", fragment)
+
+
+def test_transition_target_shape(tmp_path, capsys):
+    d = seed()
+    d["formation"]["transitions"][0]["to"] = [[0, 10]]
+    _expect(capsys, _write(tmp_path, d), "formation.transitions[0].to", "expected shape 3 x 2")
+
+
+@pytest.mark.parametrize("section,key,value,fragment", [
+    ("agents", "masses", [42, 0, 32, 12], "must be positive"),
+    ("agents", "masses", [42, -1, 32, 12], "must be positive"),
+    ("sim", "timestep", 0.0, "must be positive"),
+    (None, "duration", -5.0, "must be positive"),
+    (None, "duration", float("inf"), "not finite"),
+    ("agents", "initial_positions", [[0, float("nan")], [1, 1], [2, 2], [3, 3]], "must be finite"),
+    ("sim", "gravity", [0, 0, float("-inf")], "must be finite"),
+])
+def test_positive_and_finite(tmp_path, capsys, section, key, value, fragment):
+    d = seed()
+    (d[section] if section else d)[key] = value
+    _expect(capsys, _write(tmp_path, d), f"{section}.{key}" if section else key, fragment)
+
+
+@pytest.mark.parametrize("controller,key,fragment", [
+    ({"kind": "computed_torque", "kp": -1.0, "kv": 5.0}, "controller.kp", "must be positive for the law to be stable"),
+    ({"kind": "computed_torque", "kp": 10.0, "kv": 0.0}, "controller.kv", "must be positive"),
+    ({"kind": "computed_torque", "kp": 1e6, "kv": 10.0}, "controller.kp", "unstable error dynamics with RK4"),
+    ({"kind": "sliding_mode", "lambda": 0.0, "gamma": 1.0}, "controller.lambda", "must be positive"),
+    ({"kind": "sliding_mode", "lambda": 1.0, "gamma": 1.0, "m1": -3.0}, "controller.m1", "must not be negative"),
+    ({"kind": "sliding_mode", "lambda": 1.0, "gamma": 1.0, "boundary_layer": 0.0}, "controller.boundary_layer",
+     "must be positive"),
+    ({"kind": "computed_torque", "kv": 5.0}, "controller.kp", "missing"),
+    ({"kind": "pid", "kp": 1.0}, "controller.kind", "is not one of"),
+])
+def test_gains_must_be_in_the_stable_range(tmp_path, capsys, controller, key, fragment):
+    _expect(capsys, _write(tmp_path, seed(controller=dict(controller, _replace=True))), key, fragment)
+
+
+def test_sampled_gains_are_checked_against_the_sampler(tmp_path, capsys):
+    d = seed(sim={"control": "sampled", "control_period": 0.5})
+    _expect(capsys, _write(tmp_path, d), "controller.kp", "sampled every 0.5 s")
+
+
+def test_transitions_must_be_ordered_and_not_overlap(tmp_path, capsys):
+    d = seed()
+    d["formation"]["transitions"][1]["start"] = 20.0
+    _expect(capsys, _write(tmp_path, d), "formation.transitions[1].start",
+            "20 is before the previous transition's end (21)")
+    d = seed()
+    d["formation"]["transitions"][0]["end"] = 9.0
+    _expect(capsys, _write(tmp_path, d), "formation.transitions[0].end", "must be after start (10)")
+
+
+def test_control_period_must_be_a_multiple_of_the_timestep(tmp_path, capsys):
+    d = seed(sim={"control": "sampled", "control_period": 0.015})
+    _expect(capsys, _write(tmp_path, d), "sim.control_period", "not a whole multiple of sim.timestep (0.01)")
+
+
+def test_model_file_problems(tmp_path, capsys):
+    d = seed(agents={"model": "no_such_agent.xml"})
+    _expect(capsys, _write(tmp_path, d), "agents.model", "file not found")
+    (tmp_path / "text.xml").write_text("just text")
+    _expect(capsys, _write(tmp_path, seed(agents={"model": "text.xml"})), "agents.model", "not an MJCF file")
+    (tmp_path / "binary.xml").write_bytes(b"\xff\xfe\x00<mujoco>")
+    _expect(capsys, _write(tmp_path, seed(agents={"model": "binary.xml"})), "agents.model", "unreadable")
+    (tmp_path / "under.xml").write_text(
+        '<mujoco><worldbody><body><joint name="x" type="slide" axis="1 0 0"/>'
+        '<joint name="y" type="slide" axis="0 1 0"/><geom size=".1" mass="1"/></body></worldbody>'
+        '<actuator><motor joint="x"/></actuator></mujoco>')
+    _expect(capsys, _write(tmp_path, seed(agents={"model": "under.xml"})), "agents.model",
+            "not fully actuated: 2 DOFs but 1 actuators")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can read a chmod 000 file")
+def test_unreadable_model_file(tmp_path, capsys):  # pragma: no cover - CI runs as root
+    p = tmp_path / "locked.xml"
+    p.write_text("<mujoco/>")
+    p.chmod(0)
+    _expect(capsys, _write(tmp_path, seed(agents={"model": "locked.xml"})), "agents.model", "unreadable")
+
+
+@pytest.mark.parametrize("name", ["../evil", "a/b", "/abs", "..", "x y", ""])
+def test_name_cannot_escape_the_output_directory(tmp_path, capsys, name):
+    _expect(capsys, _write(tmp_path, seed(name=name)), "name", "file stem, not a path")
+
+
+def test_estimate_model_must_match_the_agent(tmp_path, capsys):
+    d = seed(estimate={"model": "planar_body"})
+    _expect(capsys, _write(tmp_path, d), "estimate.model", "do not match")
+
+
+def test_overrides_are_validated_too(tmp_path, capsys):
+    _expect(capsys, SEED_FILE, "controller.kp", "must be positive", "--set", "controller.kp=-7")
+    _expect(capsys, SEED_FILE, "duration", "must be positive", "--set", "duration=0")
+    _expect(capsys, SEED_FILE, "--set controller.kp", "not a TOML value", "--set", "controller.kp=[1,")
+    _expect(capsys, SEED_FILE, "--set nokey", "expected KEY=VALUE", "--set", "nokey")
+    assert main(["validate", str(SEED_FILE), "--set", "agents.initial_positions=[[1,1],[-3,0],[-2,4],[0,2]]",
+                 "--set", "controller.kp=7", "--set", "duration=15"]) == 0
+
+
+def test_load_scenario_accepts_the_same_overrides():
+    sc = formation_mj.load_scenario(SEED_FILE, overrides=["controller.kp=7", "duration=15",
+                                                         "formation.transitions[0].end=20.5"])
+    assert sc.duration == 15.0
+    assert float(sc.controller_params.kp[0, 0]) == 7.0
+    assert sc.reference.formation.transitions[0].end == 20.5
+    with pytest.raises(ScenarioError, match="duration: 0 must be positive"):
+        formation_mj.load_scenario(SEED_FILE, overrides=["duration=0"])
+
+
+def test_cli_argument_errors_are_one_line(tmp_path):
+    for args in (["run"], ["frobnicate"], ["view", "--port", "x", "r.rrd"]):
+        p = subprocess.run([sys.executable, "-m", "formation_mj", *args], capture_output=True, text=True)
+        assert p.returncode == 2
+        assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+        assert p.stderr.startswith("error:")
+
+
+def test_invalid_run_exits_2_with_no_traceback_and_no_output(tmp_path):
+    d = seed()
+    d["formation"]["transitions"][1]["start"] = 20.0
+    path = _write(tmp_path, d)
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "formation_mj", "run", str(path), "--out", str(out)],
+                       capture_output=True, text=True)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    assert p.stderr.strip() == (f"error: {path}: formation.transitions[1].start: 20 is before the previous "
+                                f"transition's end (21)")
+    assert not out.exists()  # validation runs before any output is touched
+
+
+# ------------------------------------------------------------------ property-based
+def _paths(d, prefix=()):
+    """Every (path) to a leaf or a table in a nested scenario dict/list."""
+    out = []
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.append(prefix + (k,))
+            out.extend(_paths(v, prefix + (k,)))
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            out.append(prefix + (i,))
+            out.extend(_paths(v, prefix + (i,)))
+    return out
+
+
+PATHS = _paths(SEED)
+VALUES = st.one_of(
+    st.none(), st.booleans(), st.integers(-10**6, 10**6),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+    st.lists(st.floats(-100, 100), max_size=5),
+    st.lists(st.lists(st.integers(-20, 20), max_size=4), max_size=5),
+    st.dictionaries(st.text(max_size=5), st.integers(), max_size=2),
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.sampled_from(PATHS), VALUES), min_size=1, max_size=3))
+def test_mutated_scenarios_give_only_clean_validation_errors(mutations):
+    d = copy.deepcopy(SEED)
+    for path, value in mutations:
+        target = d
+        try:
+            for p in path[:-1]:
+                target = target[p]
+            if value is None:
+                del target[path[-1]]
+            else:
+                target[path[-1]] = value
+        except (KeyError, IndexError, TypeError):
+            continue
+    try:
+        sc = formation_mj.scenario_from_dict(d, source="mutated.toml")
+    except ScenarioError as exc:
+        text = str(exc)
+        assert text.startswith("mutated.toml")
+        assert "\n" not in text
+    else:
+        assert sc.n >= 2
