@@ -8,6 +8,7 @@ Public API::
     result.e  # (N, n, m) errors in decomposed coordinates
 """
 
+from . import _gl  # noqa: F401  (must run before the first import of mujoco)
 from .errors import FormationError, ModelError, ScenarioError
 from .runner import Plant, build_plant, run
 from .scenario import Scenario, load_scenario, scenario_from_dict

@@ -220,11 +220,16 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                     rec.s[row] = out.s
 
     previous = mujoco.get_mjcb_control()
+    previous_warning = mujoco.get_mju_user_warning()
+    warnings = []
     diverged = None
     interrupted = None
     rows = nsteps + 1
     start = _time.perf_counter()
     mujoco.set_mjcb_control(callback)
+    # MuJoCo's own warnings (instability) are kept for the divergence reason instead of being
+    # printed and appended to MUJOCO_LOG.TXT in the user's working directory.
+    mujoco.set_mju_user_warning(warnings.append)
     try:
         warn0 = {w: d.warning[w].number for w in _BAD_WARNINGS}
         for k in range(nsteps):
@@ -233,6 +238,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             mujoco.mj_step(model, d)
             reason = _check(d, warn0)
             if reason is not None:
+                if warnings:
+                    reason = f"{reason}: {warnings[-1].strip()}"
                 diverged = (float(rec.t[k] + dt), reason)
                 rows = k + 1
                 break
@@ -249,6 +256,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         interrupted = float(rec.t[rows - 1])
     finally:
         mujoco.set_mjcb_control(previous)
+        mujoco.set_mju_user_warning(previous_warning)
     result = rec.result(rows)
     result.diverged = diverged
     result.interrupted = interrupted

@@ -1,0 +1,195 @@
+"""Headless MP4 video: frame count, size, content, camera framing and the no-OpenGL error."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+import formation_mj
+from formation_mj.errors import FormationError
+from formation_mj.video import (
+    AZIMUTH, ELEVATION, VideoError, camera_path, frame_times, sample_positions, video_size, write_video,
+)
+
+from conftest import ROOT, seed
+
+SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
+
+
+def _agent_mask(frame: np.ndarray) -> np.ndarray:
+    """Pixels of the point masses' blue (0.2, 0.5, 0.9); the floor and grid are grey/white."""
+    f = frame.astype(int)
+    return (f[..., 2] - f[..., 0] > 60) & (f[..., 2] > 90)
+
+
+@pytest.fixture(scope="module")
+def short_video(tmp_path_factory):
+    scenario = formation_mj.load_scenario(SEED_FILE, overrides=["duration=2", "output.fps=10"])
+    plant = formation_mj.build_plant(scenario)
+    result = formation_mj.run(scenario, plant=plant)
+    path = tmp_path_factory.mktemp("video") / "run.mp4"
+    frames = write_video(path, scenario, plant, result)
+    return scenario, path, frames
+
+
+def test_short_run_video_frames_size_and_content(short_video):
+    scenario, path, written = short_video
+    assert scenario.output.fps == 10
+    expected = round(scenario.duration * scenario.output.fps)
+    assert written == expected == 20
+    frames = np.stack(list(iio.imiter(path)))
+    assert frames.shape == (expected, scenario.output.height, scenario.output.width, 3)
+    assert frames.dtype == np.uint8
+    # not blank, and the agents move (line formation forms from the initial cluster)
+    assert frames[0].std() > 5 and frames[-1].std() > 5
+    assert np.abs(frames[0].astype(float) - frames[-1].astype(float)).mean() > 1.0
+    # every agent stays in view: agent pixels in every frame, none on the image border
+    for f in frames:
+        mask = _agent_mask(f)
+        assert mask.sum() > 20
+        assert not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
+def test_video_is_h264_at_the_scenario_fps(short_video):
+    scenario, path, _ = short_video
+    meta = iio.immeta(path, plugin="FFMPEG")
+    assert meta["codec"] == "h264"
+    assert meta["fps"] == pytest.approx(scenario.output.fps)
+    assert tuple(meta["size"]) == (scenario.output.width, scenario.output.height)
+
+
+def test_frame_count_for_fps_that_does_not_divide_the_timestep(tmp_path):
+    output = {"fps": 7, "width": 96, "height": 64}
+    scenario = formation_mj.scenario_from_dict(seed(duration=0.7, output=output))
+    plant = formation_mj.build_plant(scenario)
+    result = formation_mj.run(scenario, plant=plant)
+    path = tmp_path / "odd.mp4"
+    assert write_video(path, scenario, plant, result) == round(0.7 * 7) == 5
+    frames = np.stack(list(iio.imiter(path)))
+    assert frames.shape == (5, 64, 96, 3)
+
+
+def test_frame_times_and_linear_interpolation():
+    assert np.allclose(frame_times(2.0, 10), np.arange(20) / 10)
+    assert len(frame_times(50.0, 30)) == 1500
+    t = np.array([0.0, 0.01, 0.02])
+    q = np.array([[[0.0, 1.0]], [[1.0, 3.0]], [[2.0, 5.0]]])  # (N, n=1, m=2)
+    out = sample_positions(t, q, np.array([0.0, 0.005, 0.01, 0.02, 0.5]))
+    assert out.shape == (5, 1, 2)
+    assert np.allclose(out[:, 0, 0], [0.0, 0.5, 1.0, 2.0, 2.0])  # past the last row: held
+    assert np.allclose(out[:, 0, 1], [1.0, 2.0, 3.0, 5.0, 5.0])
+
+
+def test_video_size_rounds_odd_sides_up_to_even():
+    assert video_size(640, 480) == (640, 480)
+    assert video_size(641, 479) == (642, 480)
+
+
+def _project(points, lookat, distance, fovy, aspect):
+    """Pinhole projection of world points for MuJoCo's free camera; returns (x, y, depth)."""
+    az, el = math.radians(AZIMUTH), math.radians(ELEVATION)
+    fwd = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    eye = lookat - distance * fwd
+    rel = points - eye
+    depth = rel @ fwd
+    tan_v = math.tan(math.radians(fovy) / 2)
+    return (rel @ right) / (depth * aspect * tan_v), (rel @ up) / (depth * tan_v), depth
+
+
+def test_camera_path_keeps_every_point_in_view_and_is_smooth():
+    rng = np.random.default_rng(0)
+    fps, F, G = 30, 300, 5
+    t = np.arange(F) / fps
+    # a group that drifts, spreads and contracts, with jittery members
+    centre = np.stack([3 * t, np.sin(t), np.zeros(F)], axis=1)
+    spread = 2 + 8 * np.abs(np.sin(0.5 * t))
+    offsets = rng.normal(size=(G, 3)) * [1, 1, 0]
+    pts = centre[:, None] + spread[:, None, None] * offsets[None] + rng.normal(scale=0.05, size=(F, G, 3))
+    radii = np.full(G, 0.5)
+    lookat, distance = camera_path(pts, radii, fps=fps, fovy=45.0, aspect=4 / 3)
+    assert lookat.shape == (F, 3) and distance.shape == (F,)
+    for j in range(F):
+        x, y, depth = _project(pts[j], lookat[j], distance[j], 45.0, 4 / 3)
+        assert (depth > 0).all()
+        assert np.abs(x).max() < 1 and np.abs(y).max() < 1
+    # smooth: frame-to-frame changes are small compared with the jitter-free motion
+    assert np.abs(np.diff(lookat, axis=0)).max() < 0.3
+    assert np.abs(np.diff(distance)).max() < 0.02 * distance.max()
+
+
+def test_video_error_is_a_formation_error_with_exit_code_2():
+    assert issubclass(VideoError, FormationError)
+    assert VideoError.exit_code == 2
+
+
+_NO_GL_SCRIPT = textwrap.dedent("""
+    import os, sys
+    import formation_mj
+    from formation_mj.video import VideoError, write_video
+    if len(sys.argv) > 2:
+        # after import: mujoco itself rejects an invalid MUJOCO_GL when it is imported
+        os.environ["MUJOCO_GL"] = sys.argv[2]
+    scenario = formation_mj.load_scenario(sys.argv[3], overrides=["duration=0.2", "output.fps=10"])
+    plant = formation_mj.build_plant(scenario)
+    result = formation_mj.run(scenario, plant=plant)
+    try:
+        write_video(sys.argv[1], scenario, plant, result)
+    except VideoError as exc:
+        print(f"error: {exc}")
+        sys.exit(exc.exit_code)
+    print("rendered")
+""")
+
+
+def _run_no_gl(tmp_path, env_changes, backend=""):
+    env = dict(os.environ)
+    env.pop("MUJOCO_GL", None)
+    env.update(env_changes)
+    out = tmp_path / "no_gl.mp4"
+    proc = subprocess.run(
+        [sys.executable, "-c", _NO_GL_SCRIPT, str(out), backend, str(SEED_FILE)],
+        env=env, capture_output=True, text=True, timeout=120,
+    )
+    return proc, out
+
+
+def test_invalid_mujoco_gl_raises_video_error(tmp_path):
+    proc, out = _run_no_gl(tmp_path, {}, backend="nonexistent")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith("error: cannot render video: no OpenGL context (MUJOCO_GL=nonexistent): ")
+    assert "install libegl1 / run with MUJOCO_GL=osmesa" in lines[0]
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_missing_egl_driver_raises_video_error(tmp_path):
+    # MUJOCO_GL=egl with no EGL vendor library: what a machine without an EGL driver looks like
+    no_driver = {"MUJOCO_GL": "egl", "__EGL_VENDOR_LIBRARY_FILENAMES": "/nonexistent.json"}
+    proc, out = _run_no_gl(tmp_path, no_driver)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    line = proc.stdout.strip()
+    assert line.startswith("error: cannot render video: no OpenGL context (MUJOCO_GL=egl): ")
+    assert "\n" not in line
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_video_module_does_not_import_gl_at_import_time():
+    code = ("import sys, formation_mj; before = set(sys.modules); import formation_mj.video; "
+            "print(sorted(set(sys.modules) - before))")
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "['formation_mj.video']"
