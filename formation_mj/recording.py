@@ -1,0 +1,437 @@
+"""A run as a Rerun recording (``.rrd``): bodies, paths, desired positions and time series.
+
+:func:`write_recording` writes one ``.rrd`` file (rerun-sdk 0.41) holding
+
+* one timeline, ``sim_time``: a *duration* timeline (nanoseconds; the result's float seconds
+  are rounded to the nearest ns, ``rint(t * 1e9)``; rerun's own float conversion truncates,
+  which would turn 0.29 s into 289999999 ns);
+* a default blueprint, sent once: a 3-D view of the agents (``/world``), a 3-D view of the
+  report's fig. 6.4 (``/xyt``: each agent's path as (x, y, t * scale), time on z) and
+  time-series panels for e_L, e_E, s (sliding mode only), T_a, the per-agent T_i and V;
+* the agents' bodies drawn from their MuJoCo geoms, one entity per geom *kind* holding every
+  instance of every agent (``world/bodies/ellipsoids`` for spheres and ellipsoids,
+  ``.../boxes`` (mesh geoms as their bounding box), ``.../capsules``, ``.../cylinders``).
+  Sizes, colours (``geom_rgba``, or the material's) and labels are static; poses (centres and
+  quaternions) are computed with ``mj_kinematics`` on a private MjData and sent as whole columns
+  with ``send_columns``, one row per visual frame, partitioned per frame. Planes, height fields,
+  SDFs, geoms of group >= 3 and invisible (alpha 0) geoms are not drawn;
+* trails (static line strips of each agent's root-body path and of its desired path),
+  the desired positions as markers (``world/desired``, one row per visual frame) and, in the
+  fig. 6.4 view, the trajectories, the desired trajectories and the current points;
+* the time series as ``Scalars``, one entity per scalar, each sent with one ``send_columns``
+  call holding every step: ``errors/e_L/x``, ``errors/e_E[j]/x`` (E rows 1-based, components
+  named by the DOF joint names), ``sliding/s_L/x``, ``sliding/s_E[j]/x``,
+  ``inputs/T_a/T_L/x``, ``inputs/T_a/T_E[j]/x``, ``inputs/T/agent{i}/x`` (agent prefixes of the
+  composed model, 0-based) and ``lyapunov/V``. Their ``SeriesLines`` styling (name, colour) is
+  static. Rerun's ``Scalar`` component is float64, so the stored values are the result's
+  arrays bit for bit.
+
+Visual decimation. Body poses, desired markers, current points and trails are sampled at
+most at :data:`VISUAL_RATE_HZ` (30 Hz) of simulation time: every ``ceil(1 / (30 dt))``-th
+row (25 Hz for dt = 0.01 s), plus the last row. That is smooth at normal playback speed and
+keeps a 1000-agent, 5000-step recording to ~1250 pose rows per geom kind. The time series are
+not decimated: every step is stored.
+
+Desired positions. The result holds the decomposed reference q_a^d = (q_L^d, q_E^d) and the
+error e = q_a - q_a^d. Since S^-1 (see :mod:`formation_mj.decomposition`) is linear,
+q^d = S^-1 q_a^d = q - S^-1 e, with S built from the *controller's* inertia blocks (the
+estimate's when the scenario has one): q^d_i - q^d_{i+1} = q_E^d_i exactly, and the weighted
+average of q^d is q_L^d. For constant-inertia agents S is built once; otherwise at each visual
+frame from M(q_k). The markers are the root-body positions of the plant at q^d (``mj_kinematics``),
+so only the positional DOFs matter (x, y for the planar bodies, whose hinge only turns them).
+
+Memory. Only numpy arrays proportional to (visual frames x agents x geoms) are built, in
+blocks of frames for the body poses; no per-step or per-agent Python objects.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .decomposition import Decomposition
+
+TIMELINE = "sim_time"
+VISUAL_RATE_HZ = 30.0
+APPLICATION_ID = "formation_mj"
+
+#: Body entities, one per geom kind.
+BODY_ENTITIES = {
+    "ellipsoids": "/world/bodies/ellipsoids",
+    "boxes": "/world/bodies/boxes",
+    "capsules": "/world/bodies/capsules",
+    "cylinders": "/world/bodies/cylinders",
+}
+
+# A categorical palette (Tableau 10) for agents and series.
+PALETTE = np.array([
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+], dtype=np.uint8)
+
+_MAX_POSE_VALUES = 200_000  # instances x frames per body-pose block
+
+
+def entity_path(*parts: str) -> str:
+    """An entity path from unescaped parts, e.g. ``entity_path("errors", "e_E[1]", "x")``
+    -> ``/errors/e_E\\[1\\]/x`` (rerun's stored form)."""
+    return "/" + "/".join(rr.escape_entity_path_part(str(p)) for p in parts)
+
+
+def visual_rows(t: np.ndarray, rate_hz: float = VISUAL_RATE_HZ) -> np.ndarray:
+    """The rows drawn as visual frames: every ``ceil(1 / (rate dt))``-th row and the last."""
+    N = len(t)
+    if N <= 1:
+        return np.arange(N)
+    dt = float(np.median(np.diff(t)))
+    stride = max(1, math.ceil((1.0 / rate_hz) / dt - 1e-9)) if dt > 0 else 1
+    rows = np.arange(0, N, stride)
+    if rows[-1] != N - 1:
+        rows = np.append(rows, N - 1)
+    return rows
+
+
+def time_ns(t: np.ndarray) -> np.ndarray:
+    """Seconds -> the ``sim_time`` values, nearest nanosecond (timedelta64[ns])."""
+    return np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+def write_recording(path, scenario, plant, result) -> None:
+    """Writes the run as a Rerun recording at ``path`` (overwritten).
+
+    Args:
+        path: the ``.rrd`` file to write.
+        scenario: the :class:`~formation_mj.scenario.Scenario` that was run.
+        plant: its :class:`~formation_mj.runner.Plant` (the model the result came from).
+        result: the :class:`~formation_mj.sim.Result`.
+    """
+    path = Path(path)
+    rec = rr.RecordingStream(APPLICATION_ID)
+    rec.save(str(path))
+    try:
+        _write(rec, scenario, plant, result)
+    finally:
+        rec.flush()
+        rec.disconnect()
+
+
+# ---------------------------------------------------------------------------------------------
+def _write(rec: rr.RecordingStream, scenario, plant, result) -> None:
+    model, layout = plant.model, plant.layout
+    n, m = layout.n, layout.m
+    names = tuple(plant.info.joint_names)
+    t = np.asarray(result.t, dtype=np.float64)
+    ns = time_ns(t)
+    rows = visual_rows(t)
+    vns = ns[rows]
+
+    rec.send_recording_name(scenario.name)
+
+    # Positions of the agents' root bodies at the visual frames, actual and desired.
+    d = mujoco.MjData(model)
+    roots = np.array([b[0] for b in layout.body_ids], dtype=int)
+    qd = _desired_q(scenario, plant, result, rows)
+    pos = _root_positions(model, d, roots, result.q[rows])
+    pos_des = _root_positions(model, d, roots, qd)
+
+    _, scale = _xyt_scale(pos, pos_des, float(t[-1] - t[0]) if len(t) > 1 else 0.0)
+    rec.send_blueprint(_blueprint(result.s is not None, pos, pos_des, t, scale), make_active=True, make_default=True)
+    rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
+    rec.log("/xyt", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
+
+    _log_bodies(rec, model, layout, d, result.q, rows, vns)
+    _log_paths(rec, n, pos, pos_des, t[rows], vns, scale)
+    _log_series(rec, result, n, m, names, ns)
+
+
+# -- desired positions ------------------------------------------------------------------------
+def _controller_model(scenario, plant):
+    from .runner import build_estimate  # runner imports nothing from here
+
+    est = build_estimate(scenario)
+    if est is None:
+        return plant.model, plant.layout
+    return est.model, est.layout
+
+
+def _desired_q(scenario, plant, result, rows: np.ndarray) -> np.ndarray:
+    """q^d = q - S^-1 e at the given rows, (F, n, m)."""
+    q = result.q[rows]
+    e = result.e[rows]
+    cmodel, clayout = _controller_model(scenario, plant)
+    cd = mujoco.MjData(cmodel)
+    if clayout.constant_inertia:
+        cd.qpos[:] = result.q[0].ravel()
+        mujoco.mj_fwdPosition(cmodel, cd)
+        phi = Decomposition(clayout.M_blocks(cd).copy()).phi
+        return q - _s_inv_frames(phi, e)
+    out = np.empty_like(q)
+    for f in range(len(rows)):
+        cd.qpos[:] = q[f].ravel()
+        mujoco.mj_fwdPosition(cmodel, cd)
+        out[f] = q[f] - Decomposition(clayout.M_blocks(cd).copy()).S_inv(e[f])
+    return out
+
+
+def _s_inv_frames(phi: np.ndarray, xa: np.ndarray) -> np.ndarray:
+    """S^-1 applied to every frame of xa (F, n, m), with a constant phi (n, m, m)."""
+    R = np.zeros_like(xa)
+    R[:, :-1] = np.cumsum(xa[:, :0:-1], axis=1)[:, ::-1]
+    corr = np.einsum("iab,fib->fa", phi, R)
+    return R + (xa[:, 0] - corr)[:, None, :]
+
+
+def _root_positions(model, d, roots: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """World positions of the agents' root bodies at configurations q (F, n, m) -> (F, n, 3)."""
+    out = np.empty((q.shape[0], len(roots), 3), dtype=np.float32)
+    for f in range(q.shape[0]):
+        d.qpos[:] = q[f].ravel()
+        mujoco.mj_kinematics(model, d)
+        out[f] = d.xpos[roots]
+    return out
+
+
+# -- bodies -----------------------------------------------------------------------------------
+def _geom_table(model, layout):
+    """The drawn geoms grouped by entity: ids, local centre offsets, static sizes, colours, labels."""
+    G = mujoco.mjtGeom
+    groups = {k: {"ids": [], "offset": [], "size": [], "color": [], "label": []} for k in BODY_ENTITIES}
+    for i, gids in enumerate(layout.geom_ids):
+        for g in gids:
+            g = int(g)
+            gtype = model.geom_type[g]
+            if model.geom_group[g] >= 3:
+                continue
+            rgba = model.geom_rgba[g].copy()
+            mat = model.geom_matid[g]
+            if mat >= 0 and np.allclose(rgba, (0.5, 0.5, 0.5, 1.0)):
+                rgba = model.mat_rgba[mat].copy()
+            if rgba[3] <= 0:
+                continue
+            size = model.geom_size[g]
+            offset = np.zeros(3)
+            if gtype == G.mjGEOM_SPHERE:
+                kind, s = "ellipsoids", (size[0], size[0], size[0])
+            elif gtype == G.mjGEOM_ELLIPSOID:
+                kind, s = "ellipsoids", tuple(size)
+            elif gtype == G.mjGEOM_BOX:
+                kind, s = "boxes", tuple(size)
+            elif gtype == G.mjGEOM_MESH:
+                kind, s = "boxes", tuple(model.geom_aabb[g, 3:])
+                offset = model.geom_aabb[g, :3].copy()
+            elif gtype == G.mjGEOM_CAPSULE:
+                # rerun's capsule runs from its origin along +z for `length`.
+                kind, s = "capsules", (2.0 * size[1], size[0])
+                offset = np.array([0.0, 0.0, -size[1]])
+            elif gtype == G.mjGEOM_CYLINDER:
+                kind, s = "cylinders", (2.0 * size[1], size[0])
+            else:  # plane, hfield, sdf
+                continue
+            name = model.geom(g).name or f"geom{g}"
+            grp = groups[kind]
+            grp["ids"].append(g)
+            grp["offset"].append(offset)
+            grp["size"].append(s)
+            grp["color"].append(np.clip(np.rint(rgba * 255), 0, 255).astype(np.uint8))
+            grp["label"].append(name)
+    return {k: {key: np.array(v) if key != "label" else v for key, v in grp.items()}
+            for k, grp in groups.items() if grp["ids"]}
+
+
+def _log_bodies(rec, model, layout, d, q, rows, vns) -> None:
+    table = _geom_table(model, layout)
+    if not table:
+        return
+    F = len(rows)
+    all_ids = np.concatenate([g["ids"] for g in table.values()])
+    K = len(all_ids)
+    block = max(1, _MAX_POSE_VALUES // max(K, 1))
+    for kind, g in table.items():
+        ent = BODY_ENTITIES[kind]
+        size = g["size"].astype(np.float32)
+        common = dict(colors=g["color"], labels=g["label"], show_labels=False)
+        if kind in ("ellipsoids", "boxes"):
+            static = (rr.Ellipsoids3D if kind == "ellipsoids" else rr.Boxes3D).from_fields(
+                half_sizes=size, fill_mode=rr.components.FillMode.Solid, **common)
+        else:
+            static = (rr.Capsules3D if kind == "capsules" else rr.Cylinders3D).from_fields(
+                lengths=size[:, 0], radii=size[:, 1], **common)
+        rec.log(ent, static, static=True, strict=True)
+
+    for start in range(0, F, block):
+        sel = rows[start:start + block]
+        B = len(sel)
+        xpos = np.empty((B, K, 3))
+        xmat = np.empty((B, K, 9))
+        for f, k in enumerate(sel):
+            d.qpos[:] = q[k].ravel()
+            mujoco.mj_kinematics(model, d)
+            xpos[f] = d.geom_xpos[all_ids]
+            xmat[f] = d.geom_xmat[all_ids]
+        xmat = xmat.reshape(B, K, 3, 3)
+        index = [rr.TimeColumn(TIMELINE, duration=vns[start:start + B])]
+        c0 = 0
+        for kind, g in table.items():
+            k1 = c0 + len(g["ids"])
+            R = xmat[:, c0:k1]
+            centres = xpos[:, c0:k1] + np.einsum("fkab,kb->fka", R, g["offset"])
+            quats = mat_to_quat_xyzw(R)
+            kk = k1 - c0
+            centres = centres.reshape(-1, 3).astype(np.float32)
+            quats = quats.reshape(-1, 4).astype(np.float32)
+            if kind == "ellipsoids":
+                cols = rr.Ellipsoids3D.columns(centers=centres, quaternions=quats)
+            elif kind == "boxes":
+                cols = rr.Boxes3D.columns(centers=centres, quaternions=quats)
+            elif kind == "capsules":
+                cols = rr.Capsules3D.columns(translations=centres, quaternions=quats)
+            else:
+                cols = rr.Cylinders3D.columns(centers=centres, quaternions=quats)
+            rec.send_columns(BODY_ENTITIES[kind], indexes=index, columns=cols.partition(np.full(B, kk)),
+                             strict=True)
+            c0 = k1
+
+
+def mat_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) in rerun's (x, y, z, w) order."""
+    m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+    m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    sq = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
+    best = np.argmax(sq, axis=0)
+    r = 0.5 * np.sqrt(np.maximum(np.take_along_axis(sq, best[None], 0)[0], 1e-300))
+    f = 0.25 / r
+    cand = np.stack([
+        np.stack([(m21 - m12) * f, (m02 - m20) * f, (m10 - m01) * f, r], -1),  # w largest
+        np.stack([r, (m01 + m10) * f, (m02 + m20) * f, (m21 - m12) * f], -1),  # x largest
+        np.stack([(m01 + m10) * f, r, (m12 + m21) * f, (m02 - m20) * f], -1),  # y largest
+        np.stack([(m02 + m20) * f, (m12 + m21) * f, r, (m10 - m01) * f], -1),  # z largest
+    ])
+    q = np.take_along_axis(cand, best[None, ..., None], 0)[0]
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+# -- trails, desired markers and the fig. 6.4 view ----------------------------------------------
+def _agent_colors(n: int) -> np.ndarray:
+    return PALETTE[np.arange(n) % len(PALETTE)]
+
+
+def _xyt_scale(pos, pos_des, duration: float):
+    pts = np.concatenate([pos.reshape(-1, 3), pos_des.reshape(-1, 3)])
+    extent = float(max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]), 1.0))
+    scale = extent / duration if duration > 0 else 1.0
+    return extent, scale
+
+
+def _log_paths(rec, n, pos, pos_des, tv, vns, scale) -> None:
+    colors = _agent_colors(n)
+    light = (colors.astype(np.float32) * 0.5 + 127.5).astype(np.uint8)
+    labels = [f"agent{i}" for i in range(n)]
+    show = n <= 12
+    F = len(tv)
+    rec.log("/world/trails", rr.LineStrips3D(pos.transpose(1, 0, 2), colors=colors, radii=rr.Radius.ui_points(1.5),
+                                             labels=labels, show_labels=show), static=True, strict=True)
+    rec.log("/world/desired_trails", rr.LineStrips3D(pos_des.transpose(1, 0, 2), colors=light,
+                                                     radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
+    rec.log("/world/desired", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0), labels=labels,
+                                                      show_labels=False), static=True, strict=True)
+    index = [rr.TimeColumn(TIMELINE, duration=vns)]
+    lengths = np.full(F, n)
+    rec.send_columns("/world/desired", indexes=index,
+                     columns=rr.Points3D.columns(positions=pos_des.reshape(-1, 3)).partition(lengths), strict=True)
+
+    z = (tv * scale).astype(np.float32)
+    xyt = np.concatenate([pos[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
+    xyt_des = np.concatenate([pos_des[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
+    rec.log("/xyt/trajectories", rr.LineStrips3D(xyt.transpose(1, 0, 2), colors=colors,
+                                                 radii=rr.Radius.ui_points(2.0), labels=labels, show_labels=show),
+            static=True, strict=True)
+    rec.log("/xyt/desired", rr.LineStrips3D(xyt_des.transpose(1, 0, 2), colors=light,
+                                            radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
+    rec.log("/xyt/now", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(5.0)), static=True, strict=True)
+    rec.send_columns("/xyt/now", indexes=index,
+                     columns=rr.Points3D.columns(positions=xyt.reshape(-1, 3)).partition(lengths), strict=True)
+
+
+# -- time series ------------------------------------------------------------------------------
+def decomposed_labels(prefix: str, n: int):
+    """(row, part name) of the decomposed rows: (0, 'e_L'), (1, 'e_E[1]'), ..."""
+    return [(0, f"{prefix}_L")] + [(j, f"{prefix}_E[{j}]") for j in range(1, n)]
+
+
+def _series(rec, parts, values, ns, name, color) -> None:
+    path = entity_path(*parts)
+    rec.log(path, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True, strict=True)
+    rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
+                     columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)), strict=True)
+
+
+def _log_decomposed(rec, root, prefix, arr, n, m, names, ns) -> None:
+    for row, part in decomposed_labels(prefix, n):
+        for k in range(m):
+            color = PALETTE[(row * m + k) % len(PALETTE)]
+            _series(rec, (*root, part, names[k]), arr[:, row, k], ns, f"{part}.{names[k]}", color)
+
+
+def _log_series(rec, result, n, m, names, ns) -> None:
+    _log_decomposed(rec, ("errors",), "e", result.e, n, m, names, ns)
+    if result.s is not None:
+        _log_decomposed(rec, ("sliding",), "s", result.s, n, m, names, ns)
+    _log_decomposed(rec, ("inputs", "T_a"), "T", result.ua, n, m, names, ns)
+    for i in range(n):
+        for k in range(m):
+            color = PALETTE[(i * m + k) % len(PALETTE)]
+            _series(rec, ("inputs", "T", f"agent{i}", names[k]), result.T[:, i, k], ns, f"agent{i}.{names[k]}", color)
+    _series(rec, ("lyapunov", "V"), result.V, ns, "V", (20, 20, 20))
+
+
+# -- blueprint --------------------------------------------------------------------------------
+def _eye(center, extent, direction):
+    direction = np.asarray(direction, dtype=float)
+    direction = direction / np.linalg.norm(direction)
+    return rrb.EyeControls3D(position=center + 1.6 * extent * direction, look_target=center, eye_up=(0, 0, 1))
+
+
+def _blueprint(sliding: bool, pos, pos_des, t, scale) -> rrb.Blueprint:
+    n = pos.shape[1]
+    pts = np.concatenate([pos.reshape(-1, 3), pos_des.reshape(-1, 3)]).astype(np.float64)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = (lo + hi) / 2
+    ext = float(max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]), 2.0))
+    z_hi = float(t[-1] * scale) if len(t) else 1.0
+    xyt_centre = np.array([centre[0], centre[1], z_hi / 2])
+    xyt_ext = max(ext, z_hi)
+    many = n > 12  # thousands of legend entries help nobody
+    legend = rrb.PlotLegend(visible=False) if many else None
+    series = [
+        rrb.TimeSeriesView(origin="/errors", contents=["$origin/e_L/**"], name="Errors e_L"),
+        rrb.TimeSeriesView(origin="/errors", contents=["+ $origin/**", "- $origin/e_L/**"], name="Errors e_E",
+                           plot_legend=legend),
+    ]
+    if sliding:
+        series.append(rrb.TimeSeriesView(origin="/sliding", name="Sliding variable s", plot_legend=legend))
+    series += [
+        rrb.TimeSeriesView(origin="/inputs/T_a", name="Inputs T_a", plot_legend=legend),
+        rrb.TimeSeriesView(origin="/inputs/T", name="Inputs T_i", plot_legend=legend),
+        rrb.TimeSeriesView(origin="/lyapunov", name="Lyapunov V"),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="/world", name="Agents",
+                                  eye_controls=_eye(centre, ext, (0.0, -0.45, 1.0))),
+                rrb.Spatial3DView(origin="/xyt", name=f"Fig. 6.4: x-y-t (z = {scale:.3g} * t)",
+                                  eye_controls=_eye(xyt_centre, xyt_ext, (1.0, -1.4, 0.6))),
+            ),
+            rrb.Grid(*series, grid_columns=2),
+            column_shares=[1, 1],
+        ),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )

@@ -1,0 +1,224 @@
+"""Browser end to end: rerun's web viewer, served on 127.0.0.1 by formation_mj.viewer, renders a run.
+
+Needs Debian's chromium (``apt-get install -y chromium``) and the ``playwright`` Python package;
+Playwright's own browser downloads are not used (``executable_path=/usr/bin/chromium``).
+
+Calibration of "rendered plotted data, not a blank or loading page" (1280x800 screenshots,
+headless chromium with SwiftShader): the loading page has 2 distinct colours; the viewer with no
+data (an empty recording, or this module's blueprint with no data) has 107-256 distinct 15-bit
+colours and no pixel of the series/agent palette except 56 orange ones (the "Software
+rasterizer" notice); with a 4-agent run loaded there are ~1000-1250 distinct colours and
+500-1100 pixels of each of six palette colours. The thresholds below sit in between.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+import urllib.parse
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import formation_mj
+from formation_mj import recording, viewer
+
+CHROMIUM = Path("/usr/bin/chromium")
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
+]
+MIN_COLOURS = 500          # no data: <= 256
+MIN_PALETTE_PIXELS = 150   # no data: 0 (orange: 56)
+MIN_PALETTE_COLOURS = 4    # of the palette colours other than the UI's blue
+RENDER_TIMEOUT = 60.0      # s; the wasm viewer's first frame takes ~12 s on SwiftShader
+
+
+@pytest.fixture(scope="module")
+def rrd(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("browser") / "seed.rrd"
+    scenario = formation_mj.load_scenario(ROOT / "scenarios" / "seed_ch6_ct.toml", overrides=["duration=3"])
+    plant = formation_mj.build_plant(scenario)
+    result = formation_mj.run(scenario, plant=plant)
+    recording.write_recording(path, scenario, plant, result)
+    return path
+
+
+def _ports(url: str) -> tuple[int, int]:
+    """(web port, gRPC proxy port) of a viewer URL."""
+    parts = urllib.parse.urlsplit(url)
+    data = urllib.parse.urlsplit(urllib.parse.parse_qs(parts.query)["url"][0])
+    assert parts.hostname == "127.0.0.1" and data.hostname == "127.0.0.1", url
+    assert data.scheme == "rerun+http" and data.path == "/proxy", url
+    return parts.port, data.port
+
+
+def _listeners(port: int) -> list[str]:
+    """Local addresses listening on a TCP port (from /proc/net/tcp and tcp6)."""
+    found = []
+    for name in ("tcp", "tcp6"):
+        try:
+            lines = Path(f"/proc/net/{name}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            addr, hexport = fields[1].rsplit(":", 1)
+            if int(hexport, 16) == port and fields[3] == "0A":  # 0A = LISTEN
+                found.append(f"{name}:{addr}")
+    return found
+
+
+def _assert_localhost_only(port: int) -> None:
+    listeners = _listeners(port)
+    assert listeners, f"nothing listens on port {port}"
+    # 0100007F is 127.0.0.1 in /proc/net/tcp's little-endian hex; no tcp6 (:: would be all interfaces).
+    assert listeners == ["tcp:0100007F"], listeners
+
+
+def _image_stats(png: bytes) -> tuple[int, dict]:
+    import imageio.v3 as iio
+
+    a = iio.imread(png)[..., :3].astype(int)
+    q = a >> 3
+    colours = len(np.unique(q[..., 0] << 10 | q[..., 1] << 5 | q[..., 2]))
+    palette = {tuple(int(x) for x in c): int((np.abs(a - c).max(-1) < 25).sum()) for c in recording.PALETTE[1:7]}
+    return colours, palette
+
+
+def _rendered(stats) -> bool:
+    colours, palette = stats
+    return colours >= MIN_COLOURS and sum(v >= MIN_PALETTE_PIXELS for v in palette.values()) >= MIN_PALETTE_COLOURS
+
+
+def _read_line(proc: subprocess.Popen, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    buf = b""
+    fd = proc.stdout.fileno()
+    while time.monotonic() < deadline and not buf.endswith(b"\n"):
+        if proc.poll() is not None:
+            break
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if ready:
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                break
+            buf += chunk
+    return buf.decode(errors="replace").strip()
+
+
+def test_view_missing_file(tmp_path, capsys):
+    assert viewer.view(tmp_path / "nope.rrd", web=True, open_browser=False) == 1
+    assert "no such recording" in capsys.readouterr().err
+
+
+def test_view_native_without_display_fails_cleanly(rrd, monkeypatch):
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        pytest.skip("a display is available: the native viewer would open a window")
+    for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(var, raising=False)
+    start = time.monotonic()
+    assert viewer.view(rrd) != 0  # rerun: "neither WAYLAND_DISPLAY nor ... DISPLAY is set"
+    assert time.monotonic() - start < 30
+
+
+def test_start_web_port_in_use(rrd):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        with pytest.raises(RuntimeError, match="rerun exited"):
+            viewer.start_web(rrd, port=s.getsockname()[1], timeout=20)
+
+
+def test_start_web_binds_localhost_only(rrd):
+    proc, url = viewer.start_web(rrd, port=0)
+    try:
+        assert url.startswith("http://127.0.0.1:")
+        web_port, grpc_port = _ports(url)
+        _assert_localhost_only(web_port)
+        _assert_localhost_only(grpc_port)
+    finally:
+        viewer.stop(proc)
+    assert proc.poll() is not None
+
+
+def test_web_viewer_renders_run(rrd, tmp_path):
+    if not CHROMIUM.exists():
+        pytest.skip(f"{CHROMIUM} is missing: apt-get install -y chromium")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright")
+
+    # The path `formation-mj view --web` takes: view() in its own process, URL on stdout, Ctrl-C to stop.
+    port = viewer.free_port()
+    code = ("import sys; from formation_mj.viewer import view; "
+            f"sys.exit(view({str(rrd)!r}, web=True, port={port}, open_browser=False))")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            cwd=ROOT)
+    try:
+        url = _read_line(proc, 30.0)
+        assert url.startswith(f"http://127.0.0.1:{port}/?url="), url
+        web_port, grpc_port = _ports(url)
+        _assert_localhost_only(web_port)
+        _assert_localhost_only(grpc_port)
+
+        shot = tmp_path / "viewer.png"
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True,
+                                         timeout=30_000)
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page.goto(url, timeout=30_000, wait_until="load")
+                page.wait_for_selector("canvas", timeout=30_000)
+                deadline = time.monotonic() + RENDER_TIMEOUT
+                stats, previous, png = None, None, b""
+                while time.monotonic() < deadline:
+                    png = page.screenshot(timeout=30_000)
+                    stats = _image_stats(png)
+                    # Data arrives progressively: wait for the plots and then one unchanged frame.
+                    if _rendered(stats) and stats == previous:
+                        break
+                    previous = stats
+                    time.sleep(0.5)
+                shot.write_bytes(png)
+            finally:
+                browser.close()
+        assert stats is not None and _rendered(stats), f"no plotted data in {shot}: {stats}"
+
+        proc.send_signal(signal.SIGINT)  # Ctrl-C
+        assert proc.wait(timeout=15) == 0
+        assert not _listeners(web_port) and not _listeners(grpc_port)
+    finally:
+        _terminate_tree(proc)
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _terminate_tree(proc: subprocess.Popen) -> None:
+    """Stops the view() process and, if it could not stop it itself, its rerun server (by pid)."""
+    if proc.poll() is not None:
+        return
+    kids = _children(proc.pid)
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    for pid in kids:
+        try:
+            if b"rerun" in Path(f"/proc/{pid}/cmdline").read_bytes():  # still our server, not a reused pid
+                os.kill(pid, signal.SIGKILL)
+        except (OSError, ProcessLookupError):
+            pass

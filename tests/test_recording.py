@@ -1,0 +1,330 @@
+"""The Rerun recording: valid file, values read back with rerun's own query API, blueprint, bodies.
+
+The recording is read back with rerun-sdk[catalog] 0.41: a local ``rr.server.Server`` holding
+the files as datasets, queried through its ``CatalogClient`` (``dataset.reader(index=...)`` is a
+DataFusion DataFrame); the blueprint store is read with ``rr.chunk.RrdReader``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+import formation_mj
+from formation_mj import recording as R
+from formation_mj.viewer import rerun_executable
+
+rr = pytest.importorskip("rerun")
+pytest.importorskip("datafusion")
+
+ROOT = Path(__file__).resolve().parent.parent
+SEED = ROOT / "scenarios" / "seed_ch6_ct.toml"
+
+SLIDING_CONTROLLER = """[controller]
+kind = "sliding_mode"
+lambda = 2.0
+gamma = 200.0
+m1 = 120.0
+m2 = 0.0
+switching = "saturation"
+boundary_layer = 1.0
+
+[estimate]
+masses = [37, 24, 35, 9]
+"""
+
+# A constant-inertia-free agent (hinge with an offset centre of mass: M depends on theta) with
+# box and sphere geoms, to exercise Boxes3D and the per-frame S^-1 of the desired positions.
+OFFSET_BODY = """name = "offset_body"
+duration = 1.0
+[sim]
+timestep = 0.01
+gravity = [0, 0, 0]
+[agents]
+model = "planar_body_offset"
+count = 3
+masses = [2, 3, 4]
+initial_positions = [[0, 0, 0], [-1, -1, 0.5], [1, -2, -0.5]]
+[average]
+kind = "polynomial"
+coefficients = [[0, 0.3], [0, 0.2], [0, 0.5]]
+[formation]
+initial = [[0, 2, 0], [2, 0, 0]]
+[controller]
+kind = "computed_torque"
+kp = 10.0
+kv = 5.0
+"""
+
+
+def _sliding_toml(tmp: Path) -> Path:
+    text = SEED.read_text()
+    text = text[:text.index("[controller]")] + SLIDING_CONTROLLER
+    path = tmp / "seed_smc.toml"
+    path.write_text(text)
+    return path
+
+
+def _make(path: Path, scenario_path: Path, overrides=()):
+    scenario = formation_mj.load_scenario(scenario_path, overrides=list(overrides))
+    plant = formation_mj.build_plant(scenario)
+    result = formation_mj.run(scenario, plant=plant)
+    assert result.diverged is None
+    R.write_recording(path, scenario, plant, result)
+    return {"path": path, "scenario": scenario, "plant": plant, "result": result}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("recording")
+    offset_toml = tmp / "offset.toml"
+    offset_toml.write_text(OFFSET_BODY)
+    return {
+        "ct": _make(tmp / "ct.rrd", SEED, ["duration=2"]),
+        "smc": _make(tmp / "smc.rrd", _sliding_toml(tmp), ["duration=2"]),
+        "offset": _make(tmp / "offset.rrd", offset_toml),
+    }
+
+
+@pytest.fixture(scope="module")
+def server(runs):
+    with rr.server.Server(host="127.0.0.1", datasets={k: [v["path"]] for k, v in runs.items()}) as srv:
+        yield srv.client()
+
+
+def _read(client, name: str, contents, index: str | None = "sim_time"):
+    """The dataset's rows (sorted by time) as a dict of columns."""
+    df = client.get_dataset(name).filter_contents(contents).reader(index=index)
+    table = df.to_arrow_table()
+    if index is not None:
+        table = table.sort_by(index)
+    return table
+
+
+def _scalar_column(table, path: str) -> np.ndarray:
+    col = table.column(f"{path}:Scalars:scalars").to_pylist()
+    assert all(c is not None and len(c) == 1 for c in col), path
+    return np.array([c[0] for c in col], dtype=np.float64)
+
+
+def _ns(table) -> np.ndarray:
+    return table.column("sim_time").cast("int64").to_numpy()
+
+
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["ct", "smc", "offset"])
+def test_rrd_verify(runs, name):
+    proc = subprocess.run([rerun_executable(), "rrd", "verify", str(runs[name]["path"])],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "verified without error" in proc.stdout + proc.stderr
+
+
+def test_one_timeline_only(server):
+    for name in ("ct", "smc"):
+        schema = server.get_dataset(name).schema()
+        assert [c.name for c in schema.index_columns()] == ["sim_time"]
+
+
+def test_error_series_equal_result(runs, server):
+    r = runs["ct"]["result"]
+    n, m = r.e.shape[1:]
+    names = runs["ct"]["scenario"].agents.info.joint_names
+    assert names == ("x", "y")
+    table = _read(server, "ct", ["/errors/**"])
+    # Every step is there, at t rounded to the nearest ns.
+    assert len(table) == len(r.t) == 201
+    np.testing.assert_array_equal(_ns(table), np.rint(r.t * 1e9).astype(np.int64))
+    # rerun's Scalar is float64: the values are the result's, bit for bit.
+    np.testing.assert_array_equal(_scalar_column(table, R.entity_path("errors", "e_E[2]", "y")), r.e[:, 2, 1])
+    assert r"/errors/e_E\[2\]/y" == R.entity_path("errors", "e_E[2]", "y")
+    for row, part in R.decomposed_labels("e", n):
+        for k in range(m):
+            got = _scalar_column(table, R.entity_path("errors", part, names[k]))
+            np.testing.assert_array_equal(got, r.e[:, row, k])
+
+
+def test_sliding_inputs_and_V_equal_result(runs, server):
+    r = runs["smc"]["result"]
+    assert r.s is not None
+    n, m = r.s.shape[1:]
+    names = ("x", "y")
+    table = _read(server, "smc", ["/sliding/**", "/inputs/**", "/lyapunov/**"])
+    assert len(table) == len(r.t)
+    for row, part in R.decomposed_labels("s", n):
+        for k in range(m):
+            np.testing.assert_array_equal(_scalar_column(table, R.entity_path("sliding", part, names[k])), r.s[:, row, k])
+    np.testing.assert_array_equal(_scalar_column(table, R.entity_path("sliding", "s_E[1]", "y")), r.s[:, 1, 1])
+    for row, part in R.decomposed_labels("T", n):
+        for k in range(m):
+            np.testing.assert_array_equal(_scalar_column(table, R.entity_path("inputs", "T_a", part, names[k])),
+                                          r.ua[:, row, k])
+    for i in range(n):
+        for k in range(m):
+            np.testing.assert_array_equal(_scalar_column(table, R.entity_path("inputs", "T", f"agent{i}", names[k])),
+                                          r.T[:, i, k])
+    np.testing.assert_array_equal(_scalar_column(table, "/lyapunov/V"), r.V)
+
+
+def test_no_sliding_entities_without_s(server):
+    paths = server.get_dataset("ct").schema().entity_paths()
+    assert not [p for p in paths if p.startswith("/sliding")]
+    assert "/lyapunov/V" in paths and r"/inputs/T/agent3/y" in paths
+
+
+def test_entities(runs, server):
+    for name in ("ct", "offset"):
+        paths = set(server.get_dataset(name).schema().entity_paths())
+        expected = {"/world", "/xyt", "/world/trails", "/world/desired_trails", "/world/desired",
+                    "/xyt/trajectories", "/xyt/desired", "/xyt/now", "/lyapunov/V"}
+        assert expected <= paths, expected - paths
+        bodies = {p for p in paths if p.startswith("/world/bodies/")}
+        assert bodies == ({R.BODY_ENTITIES["ellipsoids"]} if name == "ct" else
+                          {R.BODY_ENTITIES["ellipsoids"], R.BODY_ENTITIES["boxes"]})
+    # One entity per geom kind, not per agent: n instances of the sphere in one entity.
+    schema = server.get_dataset("ct").schema()
+    assert not schema.column_for(R.BODY_ENTITIES["ellipsoids"], "Ellipsoids3D:centers").is_static
+    assert schema.column_for(R.BODY_ENTITIES["ellipsoids"], "Ellipsoids3D:half_sizes").is_static
+    static = _read(server, "ct", ["/world/trails"], index=None)
+    strips = static.column("/world/trails:LineStrips3D:strips").to_pylist()[0]
+    rows = R.visual_rows(runs["ct"]["result"].t)
+    assert len(strips) == 4 and all(len(s) == len(rows) for s in strips)
+
+
+def test_series_styling_is_static(server):
+    table = _read(server, "smc", [r"/errors/e_E\[2\]/x"], index=None)
+    assert table.column(r"/errors/e_E\[2\]/x:SeriesLines:names").to_pylist() == [["e_E[2].x"]]
+    schema = server.get_dataset("smc").schema()
+    col = schema.column_for(r"/sliding/s_L/y", "SeriesLines:names")
+    assert col is not None and col.is_static
+
+
+def _blueprint_values(path: Path) -> dict:
+    """Component name -> list of values over the blueprint store's chunks."""
+    reader = rr.chunk.RrdReader(path)
+    stores = reader.blueprints()
+    assert len(stores) == 1, "one blueprint, sent once"
+    out: dict = {}
+    for chunk in reader.stream(store=stores[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            out.setdefault(name, []).extend(batch.column(name).to_pylist())
+    return out
+
+
+def _flat(values) -> list:
+    flat = []
+    for v in values:
+        flat.extend(v if isinstance(v, list) else [v])
+    return flat
+
+
+@pytest.mark.parametrize("name", ["ct", "smc"])
+def test_blueprint(runs, name):
+    values = _blueprint_values(runs[name]["path"])
+    views = set(_flat(values["ViewBlueprint:display_name"]))
+    expected = {"Agents", "Errors e_L", "Errors e_E", "Inputs T_a", "Inputs T_i", "Lyapunov V"}
+    assert expected <= views
+    assert any(v.startswith("Fig. 6.4: x-y-t") for v in views)
+    assert ("Sliding variable s" in views) == (name == "smc")
+    origins = set(_flat(values["ViewBlueprint:space_origin"]))
+    assert {"/world", "/xyt", "/errors", "/inputs/T_a", "/inputs/T", "/lyapunov"} <= origins
+    assert set(_flat(values["TimePanelBlueprint:timeline"])) == {"sim_time"}
+
+
+def _poses(server, name, entity, centre_component):
+    table = _read(server, name, [entity])
+    cols = table.column_names
+    return (table, _ns(table), table.column(f"{entity}:{centre_component}").to_pylist(),
+            table.column(f"{entity}:{centre_component.split(':')[0]}:quaternions").to_pylist(), cols)
+
+
+@pytest.mark.parametrize("name,entity,kind", [("ct", R.BODY_ENTITIES["ellipsoids"], "ellipsoids"),
+                                              ("offset", R.BODY_ENTITIES["boxes"], "boxes"),
+                                              ("offset", R.BODY_ENTITIES["ellipsoids"], "ellipsoids")])
+def test_body_poses_decimated_and_correct(runs, server, name, entity, kind):
+    run = runs[name]
+    r, plant = run["result"], run["plant"]
+    model = plant.model
+    archetype = {"ellipsoids": "Ellipsoids3D", "boxes": "Boxes3D"}[kind]
+    table, ns, centres, quats, _ = _poses(server, name, entity, f"{archetype}:centers")
+    rows = R.visual_rows(r.t)
+    # Decimated to <= 30 Hz of sim time (every 4th row at dt = 0.01 s, plus the last), not per step.
+    assert len(rows) == len(table) < len(r.t) / 3
+    assert len(table) == len(np.arange(0, len(r.t), 4)) + (0 if (len(r.t) - 1) % 4 == 0 else 1)
+    np.testing.assert_array_equal(ns, np.rint(r.t[rows] * 1e9).astype(np.int64))
+    assert np.diff(r.t[rows]).min() >= 1 / 30 - 1e-9
+    # The poses are the plant's geom poses at those rows (float32 in rerun's Vec3D/Quaternion).
+    gtype = {"ellipsoids": (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_ELLIPSOID),
+             "boxes": (mujoco.mjtGeom.mjGEOM_BOX,)}[kind]
+    gtype = {int(x) for x in gtype}
+    gids = [int(g) for gs in plant.layout.geom_ids for g in gs if int(model.geom_type[g]) in gtype]
+    d = mujoco.MjData(model)
+    for f in (0, len(rows) // 2, len(rows) - 1):
+        d.qpos[:] = r.q[rows[f]].ravel()
+        mujoco.mj_kinematics(model, d)
+        c = np.array(centres[f])
+        q = np.array(quats[f])
+        assert c.shape == (len(gids), 3)
+        np.testing.assert_allclose(c, d.geom_xpos[gids], rtol=0, atol=1e-5 * (1 + np.abs(d.geom_xpos[gids]).max()))
+        for j, g in enumerate(gids):
+            wxyz = np.zeros(4)
+            mujoco.mju_mat2Quat(wxyz, d.geom_xmat[g])
+            ref = np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
+            assert min(np.abs(q[j] - ref).max(), np.abs(q[j] + ref).max()) < 1e-6
+    # Sizes and colours are static, logged once.
+    static = _read(server, name, [entity], index=None)
+    sizes = np.array(static.column(f"{entity}:{archetype}:half_sizes").to_pylist()[0])
+    assert sizes.shape == (len(gids), 3)
+
+
+def test_desired_markers(runs, server):
+    for name in ("ct", "smc", "offset"):
+        r, plant = runs[name]["result"], runs[name]["plant"]
+        table = _read(server, name, ["/world/desired"])
+        rows = R.visual_rows(r.t)
+        assert len(table) == len(rows)
+        pos = np.array([np.array(p) for p in table.column("/world/desired:Points3D:positions").to_pylist()])
+        assert pos.shape == (len(rows), plant.layout.n, 3)
+        # Consecutive differences are the desired formation coordinates q_E^d (x, y).
+        diff = pos[:, :-1, :2] - pos[:, 1:, :2]
+        np.testing.assert_allclose(diff, r.qa_des[rows, 1:, :2], atol=1e-4 * (1 + np.abs(pos).max()))
+
+
+def test_desired_q_inverts_the_decomposition(runs):
+    # q^d = q - S^-1 e equals S^-1 q_a^d for constant inertia, with the controller's masses.
+    run = runs["smc"]
+    r, sc, plant = run["result"], run["scenario"], run["plant"]
+    rows = R.visual_rows(r.t)
+    qd = R._desired_q(sc, plant, r, rows)
+    masses = np.array([37.0, 24, 35, 9])
+    M = np.einsum("i,ab->iab", masses, np.eye(2))
+    D = formation_mj.decomposition.Decomposition(M)
+    for f, k in enumerate(rows):
+        np.testing.assert_allclose(qd[f], D.S_inv(r.qa_des[k]), atol=1e-9)
+
+
+def test_mat_to_quat_matches_mujoco():
+    rng = np.random.default_rng(1)
+    qs = rng.normal(size=(500, 4))
+    qs /= np.linalg.norm(qs, axis=1, keepdims=True)
+    mats = np.zeros((500, 9))
+    for q, mat in zip(qs, mats):
+        mujoco.mju_quat2Mat(mat, q)
+    out = R.mat_to_quat_xyzw(mats.reshape(500, 3, 3))
+    ref = qs[:, [1, 2, 3, 0]]
+    err = np.minimum(np.abs(out - ref).max(axis=1), np.abs(out + ref).max(axis=1))
+    assert err.max() < 1e-12
+
+
+def test_visual_rows():
+    t = np.arange(201) * 0.01
+    rows = R.visual_rows(t)
+    assert rows[0] == 0 and rows[-1] == 200 and np.all(np.diff(rows) == 4)
+    t = np.arange(11) * 0.1  # slower than 30 Hz: every row
+    np.testing.assert_array_equal(R.visual_rows(t), np.arange(11))
+    np.testing.assert_array_equal(R.visual_rows(np.arange(202) * 0.01)[-2:], [200, 201])
