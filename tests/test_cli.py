@@ -148,3 +148,29 @@ def test_python_dash_m_and_console_script_agree():
     b = subprocess.run([exe, "list"], capture_output=True, text=True)
     assert a.returncode == b.returncode == 0
     assert a.stdout == b.stdout
+
+
+def test_cli_rrd_holds_the_npz_errors_and_sliding_variable(tmp_path):
+    """End to end: the CLI's recording, read back with rerun's own server, carries exactly the
+    npz arrays (rerun stores Scalars as float64)."""
+    import rerun as rr
+
+    from formation_mj.recording import entity_path
+    from test_recording import _read, _scalar_column
+
+    out = tmp_path / "runs"
+    p = _cli("run", SMC_FILE, "--out", out, "--set", "duration=1.5", "--quiet")
+    assert p.returncode == 0, p.stderr
+    with np.load(out / "seed_ch6_smc_sat.npz") as z:
+        e, s, t = z["e"], z["s"], z["t"]
+    with rr.server.Server(host="127.0.0.1", datasets={"run": [out / "seed_ch6_smc_sat.rrd"]}) as srv:
+        client = srv.client()
+        for prefix, arr in (("errors", e), ("sliding", s)):
+            name = "e" if prefix == "errors" else "s"
+            paths = {entity_path(prefix, f"{name}_L", "x"): arr[:, 0, 0],
+                     entity_path(prefix, f"{name}_E[2]", "y"): arr[:, 2, 1],
+                     entity_path(prefix, f"{name}_E[3]", "x"): arr[:, 3, 0]}
+            table = _read(client, "run", list(paths))
+            assert table.num_rows == len(t)
+            for path, expected in paths.items():
+                np.testing.assert_array_equal(_scalar_column(table, path), expected)
