@@ -497,7 +497,8 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     ckind = cc.choice(ct_table, "kind", tuple(controllers.REGISTRY), required=True)
     module = controllers.get(ckind)
     cc.unknown(ct_table, module.KEYS)
-    params = module.parse_params(ct_table, n, m, cc)
+    ctx = controllers.Context(n=n, m=m, timestep=timestep, duration=duration, joint_names=info.joint_names)
+    params = module.parse_params(ct_table, n, m, cc, ctx)
     if ckind == "computed_torque":
         _check_ct_discrete_stability(cc, params, timestep, integrator, control, control_period)
 

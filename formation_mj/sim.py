@@ -199,8 +199,12 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             x = State(q=q, qdot=qdot, qa=qa, qa_dot=qa_dot)
             out = controller.compute(d_.time, x, ref_buf, GroupModel(D, terms.h, qdot), params)
             if hold == 1 or sample:
-                state["Ta"] = out.Ta
-                state["T"] = D.S_T(out.Ta)
+                if out.Ta is not None:
+                    state["Ta"] = out.Ta
+                    state["T"] = D.S_T(out.Ta)
+                else:  # a per-agent law: log its forces in decomposed coordinates too
+                    state["T"] = out.T
+                    state["Ta"] = D.S_inv_T(out.T)
                 T = state["T"]
                 ctrl_buf[:] = T[agent_rows, act_dof] / layout.ctrl_gain[agent_rows, act_dof]
                 d_.ctrl[act_idx] = ctrl_buf.ravel()

@@ -3,13 +3,17 @@
 A controller is a module with
 
 * ``NAME``: its registry key (the scenario's ``controller.kind``);
-* ``parse_params(table, n, m, check) -> params``: turns the scenario's ``[controller]`` table
-  into a parameter object, raising through ``check`` (a :class:`~formation_mj.scenario.Checker`)
-  with the key path on bad input;
+* ``KEYS``: the keys its ``[controller]`` table may hold (anything else is an unknown key);
+* ``parse_params(table, n, m, check, ctx) -> params``: turns the scenario's ``[controller]``
+  table into a parameter object, raising through ``check`` (a
+  :class:`~formation_mj.scenario.Checker`) with the key path on bad input; ``ctx`` is a
+  :class:`Context` with what else the scenario says that a law may need;
 * ``compute(t, x, ref, model, params) -> Output``: the law, a pure function of the measured
   state ``x`` (:class:`State`), the reference sample ``ref`` ((3, n, m): position, velocity,
   acceleration of q_a^d), the estimate-model terms ``model`` (:class:`GroupModel`) and the
-  parameters. It never steps MuJoCo.
+  parameters. It never steps MuJoCo. A law designed in decomposed coordinates returns T_a
+  (``Output.Ta``); a law designed per agent returns the joint forces ``Output.T`` and the runner
+  logs T_a = S^-T T.
 
 A new controller is one module plus one entry in :data:`REGISTRY`.
 """
@@ -63,12 +67,27 @@ class GroupModel:
 
 @dataclasses.dataclass
 class Output:
-    """A controller's result: Ta (n, m) in decomposed coordinates, its Lyapunov function V,
-    and the sliding variable s (n, m) for sliding-mode laws."""
+    """A controller's result: either Ta (n, m) in decomposed coordinates or T (n, m) per-agent
+    joint forces; its Lyapunov function V (NaN if it has none), and the sliding variable s
+    (n, m) for sliding-mode laws."""
 
-    Ta: np.ndarray
+    Ta: np.ndarray | None
     V: float
     s: np.ndarray | None = None
+    T: np.ndarray | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """Scenario facts beyond the ``[controller]`` table that a law may use (known to the
+    controller by design, not measured): sizes, the timestep and the agent's joint names."""
+
+    n: int
+    m: int
+    timestep: float
+    duration: float
+    joint_names: tuple = ()
+    extra: dict = dataclasses.field(default_factory=dict)
 
 
 def gain_array(value, n: int, m: int, *, L=None, E=None) -> np.ndarray:

@@ -26,7 +26,7 @@ class Params:
     kv: np.ndarray
 
 
-def parse_params(table: dict, n: int, m: int, check) -> Params:
+def parse_params(table: dict, n: int, m: int, check, ctx=None) -> Params:
     kp = check.gain(table, "kp", n, m, default=None, required=True)
     kv = check.gain(table, "kv", n, m, default=None, required=True)
     kp = gain_array(kp, n, m, L=check.gain(table, "kp_L", 1, m), E=check.gain(table, "kp_E", 1, m))

@@ -34,7 +34,7 @@ class Params:
     phi: float = 1.0
 
 
-def parse_params(table: dict, n: int, m: int, check) -> Params:
+def parse_params(table: dict, n: int, m: int, check, ctx=None) -> Params:
     lam = check.gain(table, "lambda", n, m, required=True)
     gamma = check.gain(table, "gamma", n, m, required=True)
     m1 = check.gain(table, "m1", n, m, default=0.0, allow_zero=True)
