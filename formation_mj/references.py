@@ -24,13 +24,24 @@ class Polynomial:
 
     coefficients: np.ndarray
 
-    def __call__(self, t: float):
+    def sample(self, times: np.ndarray):
+        """(position, velocity, acceleration), each (len(times), m)."""
         c = np.asarray(self.coefficients, dtype=float)
         K = c.shape[1]
-        powers = np.array([t ** k for k in range(K)])
-        dpow = np.array([k * t ** (k - 1) if k >= 1 else 0.0 for k in range(K)])
-        ddpow = np.array([k * (k - 1) * t ** (k - 2) if k >= 2 else 0.0 for k in range(K)])
-        return c @ powers, c @ dpow, c @ ddpow
+        t = np.asarray(times, dtype=float)[:, None]
+        k = np.arange(K)
+        powers = t ** k
+        dpow = np.zeros_like(powers)
+        ddpow = np.zeros_like(powers)
+        if K > 1:
+            dpow[:, 1:] = k[1:] * t ** (k[1:] - 1)
+        if K > 2:
+            ddpow[:, 2:] = k[2:] * (k[2:] - 1) * t ** (k[2:] - 2)
+        return powers @ c.T, dpow @ c.T, ddpow @ c.T
+
+    def __call__(self, t: float):
+        p, v, a = self.sample(np.array([t]))
+        return p[0], v[0], a[0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,12 +53,17 @@ class Sinusoids:
     omega: np.ndarray
     phase: np.ndarray
 
-    def __call__(self, t: float):
+    def sample(self, times: np.ndarray):
+        """(position, velocity, acceleration), each (len(times), m)."""
         a, w, p = (np.asarray(x, dtype=float) for x in (self.amplitude, self.omega, self.phase))
-        arg = w * t + p
+        arg = w * np.asarray(times, dtype=float)[:, None, None] + p
         s, c = np.sin(arg), np.cos(arg)
-        return (np.asarray(self.offset, dtype=float) + (a * s).sum(axis=1),
-                (a * w * c).sum(axis=1), -(a * w * w * s).sum(axis=1))
+        return (np.asarray(self.offset, dtype=float) + (a * s).sum(axis=2),
+                (a * w * c).sum(axis=2), -(a * w * w * s).sum(axis=2))
+
+    def __call__(self, t: float):
+        p, v, a = self.sample(np.array([t]))
+        return p[0], v[0], a[0]
 
 
 def ref3_profile(tau: np.ndarray | float):
@@ -88,25 +104,30 @@ class Formation:
     initial: np.ndarray
     transitions: tuple[Transition, ...] = ()
 
-    def __call__(self, t: float):
-        pos = np.array(self.initial, dtype=float)
+    def sample(self, times: np.ndarray):
+        """(position, velocity, acceleration), each (len(times), n-1, m)."""
+        t = np.asarray(times, dtype=float)
+        prev = np.asarray(self.initial, dtype=float)
+        pos = np.broadcast_to(prev, (len(t),) + prev.shape).copy()
         vel = np.zeros_like(pos)
         acc = np.zeros_like(pos)
-        for tr in self.transitions:
-            if t <= tr.start:
-                break
+        for tr in self.transitions:  # ordered and non-overlapping: later ones overwrite later times
             to = np.asarray(tr.to, dtype=float)
             T = tr.end - tr.start
-            p, v, a = ref3_profile((t - tr.start) / T)
-            delta = to - pos
-            if t >= tr.end:
-                pos = to.copy()
-                continue
-            pos = pos + p * delta
-            vel = v / T * delta
-            acc = a / T ** 2 * delta
-            break
+            during = (t > tr.start) & (t < tr.end)
+            if during.any():
+                p, v, a = ref3_profile((t[during] - tr.start) / T)
+                delta = to - prev
+                pos[during] = prev + p[:, None, None] * delta
+                vel[during] = (v / T)[:, None, None] * delta
+                acc[during] = (a / T ** 2)[:, None, None] * delta
+            pos[t >= tr.end] = to
+            prev = to
         return pos, vel, acc
+
+    def __call__(self, t: float):
+        p, v, a = self.sample(np.array([t]))
+        return p[0], v[0], a[0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,11 +137,20 @@ class Reference:
     average: object
     formation: Formation
 
-    def __call__(self, t: float, out: np.ndarray | None = None):
-        pL, vL, aL = self.average(t)
-        pE, vE, aE = self.formation(t)
+    def sample(self, times: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """q_a^d at many times: (len(times), 3, n, m)."""
+        pL, vL, aL = self.average.sample(times)
+        pE, vE, aE = self.formation.sample(times)
         if out is None:
-            out = np.empty((3, pE.shape[0] + 1, pE.shape[1]))
-        out[0, 0], out[1, 0], out[2, 0] = pL, vL, aL
-        out[0, 1:], out[1, 1:], out[2, 1:] = pE, vE, aE
+            out = np.empty((len(pL), 3, pE.shape[1] + 1, pE.shape[2]))
+        out[:, 0, 0], out[:, 1, 0], out[:, 2, 0] = pL, vL, aL
+        out[:, 0, 1:], out[:, 1, 1:], out[:, 2, 1:] = pE, vE, aE
         return out
+
+    def __call__(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
+        """q_a^d at one time: (3, n, m)."""
+        res = self.sample(np.array([t]))[0]
+        if out is not None:
+            out[...] = res
+            return out
+        return res

@@ -25,6 +25,7 @@ import time as _time
 import mujoco
 import numpy as np
 
+from . import _kernels
 from .builder import Layout
 from .controllers import GroupModel, State
 from .decomposition import Decomposition, average_position
@@ -157,68 +158,100 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
 
     sliding = controller.NAME == "sliding_mode"
     rec = _Recorder(nsteps + 1, n, m, sliding)
-    ref_buf = np.empty((3, n, m))
-    ctrl_buf = np.empty((n, m))
-    const_D = [None]
-    state = {"row": -1, "step": 0, "Ta": np.zeros((n, m)), "T": np.zeros((n, m))}
+    refs = _ReferenceTable(reference, dt, nsteps, n, m)
+    source = plant_terms or estimate
+    constant_M = source.layout.constant_inertia
+    state = {"row": -1, "step": 0}
+    qpos, qvel, act, ctrl = d.qpos, d.qvel, d.act, d.ctrl  # views into d: d_ in the callback is d
+    q, qdot = qpos.reshape(n, m), qvel.reshape(n, m)
+    Ta = np.zeros((n, m))
+    T = np.zeros((n, m))
     qa = np.empty((n, m))
-    act_idx = layout.act_adr.ravel()
-    act_dof = layout.act_dof
-    agent_rows = np.arange(n)[:, None]
+    qa_dot = np.empty((n, m))
+    s_buf = np.zeros((n, m))
+    fast = _fast_law(controller, params)
 
-    constant_M = (plant_terms or estimate).layout.constant_inertia
-
-    def decompose(terms):
-        # Constant inertia blocks give a constant S: build it once.
-        if const_D[0] is not None:
-            return const_D[0]
-        D = Decomposition(terms.M, terms.Mdot)
+    if fast is not None:
+        law, p1, p2, p3, p4, switching, bl = fast
+        phi = np.empty((n, m, m))
+        phidot = np.zeros((n, m, m))
+        Ms_inv = np.empty((m, m))
+        work = np.empty((6, n, m))
+        no_mdot = np.zeros((1, 1, 1))
         if constant_M:
-            const_D[0] = D
-        return D
+            _kernels.phi_of(terms0.M, phi, Ms_inv)
 
-    def callback(m_, d_):
-        if direct:
-            terms = plant_terms.read_from(d_)
-        else:
-            terms = estimate.evaluate(d_.qpos, d_.qvel)
-        D = decompose(terms)
-        q = d_.qpos.reshape(n, m)
-        qdot = d_.qvel.reshape(n, m)
-        qa[0] = d_.act[layout.ql_act]
-        np.subtract(q[:-1], q[1:], out=qa[1:])
-        qa_dot = D.S(qdot)
-        d_.ctrl[layout.ql_actuators] = qa_dot[0]
-        row = state["row"]
-        at_boundary = row >= 0
-        if at_boundary:
-            state["row"] = -1
-        sample = at_boundary and (state["step"] % hold == 0)
-        if hold == 1 or sample or at_boundary:
-            reference(d_.time, out=ref_buf)
+        def callback(m_, d_):
+            terms = plant_terms.read_from(d_) if direct else estimate.evaluate(qpos, qvel)
+            has_mdot = terms.Mdot is not None
+            if not constant_M:
+                _kernels.phi_of(terms.M, phi, Ms_inv)
+                if has_mdot:
+                    _kernels.phidot_of(terms.M, terms.Mdot, phi, Ms_inv, phidot)
+            t = d_.time
+            step = state["step"]
+            ref = refs.at(step, t)
+            row = state["row"]
+            apply = hold == 1 or (row >= 0 and step % hold == 0)
+            V = _kernels.stage(law, q, qdot, act, layout.ql_act, terms.h, terms.M, phi, phidot,
+                               terms.Mdot if has_mdot else no_mdot, has_mdot, ref, p1, p2, p3, p4,
+                               switching, bl, layout.act_adr, layout.act_dof, layout.ctrl_gain,
+                               layout.ql_actuators, apply, row >= 0, ctrl, Ta, T, qa, qa_dot, s_buf, work)
+            if row >= 0:
+                state["row"] = -1
+                _kernels.record(row, t, q, qdot, qa, qa_dot, ref, Ta, T, ctrl, layout.act_adr, V, s_buf,
+                                sliding, rec.t, rec.q, rec.qvel, rec.qa, rec.qa_des, rec.e, rec.edot, rec.ua,
+                                rec.T, rec.u, rec.V, rec.s if sliding else rec.q)
+    else:
+        const_D = [None]
+        act_idx = layout.act_adr.ravel()
+        rows_ix = np.arange(n)[:, None]
+
+        def decompose(terms):
+            # Constant inertia blocks give a constant S: build it once.
+            if const_D[0] is not None:
+                return const_D[0]
+            D = Decomposition(terms.M, terms.Mdot)
+            if constant_M:
+                const_D[0] = D
+            return D
+
+        def callback(m_, d_):
+            terms = plant_terms.read_from(d_) if direct else estimate.evaluate(qpos, qvel)
+            D = decompose(terms)
+            qa[0] = act[layout.ql_act]
+            np.subtract(q[:-1], q[1:], out=qa[1:])
+            qa_dot[:] = D.S(qdot)
+            ctrl[layout.ql_actuators] = qa_dot[0]
+            row = state["row"]
+            step = state["step"]
+            apply = hold == 1 or (row >= 0 and step % hold == 0)
+            if not (apply or row >= 0):
+                return
+            t = d_.time
+            ref = refs.at(step, t)
             x = State(q=q, qdot=qdot, qa=qa, qa_dot=qa_dot)
-            out = controller.compute(d_.time, x, ref_buf, GroupModel(D, terms.h, qdot), params)
-            if hold == 1 or sample:
+            out = controller.compute(t, x, ref, GroupModel(D, terms.h, qdot), params)
+            if apply:
                 if out.Ta is not None:
-                    state["Ta"] = out.Ta
-                    state["T"] = D.S_T(out.Ta)
+                    Ta[:] = out.Ta
+                    T[:] = D.S_T(out.Ta)
                 else:  # a per-agent law: log its forces in decomposed coordinates too
-                    state["T"] = out.T
-                    state["Ta"] = D.S_inv_T(out.T)
-                T = state["T"]
-                ctrl_buf[:] = T[agent_rows, act_dof] / layout.ctrl_gain[agent_rows, act_dof]
-                d_.ctrl[act_idx] = ctrl_buf.ravel()
-            if at_boundary:
-                rec.t[row] = d_.time
+                    T[:] = out.T
+                    Ta[:] = D.S_inv_T(out.T)
+                ctrl[act_idx] = (T[rows_ix, layout.act_dof] / layout.ctrl_gain[rows_ix, layout.act_dof]).ravel()
+            if row >= 0:
+                state["row"] = -1
+                rec.t[row] = t
                 rec.q[row] = q
                 rec.qvel[row] = qdot
                 rec.qa[row] = qa
-                rec.qa_des[row] = ref_buf[0]
-                rec.e[row] = qa - ref_buf[0]
-                rec.edot[row] = qa_dot - ref_buf[1]
-                rec.ua[row] = state["Ta"]
-                rec.T[row] = state["T"]
-                rec.u[row] = d_.ctrl[act_idx].reshape(n, m)
+                rec.qa_des[row] = ref[0]
+                rec.e[row] = qa - ref[0]
+                rec.edot[row] = qa_dot - ref[1]
+                rec.ua[row] = Ta
+                rec.T[row] = T
+                rec.u[row] = ctrl[act_idx].reshape(n, m)
                 rec.V[row] = out.V
                 if rec.s is not None:
                     rec.s[row] = out.s
@@ -240,13 +273,20 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             state["row"] = k
             state["step"] = k
             mujoco.mj_step(model, d)
-            reason = _check(d, warn0)
+            # MuJoCo reports every warning through the handler above the first time it happens,
+            # so the (slow) warning counters are read only when a message came in.
+            if warnings or _kernels.unhealthy(qpos, qvel, act, 1e8):
+                reason = _check(d, warn0)
+            else:
+                reason = None
             if reason is not None:
                 if warnings:
                     reason = f"{reason}: {warnings[-1].strip()}"
                 diverged = (float(rec.t[k] + dt), reason)
                 rows = k + 1
                 break
+            if warnings:
+                warnings.clear()  # a harmless warning (e.g. contact buffer full): keep going
             if progress is not None and k % 250 == 0:
                 progress(k, nsteps)
         else:
@@ -268,6 +308,60 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     if progress is not None:
         progress(nsteps if diverged is None else rows - 1, nsteps)
     return result
+
+
+def _fast_law(controller, params):
+    """The compiled-kernel parameters of a law :mod:`formation_mj._kernels` implements, or None."""
+    from .controllers import computed_torque, sliding_mode
+
+    if controller is computed_torque and isinstance(params, computed_torque.Params):
+        zero = np.zeros_like(params.kp)
+        return _kernels.CT, params.kp, params.kv, zero, zero, 0, 1.0
+    if controller is sliding_mode and isinstance(params, sliding_mode.Params):
+        sw = _kernels.SIGN if params.switching == "sign" else _kernels.SATURATION
+        return _kernels.SMC, params.lam, params.gamma, params.m1, params.m2, sw, float(params.phi)
+    return None
+
+
+class _ReferenceTable:
+    """q_a^d sampled ahead, a chunk of steps at a time, at the times MuJoCo's stages will have.
+
+    MuJoCo advances ``time`` by repeated addition of the timestep and evaluates RK4's stages at
+    ``time + c h`` (c = 0, 1/2, 1); the table holds the step-start times and the half-steps and
+    is looked up by step index, with an exact float comparison. Any other time (another
+    integrator's stages) is evaluated directly, so the result never depends on the table.
+    """
+
+    def __init__(self, reference, dt: float, nsteps: int, n: int, m: int, chunk: int = 256):
+        self.reference = reference
+        self.dt = dt
+        self.chunk = chunk
+        self.times = np.add.accumulate(np.concatenate([[0.0], np.full(nsteps + 1, dt)]))
+        self.base = -1
+        self.buf = np.empty((3, n, m))
+
+    def _load(self, step: int) -> None:
+        self.base = step
+        t0 = self.times[step:step + self.chunk + 1]
+        self.t0 = t0
+        self.th = t0[:-1] + 0.5 * self.dt
+        self.r0 = self.reference.sample(t0)
+        self.rh = self.reference.sample(self.th) if len(self.th) else self.r0[:0]
+
+    def at(self, step: int, t: float) -> np.ndarray:
+        """q_a^d at time t during step ``step`` ((3, n, m), read-only use)."""
+        k = step - self.base
+        if k < 0 or k >= self.chunk or self.base < 0:
+            self._load(step)
+            k = 0
+        if k < len(self.t0):
+            if t == self.t0[k]:
+                return self.r0[k]
+            if k < len(self.th) and t == self.th[k]:
+                return self.rh[k]
+            if k + 1 < len(self.t0) and t == self.t0[k + 1]:
+                return self.r0[k + 1]
+        return self.reference(t, out=self.buf)
 
 
 def _check(d: mujoco.MjData, warn0: dict) -> str | None:

@@ -201,8 +201,14 @@ def test_control_callback_is_restored_even_on_error():
         bad = formation_mj.scenario_from_dict(seed(duration=0.5))
         formation_mj.run(sc)
         assert mujoco.get_mjcb_control() is sentinel
-        object.__setattr__(bad, "reference", None)  # the law fails inside the callback
-        with pytest.raises(TypeError):
+        class Broken:
+            def sample(self, times):
+                raise RuntimeError("boom")
+
+            __call__ = sample
+
+        object.__setattr__(bad, "reference", Broken())  # fails inside the control callback
+        with pytest.raises(RuntimeError, match="boom"):
             formation_mj.run(bad)
         assert mujoco.get_mjcb_control() is sentinel
     finally:

@@ -1,0 +1,367 @@
+"""Compiled (numba) kernels of the per-stage control path.
+
+:mod:`formation_mj.decomposition` and the controller modules are the reference: plain numpy,
+vectorised, what the tests and users call. This module is the same math written as loops over
+agents and compiled with numba, so that one integrator stage costs one call instead of a few
+dozen small numpy operations (each ~1 us, which dominates for small groups). It is an
+optimisation only: ``tests/test_kernels.py`` checks every kernel against the numpy reference
+on random data, and the runner uses it only for the laws it knows (computed torque and sliding
+mode); any other controller runs through the numpy path.
+
+Conventions as in :mod:`formation_mj.decomposition`: per-agent and decomposed arrays are
+(n, m); decomposed row 0 is L, rows 1..n-1 are E_j = q_{j-1} - q_j (0-based agents).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+CT, SMC = 0, 1
+SIGN, SATURATION = 0, 1
+
+
+@njit(cache=True)
+def inverse(A, out):
+    """out = A^-1 for a small square A, Gauss-Jordan with partial pivoting."""
+    m = A.shape[0]
+    W = A.copy()
+    for i in range(m):
+        for j in range(m):
+            out[i, j] = 1.0 if i == j else 0.0
+    for c in range(m):
+        p = c
+        best = abs(W[c, c])
+        for r in range(c + 1, m):
+            if abs(W[r, c]) > best:
+                best = abs(W[r, c])
+                p = r
+        if p != c:
+            for j in range(m):
+                W[c, j], W[p, j] = W[p, j], W[c, j]
+                out[c, j], out[p, j] = out[p, j], out[c, j]
+        inv = 1.0 / W[c, c]
+        for j in range(m):
+            W[c, j] *= inv
+            out[c, j] *= inv
+        for r in range(m):
+            if r != c:
+                f = W[r, c]
+                if f != 0.0:
+                    for j in range(m):
+                        W[r, j] -= f * W[c, j]
+                        out[r, j] -= f * out[c, j]
+
+
+@njit(cache=True)
+def phi_of(M, phi, Ms_inv):
+    """phi_i = (sum M)^-1 M_i; fills ``phi`` (n, m, m) and ``Ms_inv`` (m, m)."""
+    n, m = M.shape[0], M.shape[1]
+    Ms = np.zeros((m, m))
+    for i in range(n):
+        Ms += M[i]
+    inverse(Ms, Ms_inv)
+    for i in range(n):
+        for a in range(m):
+            for b in range(m):
+                acc = 0.0
+                for c in range(m):
+                    acc += Ms_inv[a, c] * M[i, c, b]
+                phi[i, a, b] = acc
+
+
+@njit(cache=True)
+def phidot_of(M, Mdot, phi, Ms_inv, phidot):
+    """phidot_i = Ms^-1 (Mdot_i - Msdot phi_i)."""
+    n, m = M.shape[0], M.shape[1]
+    Msdot = np.zeros((m, m))
+    for i in range(n):
+        Msdot += Mdot[i]
+    tmp = np.empty((m, m))
+    for i in range(n):
+        for a in range(m):
+            for b in range(m):
+                acc = Mdot[i, a, b]
+                for c in range(m):
+                    acc -= Msdot[a, c] * phi[i, c, b]
+                tmp[a, b] = acc
+        for a in range(m):
+            for b in range(m):
+                acc = 0.0
+                for c in range(m):
+                    acc += Ms_inv[a, c] * tmp[c, b]
+                phidot[i, a, b] = acc
+
+
+@njit(cache=True)
+def S_mul(phi, v, out):
+    """out = S v."""
+    n, m = v.shape
+    for a in range(m):
+        acc = 0.0
+        for i in range(n):
+            for b in range(m):
+                acc += phi[i, a, b] * v[i, b]
+        out[0, a] = acc
+    for j in range(1, n):
+        for a in range(m):
+            out[j, a] = v[j - 1, a] - v[j, a]
+
+
+@njit(cache=True)
+def S_inv_mul(phi, xa, out):
+    """out = S^-1 x_a."""
+    n, m = xa.shape
+    corr = np.zeros(m)
+    for a in range(m):
+        out[n - 1, a] = 0.0
+    for i in range(n - 2, -1, -1):
+        for a in range(m):
+            out[i, a] = out[i + 1, a] + xa[i + 1, a]
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for b in range(m):
+                acc += phi[i, a, b] * out[i, b]
+            corr[a] += acc
+    for i in range(n):
+        for a in range(m):
+            out[i, a] += xa[0, a] - corr[a]
+
+
+@njit(cache=True)
+def S_T_mul(phi, Ta, out):
+    """out = S^T T_a."""
+    n, m = Ta.shape
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for b in range(m):
+                acc += phi[i, b, a] * Ta[0, b]
+            if i < n - 1:
+                acc += Ta[i + 1, a]
+            if i >= 1:
+                acc -= Ta[i, a]
+            out[i, a] = acc
+
+
+@njit(cache=True)
+def S_inv_T_mul(phi, T, out):
+    """out = S^-T T."""
+    n, m = T.shape
+    for a in range(m):
+        acc = 0.0
+        for i in range(n):
+            acc += T[i, a]
+        out[0, a] = acc
+    run = np.zeros(m)
+    for i in range(n - 1):
+        for a in range(m):
+            acc = T[i, a]
+            for b in range(m):
+                acc -= phi[i, b, a] * out[0, b]
+            run[a] += acc
+            out[i + 1, a] = run[a]
+
+
+@njit(cache=True)
+def block_mul(M, y, out):
+    """out_i = M_i y_i."""
+    n, m = y.shape
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for b in range(m):
+                acc += M[i, a, b] * y[i, b]
+            out[i, a] = acc
+
+
+@njit(cache=True)
+def Ma_mul(M, phi, xa, out, w1, w2):
+    """out = M_a x_a = S^-T M S^-1 x_a (w1, w2: (n, m) work)."""
+    S_inv_mul(phi, xa, w1)
+    block_mul(M, w1, w2)
+    S_inv_T_mul(phi, w2, out)
+
+
+@njit(cache=True)
+def Ca_qdot(M, phi, phidot, has_mdot, h, qdot, out, w1):
+    """out = C_a qdot_a = S^-T (h - M (Sdot qdot)_L)."""
+    n, m = h.shape
+    if not has_mdot:
+        S_inv_T_mul(phi, h, out)
+        return
+    b = np.zeros(m)
+    for i in range(n):
+        for a in range(m):
+            for c in range(m):
+                b[a] += phidot[i, a, c] * qdot[i, c]
+    for i in range(n):
+        for a in range(m):
+            acc = h[i, a]
+            for c in range(m):
+                acc -= M[i, a, c] * b[c]
+            w1[i, a] = acc
+    S_inv_T_mul(phi, w1, out)
+
+
+@njit(cache=True)
+def Madot_mul(M, Mdot, phi, phidot, xa, out, w1, w2, w3):
+    """out = dM_a/dt x_a (see Decomposition.Madot)."""
+    n, m = xa.shape
+    S_inv_mul(phi, xa, w1)  # y
+    b = np.zeros(m)
+    for i in range(n):
+        for a in range(m):
+            for c in range(m):
+                b[a] += phidot[i, a, c] * w1[i, c]
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for c in range(m):
+                acc += Mdot[i, a, c] * w1[i, c] - M[i, a, c] * b[c]
+            w2[i, a] = acc  # z
+    block_mul(M, w1, w3)
+    S_inv_T_mul(phi, w3, out)  # M_a x_a, temporarily in out
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for c in range(m):
+                acc += phidot[i, c, a] * out[0, c]
+            w2[i, a] -= acc
+    S_inv_T_mul(phi, w2, out)
+
+
+@njit(cache=True)
+def stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref, p1, p2, p3, p4, switching, bl,
+          act_adr, act_dof, ctrl_gain, ql_actuators, apply, boundary, d_ctrl, Ta, T, qa, qa_dot, s, work):
+    """One integrator stage of computed torque (law = CT) or sliding mode (law = SMC).
+
+    Reads q, qdot (n, m) and the carried q_L from ``act[ql_act]``; fills qa, qa_dot (and s)
+    and writes qdot_L to the q_L integrators' ctrl (``d_ctrl[ql_actuators]``). When ``apply``
+    it computes the per-agent forces T and writes the agents' ctrl,
+    ``d_ctrl[act_adr[i, k]] = T[i, act_dof[i, k]] / ctrl_gain[i, act_dof[i, k]]``; at a
+    ``boundary`` (a recorded row) it also fills Ta = S^-T T and returns the Lyapunov function V
+    (else 0). p1..p4 are the law's (n, m) parameters: CT (kp, kv, -, -), SMC (lambda, gamma,
+    m1, m2). ``work`` is (6, n, m) scratch.
+
+    T is formed without going through T_a: with T_a = M_a w + C_a qdot_a (+ SMC terms t_a),
+    S^T T_a = M (S^-1 w - b) + h (+ S^T t_a), b = (Sdot qdot)_L, because S^T S^-T = I and
+    S^-1 (b, 0) = b for every agent. That is three O(n) passes per stage instead of seven.
+    """
+    n, m = q.shape
+    for a in range(m):
+        qa[0, a] = act[ql_act[a]]
+    for j in range(1, n):
+        for a in range(m):
+            qa[j, a] = q[j - 1, a] - q[j, a]
+    S_mul(phi, qdot, qa_dot)
+    for a in range(m):
+        d_ctrl[ql_actuators[a]] = qa_dot[0, a]
+    e = work[0]
+    ed = work[1]
+    w = work[2]
+    for j in range(n):
+        for a in range(m):
+            e[j, a] = qa[j, a] - ref[0, j, a]
+            ed[j, a] = qa_dot[j, a] - ref[1, j, a]
+    if law == CT:
+        for j in range(n):
+            for a in range(m):
+                w[j, a] = ref[2, j, a] - p2[j, a] * ed[j, a] - p1[j, a] * e[j, a]
+    else:
+        for j in range(n):
+            for a in range(m):
+                s[j, a] = ed[j, a] + p1[j, a] * e[j, a]
+                w[j, a] = ref[2, j, a] - p1[j, a] * ed[j, a]
+    if apply:
+        y = work[3]
+        S_inv_mul(phi, w, y)
+        b = np.zeros(m)
+        if has_mdot:
+            for i in range(n):
+                for a in range(m):
+                    for c in range(m):
+                        b[a] += phidot[i, a, c] * qdot[i, c]
+        for i in range(n):
+            for a in range(m):
+                acc = h[i, a]
+                for c in range(m):
+                    acc += M[i, a, c] * (y[i, c] - b[c])
+                T[i, a] = acc
+        if law == SMC:
+            ta = work[4]
+            if has_mdot:
+                Madot_mul(M, Mdot, phi, phidot, s, ta, work[3], work[5], work[2])
+                for j in range(n):
+                    for a in range(m):
+                        ta[j, a] *= -0.5
+            else:
+                for j in range(n):
+                    for a in range(m):
+                        ta[j, a] = 0.0
+            for j in range(n):
+                for a in range(m):
+                    sj = s[j, a]
+                    k = p3[j, a] + 0.5 * p4[j, a] * abs(sj) + p2[j, a]
+                    if switching == SIGN:
+                        sw = 1.0 if sj > 0 else (-1.0 if sj < 0 else 0.0)
+                    else:
+                        sw = min(1.0, max(-1.0, sj / bl))
+                    ta[j, a] -= k * sw
+            S_T_mul(phi, ta, work[5])
+            for i in range(n):
+                for a in range(m):
+                    T[i, a] += work[5, i, a]
+        for i in range(n):
+            for k in range(m):
+                d = act_dof[i, k]
+                d_ctrl[act_adr[i, k]] = T[i, d] / ctrl_gain[i, d]
+        if boundary:
+            S_inv_T_mul(phi, T, Ta)
+    V = 0.0
+    if boundary:
+        if law == CT:
+            for j in range(n):
+                for a in range(m):
+                    V += 0.5 * ed[j, a] * ed[j, a] + 0.5 * p1[j, a] * e[j, a] * e[j, a]
+        else:  # 1/2 s^T M_a s = 1/2 y^T M y with y = S^-1 s
+            y = work[3]
+            S_inv_mul(phi, s, y)
+            for i in range(n):
+                for a in range(m):
+                    for c in range(m):
+                        V += 0.5 * y[i, a] * M[i, a, c] * y[i, c]
+    return V
+
+
+@njit(cache=True)
+def record(row, t, q, qdot, qa, qa_dot, ref, Ta, T, d_ctrl, act_adr, V, s, has_s,
+           r_t, r_q, r_qvel, r_qa, r_qa_des, r_e, r_edot, r_ua, r_T, r_u, r_V, r_s):
+    """Writes row ``row`` of the recorder's arrays from one boundary evaluation."""
+    n, m = q.shape
+    r_t[row] = t
+    r_V[row] = V
+    for i in range(n):
+        for a in range(m):
+            r_q[row, i, a] = q[i, a]
+            r_qvel[row, i, a] = qdot[i, a]
+            r_qa[row, i, a] = qa[i, a]
+            r_qa_des[row, i, a] = ref[0, i, a]
+            r_e[row, i, a] = qa[i, a] - ref[0, i, a]
+            r_edot[row, i, a] = qa_dot[i, a] - ref[1, i, a]
+            r_ua[row, i, a] = Ta[i, a]
+            r_T[row, i, a] = T[i, a]
+            r_u[row, i, a] = d_ctrl[act_adr[i, a]]
+            if has_s:
+                r_s[row, i, a] = s[i, a]
+
+
+@njit(cache=True)
+def unhealthy(qpos, qvel, act, limit):
+    """True when any state value is non-finite or larger in magnitude than ``limit``."""
+    for x in (qpos, qvel, act):
+        for v in x:
+            if not (abs(v) <= limit):
+                return True
+    return False

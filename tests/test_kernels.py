@@ -1,0 +1,120 @@
+"""The compiled kernels against the numpy reference (decomposition.py and the controllers)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formation_mj import _kernels as K
+from formation_mj.controllers import GroupModel, State, computed_torque, sliding_mode
+from formation_mj.decomposition import Decomposition
+
+
+def _problem(rng, n, m, mdot):
+    A = rng.normal(size=(n, m, m))
+    M = A @ A.transpose(0, 2, 1) + m * np.eye(m) * rng.uniform(0.5, 20, size=(n, 1, 1))
+    B = rng.normal(size=(n, m, m))
+    Mdot = B + B.transpose(0, 2, 1) if mdot else None
+    return M, Mdot
+
+
+@pytest.mark.parametrize("n,m,mdot", [(2, 1, False), (5, 3, True), (40, 2, True), (7, 2, False)])
+def test_decomposition_kernels_equal_numpy(n, m, mdot):
+    rng = np.random.default_rng(n + m)
+    M, Mdot = _problem(rng, n, m, mdot)
+    D = Decomposition(M, Mdot)
+    phi, Ms_inv = np.empty((n, m, m)), np.empty((m, m))
+    K.phi_of(M, phi, Ms_inv)
+    np.testing.assert_allclose(phi, D.phi, atol=1e-13)
+    v, x, h = rng.normal(size=(3, n, m))
+    out, w1, w2, w3 = (np.empty((n, m)) for _ in range(4))
+    K.S_mul(phi, v, out)
+    np.testing.assert_allclose(out, D.S(v), atol=1e-12)
+    K.S_inv_mul(phi, x, out)
+    np.testing.assert_allclose(out, D.S_inv(x), atol=1e-12)
+    K.S_T_mul(phi, x, out)
+    np.testing.assert_allclose(out, D.S_T(x), atol=1e-12)
+    K.S_inv_T_mul(phi, v, out)
+    np.testing.assert_allclose(out, D.S_inv_T(v), atol=1e-12)
+    K.Ma_mul(M, phi, x, out, w1, w2)
+    np.testing.assert_allclose(out, D.Ma(x), atol=1e-11 * np.abs(M).max())
+    if mdot:
+        phidot = np.empty((n, m, m))
+        K.phidot_of(M, Mdot, phi, Ms_inv, phidot)
+        np.testing.assert_allclose(phidot, D.phidot, atol=1e-12)
+        K.Ca_qdot(M, phi, phidot, True, h, v, out, w1)
+        np.testing.assert_allclose(out, D.Ca_qdot(h, v), atol=1e-11 * np.abs(M).max())
+        K.Madot_mul(M, Mdot, phi, phidot, x, out, w1, w2, w3)
+        np.testing.assert_allclose(out, D.Madot(x), atol=1e-11 * np.abs(M).max())
+
+
+def _stage(law, params, n, m, M, Mdot, rng, switching=0, bl=1.0):
+    q, qdot, h = rng.normal(size=(3, n, m))
+    act = rng.normal(size=m)
+    ref = rng.normal(size=(3, n, m))
+    phi, Ms_inv = np.empty((n, m, m)), np.empty((m, m))
+    K.phi_of(M, phi, Ms_inv)
+    phidot = np.zeros((n, m, m))
+    if Mdot is not None:
+        K.phidot_of(M, Mdot, phi, Ms_inv, phidot)
+    act_dof = np.array([rng.permutation(m) for _ in range(n)])
+    act_adr = np.arange(n * m).reshape(n, m)
+    gain = rng.uniform(0.5, 3.0, size=(n, m)) * rng.choice([-1, 1], size=(n, m))
+    ctrl = np.zeros(n * m + m)
+    Ta, T, qa, qa_dot, s = (np.zeros((n, m)) for _ in range(5))
+    V = K.stage(law, q, qdot, act, np.arange(m), h, M, phi, phidot,
+                Mdot if Mdot is not None else np.zeros((1, 1, 1)), Mdot is not None, ref, *params,
+                switching, bl, act_adr, act_dof, gain, np.arange(n * m, n * m + m), True, True, ctrl,
+                Ta, T, qa, qa_dot, s, np.empty((6, n, m)))
+    x = dict(q=q, qdot=qdot, act=act, ref=ref, h=h, act_dof=act_dof, gain=gain)
+    return V, Ta, T, qa, qa_dot, s, ctrl, x
+
+
+@pytest.mark.parametrize("n,m,mdot", [(4, 2, False), (3, 3, True)])
+def test_computed_torque_stage_equals_the_numpy_law(n, m, mdot):
+    rng = np.random.default_rng(11)
+    M, Mdot = _problem(rng, n, m, mdot)
+    kp, kv = rng.uniform(1, 20, size=(2, n, m))
+    zero = np.zeros((n, m))
+    V, Ta, T, qa, qa_dot, _, ctrl, x = _stage(K.CT, (kp, kv, zero, zero), n, m, M, Mdot, rng)
+    D = Decomposition(M, Mdot)
+    qa_ref = np.vstack([x["act"], x["q"][:-1] - x["q"][1:]])
+    np.testing.assert_array_equal(qa, qa_ref)
+    np.testing.assert_allclose(qa_dot, D.S(x["qdot"]), atol=1e-12)
+    out = computed_torque.compute(0.0, State(x["q"], x["qdot"], qa_ref, D.S(x["qdot"])), x["ref"],
+                                  GroupModel(D, x["h"], x["qdot"]), computed_torque.Params(kp=kp, kv=kv))
+    scale = np.abs(out.Ta).max()
+    np.testing.assert_allclose(Ta, out.Ta, atol=1e-12 * scale)
+    np.testing.assert_allclose(T, D.S_T(out.Ta), atol=1e-12 * scale)
+    assert V == pytest.approx(out.V, rel=1e-12)
+    rows = np.arange(n)[:, None]
+    np.testing.assert_allclose(ctrl[:n * m].reshape(n, m), T[rows, x["act_dof"]] / x["gain"][rows, x["act_dof"]],
+                               rtol=1e-15)
+    np.testing.assert_allclose(ctrl[n * m:], qa_dot[0], rtol=0)
+
+
+@pytest.mark.parametrize("switching", ["sign", "saturation"])
+@pytest.mark.parametrize("n,m,mdot", [(4, 2, False), (3, 3, True)])
+def test_sliding_mode_stage_equals_the_numpy_law(n, m, mdot, switching):
+    rng = np.random.default_rng(12)
+    M, Mdot = _problem(rng, n, m, mdot)
+    lam, gamma, m1, m2 = rng.uniform(0.5, 5, size=(4, n, m))
+    params = sliding_mode.Params(lam=lam, gamma=gamma, m1=m1, m2=m2, switching=switching, phi=0.7)
+    code = K.SIGN if switching == "sign" else K.SATURATION
+    V, Ta, T, qa, qa_dot, s, _, x = _stage(K.SMC, (lam, gamma, m1, m2), n, m, M, Mdot, rng, code, 0.7)
+    D = Decomposition(M, Mdot)
+    out = sliding_mode.compute(0.0, State(x["q"], x["qdot"], qa, D.S(x["qdot"])), x["ref"],
+                               GroupModel(D, x["h"], x["qdot"]), params)
+    scale = np.abs(out.Ta).max()
+    np.testing.assert_allclose(s, out.s, atol=1e-12)
+    np.testing.assert_allclose(Ta, out.Ta, atol=1e-12 * scale)
+    np.testing.assert_allclose(T, D.S_T(out.Ta), atol=1e-12 * scale)
+    assert V == pytest.approx(out.V, rel=1e-12)
+
+
+def test_unhealthy():
+    ok = np.ones(3)
+    assert not K.unhealthy(ok, ok, ok, 1e8)
+    assert K.unhealthy(ok, np.array([np.nan]), ok, 1e8)
+    assert K.unhealthy(ok, ok, np.array([2e8]), 1e8)
+    assert K.unhealthy(np.array([-np.inf]), ok, ok, 1e8)
