@@ -233,9 +233,51 @@ def Madot_mul(M, Mdot, phi, phidot, xa, out, w1, w2, w3):
 
 
 @njit(cache=True)
-def stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref, p1, p2, p3, p4, switching, bl,
-          act_adr, act_dof, ctrl_gain, ql_actuators, apply, boundary, d_ctrl, Ta, T, qa, qa_dot, s, work):
-    """One integrator stage of computed torque (law = CT) or sliding mode (law = SMC).
+def stage(law, switching, has_mdot, apply, row, t, bl, q, qdot, act, d_ctrl, h_or_bias, minus, M, Mdot,
+          ref, P, IX, JX, PH, OUT, REC, RS):
+    """One integrator stage of the sim's compiled path: unpacks the packed arrays and calls
+    :func:`law_stage`; at a boundary (``row`` >= 0) it also records row ``row``.
+
+    h = h_or_bias - minus when ``minus`` is given (the plant's qfrc_bias and qfrc_passive), else
+    h_or_bias. P = (p1, p2, p3, p4, ctrl_gain), IX = (act_adr, act_dof), JX = (ql_act,
+    ql_actuators), PH = (phi, phidot), OUT = (Ta, T, qa, qa_dot, s, work[6], h); REC is the
+    recorder's (K, N, n, m) block in the order of ``sim._Recorder.NAMES`` and RS its (t, V).
+    """
+    n, m = q.shape
+    if minus is None:
+        h = h_or_bias
+    else:
+        h = OUT[11]
+        for i in range(n):
+            for a in range(m):
+                h[i, a] = h_or_bias[i, a] - minus[i, a]
+    boundary = row >= 0
+    V = law_stage(law, q, qdot, act, JX[0], h, M, PH[0], PH[1], Mdot, has_mdot, ref, P[0], P[1], P[2], P[3],
+                  switching, bl, IX[0], IX[1], P[4], JX[1], apply, boundary, d_ctrl, OUT[0], OUT[1], OUT[2],
+                  OUT[3], OUT[4], OUT[5:11])
+    if boundary:
+        RS[0, row] = t
+        RS[1, row] = V
+        qa, qa_dot = OUT[2], OUT[3]
+        for i in range(n):
+            for a in range(m):
+                REC[0, row, i, a] = q[i, a]
+                REC[1, row, i, a] = qdot[i, a]
+                REC[2, row, i, a] = qa[i, a]
+                REC[3, row, i, a] = ref[0, i, a]
+                REC[4, row, i, a] = qa[i, a] - ref[0, i, a]
+                REC[5, row, i, a] = qa_dot[i, a] - ref[1, i, a]
+                REC[6, row, i, a] = OUT[0, i, a]
+                REC[7, row, i, a] = OUT[1, i, a]
+                REC[8, row, i, a] = d_ctrl[IX[0, i, a]]
+                if law == SMC:
+                    REC[9, row, i, a] = OUT[4, i, a]
+
+
+@njit(cache=True)
+def law_stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref, p1, p2, p3, p4, switching, bl,
+              act_adr, act_dof, ctrl_gain, ql_actuators, apply, boundary, d_ctrl, Ta, T, qa, qa_dot, s, work):
+    """Computed torque (law = CT) or sliding mode (law = SMC) at one state.
 
     Reads q, qdot (n, m) and the carried q_L from ``act[ql_act]``; fills qa, qa_dot (and s)
     and writes qdot_L to the q_L integrators' ctrl (``d_ctrl[ql_actuators]``). When ``apply``
@@ -333,28 +375,6 @@ def stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref, p1,
                     for c in range(m):
                         V += 0.5 * y[i, a] * M[i, a, c] * y[i, c]
     return V
-
-
-@njit(cache=True)
-def record(row, t, q, qdot, qa, qa_dot, ref, Ta, T, d_ctrl, act_adr, V, s, has_s,
-           r_t, r_q, r_qvel, r_qa, r_qa_des, r_e, r_edot, r_ua, r_T, r_u, r_V, r_s):
-    """Writes row ``row`` of the recorder's arrays from one boundary evaluation."""
-    n, m = q.shape
-    r_t[row] = t
-    r_V[row] = V
-    for i in range(n):
-        for a in range(m):
-            r_q[row, i, a] = q[i, a]
-            r_qvel[row, i, a] = qdot[i, a]
-            r_qa[row, i, a] = qa[i, a]
-            r_qa_des[row, i, a] = ref[0, i, a]
-            r_e[row, i, a] = qa[i, a] - ref[0, i, a]
-            r_edot[row, i, a] = qa_dot[i, a] - ref[1, i, a]
-            r_ua[row, i, a] = Ta[i, a]
-            r_T[row, i, a] = T[i, a]
-            r_u[row, i, a] = d_ctrl[act_adr[i, a]]
-            if has_s:
-                r_s[row, i, a] = s[i, a]
 
 
 @njit(cache=True)

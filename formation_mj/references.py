@@ -104,13 +104,17 @@ class Formation:
     initial: np.ndarray
     transitions: tuple[Transition, ...] = ()
 
-    def sample(self, times: np.ndarray):
-        """(position, velocity, acceleration), each (len(times), n-1, m)."""
+    def sample(self, times: np.ndarray, out=None):
+        """(position, velocity, acceleration), each (len(times), n-1, m); written into the
+        three arrays of ``out`` when given."""
         t = np.asarray(times, dtype=float)
         prev = np.asarray(self.initial, dtype=float)
-        pos = np.broadcast_to(prev, (len(t),) + prev.shape).copy()
-        vel = np.zeros_like(pos)
-        acc = np.zeros_like(pos)
+        if out is None:
+            out = tuple(np.empty((len(t),) + prev.shape) for _ in range(3))
+        pos, vel, acc = out
+        pos[...] = prev
+        vel[...] = 0.0
+        acc[...] = 0.0
         for tr in self.transitions:  # ordered and non-overlapping: later ones overwrite later times
             to = np.asarray(tr.to, dtype=float)
             T = tr.end - tr.start
@@ -140,11 +144,11 @@ class Reference:
     def sample(self, times: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """q_a^d at many times: (len(times), 3, n, m)."""
         pL, vL, aL = self.average.sample(times)
-        pE, vE, aE = self.formation.sample(times)
         if out is None:
-            out = np.empty((len(pL), 3, pE.shape[1] + 1, pE.shape[2]))
+            initial = np.asarray(self.formation.initial)
+            out = np.empty((len(pL), 3, initial.shape[0] + 1, initial.shape[1]))
         out[:, 0, 0], out[:, 1, 0], out[:, 2, 0] = pL, vL, aL
-        out[:, 0, 1:], out[:, 1, 1:], out[:, 2, 1:] = pE, vE, aE
+        self.formation.sample(times, out=(out[:, 0, 1:], out[:, 1, 1:], out[:, 2, 1:]))
         return out
 
     def __call__(self, t: float, out: np.ndarray | None = None) -> np.ndarray:

@@ -92,14 +92,20 @@ class Result:
 
 
 class _Recorder:
+    """The run's arrays, preallocated: one (K, N, n, m) block (the compiled path writes a row
+    of all of them in one call) and one (2, N) block for t and V."""
+
+    NAMES = ("q", "qvel", "qa", "qa_des", "e", "edot", "ua", "T", "u", "s")  # _kernels.stage order
+
     def __init__(self, N: int, n: int, m: int, sliding: bool):
-        shape = (N, n, m)
-        self.t = np.zeros(N)
-        self.V = np.zeros(N)
-        names = ("q", "qvel", "qa", "qa_des", "e", "edot", "u", "ua", "T")
-        for k in names:
-            setattr(self, k, np.zeros(shape))
-        self.s = np.zeros(shape) if sliding else None
+        names = self.NAMES if sliding else self.NAMES[:-1]
+        self.block = np.zeros((len(names), N, n, m))
+        self.scalars = np.zeros((2, N))
+        self.t, self.V = self.scalars
+        for k, name in enumerate(names):
+            setattr(self, name, self.block[k])
+        if not sliding:
+            self.s = None
 
     def result(self, rows: int) -> Result:
         r = Result(**{k: getattr(self, k) for k in Result.ARRAYS})
@@ -164,45 +170,46 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     state = {"row": -1, "step": 0}
     qpos, qvel, act, ctrl = d.qpos, d.qvel, d.act, d.ctrl  # views into d: d_ in the callback is d
     q, qdot = qpos.reshape(n, m), qvel.reshape(n, m)
-    Ta = np.zeros((n, m))
-    T = np.zeros((n, m))
-    qa = np.empty((n, m))
-    qa_dot = np.empty((n, m))
-    s_buf = np.zeros((n, m))
     fast = _fast_law(controller, params)
 
     if fast is not None:
         law, p1, p2, p3, p4, switching, bl = fast
-        phi = np.empty((n, m, m))
-        phidot = np.zeros((n, m, m))
         Ms_inv = np.empty((m, m))
-        work = np.empty((6, n, m))
         no_mdot = np.zeros((1, 1, 1))
+
+        bias, passive = d.qfrc_bias.reshape(n, m), d.qfrc_passive.reshape(n, m)
+        P = np.stack([p1, p2, p3, p4, layout.ctrl_gain])
+        IX = np.stack([layout.act_adr, layout.act_dof])
+        JX = np.stack([layout.ql_act, layout.ql_actuators])
+        PH = np.zeros((2, n, m, m))
+        OUT = np.zeros((12, n, m))
+        Ta, T, qa, qa_dot, s_buf = OUT[0], OUT[1], OUT[2], OUT[3], OUT[4]
         if constant_M:
-            _kernels.phi_of(terms0.M, phi, Ms_inv)
+            _kernels.phi_of(terms0.M, PH[0], Ms_inv)
+        M_const = terms0.M.copy()
 
         def callback(m_, d_):
-            terms = plant_terms.read_from(d_) if direct else estimate.evaluate(qpos, qvel)
-            has_mdot = terms.Mdot is not None
-            if not constant_M:
-                _kernels.phi_of(terms.M, phi, Ms_inv)
-                if has_mdot:
-                    _kernels.phidot_of(terms.M, terms.Mdot, phi, Ms_inv, phidot)
-            t = d_.time
+            if direct:
+                h_or_bias, minus, M, Mdot = bias, passive, M_const, no_mdot
+            else:
+                terms = estimate.evaluate(qpos, qvel)
+                h_or_bias, minus, M = terms.h, None, terms.M
+                Mdot = no_mdot if terms.Mdot is None else terms.Mdot
+                if not constant_M:
+                    _kernels.phi_of(M, PH[0], Ms_inv)
+                    if terms.Mdot is not None:
+                        _kernels.phidot_of(M, Mdot, PH[0], Ms_inv, PH[1])
             step = state["step"]
-            ref = refs.at(step, t)
             row = state["row"]
+            t = d_.time
             apply = hold == 1 or (row >= 0 and step % hold == 0)
-            V = _kernels.stage(law, q, qdot, act, layout.ql_act, terms.h, terms.M, phi, phidot,
-                               terms.Mdot if has_mdot else no_mdot, has_mdot, ref, p1, p2, p3, p4,
-                               switching, bl, layout.act_adr, layout.act_dof, layout.ctrl_gain,
-                               layout.ql_actuators, apply, row >= 0, ctrl, Ta, T, qa, qa_dot, s_buf, work)
+            _kernels.stage(law, switching, Mdot is not no_mdot, apply, row, t, bl, q, qdot, act, ctrl,
+                           h_or_bias, minus, M, Mdot, refs.at(step, t), P, IX, JX, PH, OUT, rec.block,
+                           rec.scalars)
             if row >= 0:
                 state["row"] = -1
-                _kernels.record(row, t, q, qdot, qa, qa_dot, ref, Ta, T, ctrl, layout.act_adr, V, s_buf,
-                                sliding, rec.t, rec.q, rec.qvel, rec.qa, rec.qa_des, rec.e, rec.edot, rec.ua,
-                                rec.T, rec.u, rec.V, rec.s if sliding else rec.q)
     else:
+        Ta, T, qa, qa_dot = (np.zeros((n, m)) for _ in range(4))
         const_D = [None]
         act_idx = layout.act_adr.ravel()
         rows_ix = np.arange(n)[:, None]

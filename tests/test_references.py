@@ -1,0 +1,69 @@
+"""References: exact derivatives, the third-order transition profile, vector = scalar sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formation_mj.references import Formation, Polynomial, Reference, Sinusoids, Transition, ref3_profile
+
+
+def _fd_check(sample, t, h=1e-5):
+    """Central differences of position and velocity against the analytic derivatives."""
+    p0, v0, a0 = sample(t)
+    pp, vp, _ = sample(t + h)
+    pm, vm, _ = sample(t - h)
+    return np.abs((pp - pm) / (2 * h) - v0).max(), np.abs((vp - vm) / (2 * h) - a0).max()
+
+
+def test_ref3_profile_is_rest_to_rest_with_continuous_acceleration():
+    p, v, a = ref3_profile(np.array([0.0, 1.0]))
+    np.testing.assert_array_equal(p, [0.0, 1.0])
+    np.testing.assert_array_equal(v, [0.0, 0.0])
+    np.testing.assert_array_equal(a, [0.0, 0.0])
+    tau = np.linspace(0, 1, 4001)
+    p, v, a = ref3_profile(tau)
+    assert np.all(np.diff(p) >= 0)  # monotone
+    assert np.abs(np.diff(a)).max() < 32 * (tau[1] - tau[0]) * 1.0001  # jerk bounded by 32: a continuous
+    np.testing.assert_allclose(p + p[::-1], 1.0, atol=1e-15)  # odd symmetry about tau = 1/2
+
+
+@pytest.mark.parametrize("t", [0.3, 10.5, 12.7, 15.2, 20.99, 33.0])  # away from the jerk steps
+def test_formation_derivatives_are_exact(t):
+    f = Formation(initial=np.array([[0.0, 10.0], [0.0, 10.0], [0.0, 10.0]]),
+                  transitions=(Transition(10.0, 21.0, np.array([[0, 10], [-10, -10], [0, 10.0]])),
+                               Transition(31.0, 45.0, np.array([[0, 10], [-20, -10], [0, 10.0]]))))
+    dv, da = _fd_check(f, t)
+    assert dv < 1e-8 and da < 1e-7  # central-difference truncation at h = 1e-5
+
+
+def test_formation_holds_and_reaches_targets():
+    to = np.array([[1.0, 2.0]])
+    f = Formation(initial=np.zeros((1, 2)), transitions=(Transition(2.0, 4.0, to),))
+    for t, want in [(0.0, 0.0), (2.0, 0.0), (4.0, 1.0), (9.0, 1.0)]:
+        np.testing.assert_array_equal(f(t)[0], want * to)
+    np.testing.assert_allclose(f(3.0)[0], 0.5 * to, atol=1e-15)
+
+
+def test_polynomial_and_sinusoids_derivatives():
+    poly = Polynomial(np.array([[0.0, 0.0, 0.05], [1.0, -2.0, 0.3, 0.01]][0:1] * 2))
+    for t in (0.0, 1.0, 7.5):
+        p, v, a = poly(t)
+        np.testing.assert_allclose(p, 0.05 * t * t)
+        np.testing.assert_allclose(v, 0.1 * t)
+        np.testing.assert_allclose(a, 0.1)
+    sin = Sinusoids(offset=np.array([0.5]), amplitude=np.array([[1.0, 0.5]]), omega=np.array([[1.0, 5.0]]),
+                    phase=np.array([[0.0, -5 * np.pi / 2]]))
+    for t in (0.0, 0.7, 3.1):
+        dv, da = _fd_check(sin, t)
+        assert dv < 1e-8 and da < 1e-7
+
+
+def test_vector_sampling_equals_scalar_evaluation_bit_for_bit():
+    ref = Reference(Polynomial(np.array([[0, 0, 0.05], [0, 1.0, 0]])),
+                    Formation(np.array([[0.0, 10.0], [3.0, 1.0]]),
+                              (Transition(1.0, 2.5, np.array([[1.0, 1.0], [2.0, 2.0]])),)))
+    times = np.linspace(0, 4, 401)
+    block = ref.sample(times)
+    for k, t in enumerate(times):
+        np.testing.assert_array_equal(block[k], ref(t))
