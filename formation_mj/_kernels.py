@@ -233,10 +233,10 @@ def Madot_mul(M, Mdot, phi, phidot, xa, out, w1, w2, w3):
 
 
 @njit(cache=True)
-def stage(law, switching, has_mdot, apply, row, t, bl, q, qdot, act, d_ctrl, h_or_bias, minus, M, Mdot,
-          ref, P, IX, JX, PH, OUT, REC, RS):
+def stage(law, switching, has_mdot, apply, need_ta, row, t, bl, q, qdot, act, d_ctrl, h_or_bias, minus, M,
+          Mdot, ref, P, IX, JX, PH, OUT, REC, RS):
     """One integrator stage of the sim's compiled path: unpacks the packed arrays and calls
-    :func:`law_stage`; at a boundary (``row`` >= 0) it also records row ``row``.
+    :func:`law_stage`; with ``row`` >= 0 (a recorded step boundary) it also records that row.
 
     h = h_or_bias - minus when ``minus`` is given (the plant's qfrc_bias and qfrc_passive), else
     h_or_bias. P = (p1, p2, p3, p4, ctrl_gain), IX = (act_adr, act_dof), JX = (ql_act,
@@ -252,9 +252,10 @@ def stage(law, switching, has_mdot, apply, row, t, bl, q, qdot, act, d_ctrl, h_o
             for a in range(m):
                 h[i, a] = h_or_bias[i, a] - minus[i, a]
     boundary = row >= 0
+    ta = need_ta or boundary
     V = law_stage(law, q, qdot, act, JX[0], h, M, PH[0], PH[1], Mdot, has_mdot, ref, P[0], P[1], P[2], P[3],
-                  switching, bl, IX[0], IX[1], P[4], JX[1], apply, boundary, d_ctrl, OUT[0], OUT[1], OUT[2],
-                  OUT[3], OUT[4], OUT[5:11])
+                  switching, bl, IX[0], IX[1], P[4], JX[1], apply, ta, boundary, d_ctrl,
+                  OUT[0], OUT[1], OUT[2], OUT[3], OUT[4], OUT[5:11])
     if boundary:
         RS[0, row] = t
         RS[1, row] = V
@@ -276,15 +277,16 @@ def stage(law, switching, has_mdot, apply, row, t, bl, q, qdot, act, d_ctrl, h_o
 
 @njit(cache=True)
 def law_stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref, p1, p2, p3, p4, switching, bl,
-              act_adr, act_dof, ctrl_gain, ql_actuators, apply, boundary, d_ctrl, Ta, T, qa, qa_dot, s, work):
+              act_adr, act_dof, ctrl_gain, ql_actuators, apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, s,
+              work):
     """Computed torque (law = CT) or sliding mode (law = SMC) at one state.
 
     Reads q, qdot (n, m) and the carried q_L from ``act[ql_act]``; fills qa, qa_dot (and s)
     and writes qdot_L to the q_L integrators' ctrl (``d_ctrl[ql_actuators]``). When ``apply``
     it computes the per-agent forces T and writes the agents' ctrl,
-    ``d_ctrl[act_adr[i, k]] = T[i, act_dof[i, k]] / ctrl_gain[i, act_dof[i, k]]``; at a
-    ``boundary`` (a recorded row) it also fills Ta = S^-T T and returns the Lyapunov function V
-    (else 0). p1..p4 are the law's (n, m) parameters: CT (kp, kv, -, -), SMC (lambda, gamma,
+    ``d_ctrl[act_adr[i, k]] = T[i, act_dof[i, k]] / ctrl_gain[i, act_dof[i, k]]``, and with
+    ``need_ta`` also Ta = S^-T T (for the record). With ``need_v`` it returns the Lyapunov
+    function V (else 0). p1..p4 are the law's (n, m) parameters: CT (kp, kv, -, -), SMC (lambda, gamma,
     m1, m2). ``work`` is (6, n, m) scratch.
 
     T is formed without going through T_a: with T_a = M_a w + C_a qdot_a (+ SMC terms t_a),
@@ -359,10 +361,10 @@ def law_stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref,
             for k in range(m):
                 d = act_dof[i, k]
                 d_ctrl[act_adr[i, k]] = T[i, d] / ctrl_gain[i, d]
-        if boundary:
+        if need_ta:
             S_inv_T_mul(phi, T, Ta)
     V = 0.0
-    if boundary:
+    if need_v:
         if law == CT:
             for j in range(n):
                 for a in range(m):

@@ -116,7 +116,7 @@ class _Recorder:
 def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, reference,
              estimate: ModelTerms | None, q0: np.ndarray, v0: np.ndarray, duration: float,
              control: str = "continuous", control_period: float | None = None,
-             progress=None, catch_interrupt: bool = False) -> Result:
+             progress=None, catch_interrupt: bool = False, log_every: int = 1) -> Result:
     """Runs one closed-loop simulation.
 
     Args:
@@ -134,6 +134,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         progress: optional callable(step, nsteps) called every few hundred steps.
         catch_interrupt: on KeyboardInterrupt return the completed steps (with
             ``Result.interrupted`` set) instead of raising.
+        log_every: record every k-th step boundary only (it must divide the step count);
+            the control still runs at every stage.
 
     Returns:
         A :class:`Result`.
@@ -163,11 +165,13 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     d.act[layout.ql_act] = average_position(terms0.M, d.qpos.reshape(n, m))
 
     sliding = controller.NAME == "sliding_mode"
-    rec = _Recorder(nsteps + 1, n, m, sliding)
+    if nsteps % log_every:
+        raise ValueError(f"log_every ({log_every}) must divide the number of steps ({nsteps})")
+    rec = _Recorder(nsteps // log_every + 1, n, m, sliding)
     refs = _ReferenceTable(reference, dt, nsteps, n, m)
     source = plant_terms or estimate
     constant_M = source.layout.constant_inertia
-    state = {"row": -1, "step": 0}
+    state = {"row": -1, "step": 0, "boundary": False}
     qpos, qvel, act, ctrl = d.qpos, d.qvel, d.act, d.ctrl  # views into d: d_ in the callback is d
     q, qdot = qpos.reshape(n, m), qvel.reshape(n, m)
     fast = _fast_law(controller, params)
@@ -200,14 +204,16 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                     if terms.Mdot is not None:
                         _kernels.phidot_of(M, Mdot, PH[0], Ms_inv, PH[1])
             step = state["step"]
-            row = state["row"]
+            boundary = state["boundary"]
+            row = -1
+            if boundary:
+                state["boundary"] = False
+                row = state["row"]
             t = d_.time
-            apply = hold == 1 or (row >= 0 and step % hold == 0)
-            _kernels.stage(law, switching, Mdot is not no_mdot, apply, row, t, bl, q, qdot, act, ctrl,
-                           h_or_bias, minus, M, Mdot, refs.at(step, t), P, IX, JX, PH, OUT, rec.block,
-                           rec.scalars)
-            if row >= 0:
-                state["row"] = -1
+            apply = hold == 1 or (boundary and step % hold == 0)
+            _kernels.stage(law, switching, Mdot is not no_mdot, apply, apply and hold > 1, row, t, bl, q, qdot,
+                           act, ctrl, h_or_bias, minus, M, Mdot, refs.at(step, t), P, IX, JX, PH, OUT,
+                           rec.block, rec.scalars)
     else:
         Ta, T, qa, qa_dot = (np.zeros((n, m)) for _ in range(4))
         const_D = [None]
@@ -230,9 +236,13 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             np.subtract(q[:-1], q[1:], out=qa[1:])
             qa_dot[:] = D.S(qdot)
             ctrl[layout.ql_actuators] = qa_dot[0]
-            row = state["row"]
             step = state["step"]
-            apply = hold == 1 or (row >= 0 and step % hold == 0)
+            boundary = state["boundary"]
+            row = -1
+            if boundary:
+                state["boundary"] = False
+                row = state["row"]
+            apply = hold == 1 or (boundary and step % hold == 0)
             if not (apply or row >= 0):
                 return
             t = d_.time
@@ -248,7 +258,6 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                     Ta[:] = D.S_inv_T(out.T)
                 ctrl[act_idx] = (T[rows_ix, layout.act_dof] / layout.ctrl_gain[rows_ix, layout.act_dof]).ravel()
             if row >= 0:
-                state["row"] = -1
                 rec.t[row] = t
                 rec.q[row] = q
                 rec.qvel[row] = qdot
@@ -268,7 +277,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     warnings = []
     diverged = None
     interrupted = None
-    rows = nsteps + 1
+    rows = nsteps // log_every + 1
     start = _time.perf_counter()
     mujoco.set_mjcb_control(callback)
     # MuJoCo's own warnings (instability) are kept for the divergence reason instead of being
@@ -277,8 +286,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     try:
         warn0 = {w: d.warning[w].number for w in _BAD_WARNINGS}
         for k in range(nsteps):
-            state["row"] = k
             state["step"] = k
+            state["boundary"] = True
+            state["row"] = k // log_every if k % log_every == 0 else -1
             mujoco.mj_step(model, d)
             # MuJoCo reports every warning through the handler above the first time it happens,
             # so the (slow) warning counters are read only when a message came in.
@@ -289,21 +299,22 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             if reason is not None:
                 if warnings:
                     reason = f"{reason}: {warnings[-1].strip()}"
-                diverged = (float(rec.t[k] + dt), reason)
-                rows = k + 1
+                diverged = (float(refs.times[k + 1]), reason)  # d.time may have been reset
+                rows = k // log_every + 1  # the rows recorded at steps <= k
                 break
             if warnings:
                 warnings.clear()  # a harmless warning (e.g. contact buffer full): keep going
             if progress is not None and k % 250 == 0:
                 progress(k, nsteps)
         else:
-            state["row"] = nsteps
             state["step"] = nsteps
+            state["boundary"] = True
+            state["row"] = nsteps // log_every
             mujoco.mj_forward(model, d)
     except KeyboardInterrupt:
         if not catch_interrupt:
             raise
-        rows = max(1, state["step"])  # rows 0..step-1 are complete
+        rows = max(1, (state["step"] - 1) // log_every + 1)  # rows of steps < step are complete
         interrupted = float(rec.t[rows - 1])
     finally:
         mujoco.set_mjcb_control(previous)

@@ -64,7 +64,7 @@ def _stage(law, params, n, m, M, Mdot, rng, switching=0, bl=1.0):
     Ta, T, qa, qa_dot, s = (np.zeros((n, m)) for _ in range(5))
     V = K.law_stage(law, q, qdot, act, np.arange(m), h, M, phi, phidot,
                 Mdot if Mdot is not None else np.zeros((1, 1, 1)), Mdot is not None, ref, *params,
-                switching, bl, act_adr, act_dof, gain, np.arange(n * m, n * m + m), True, True, ctrl,
+                switching, bl, act_adr, act_dof, gain, np.arange(n * m, n * m + m), True, True, True, ctrl,
                 Ta, T, qa, qa_dot, s, np.empty((6, n, m)))
     x = dict(q=q, qdot=qdot, act=act, ref=ref, h=h, act_dof=act_dof, gain=gain)
     return V, Ta, T, qa, qa_dot, s, ctrl, x
