@@ -387,3 +387,38 @@ def unhealthy(qpos, qvel, act, limit):
             if not (abs(v) <= limit):
                 return True
     return False
+
+
+_WARM = [False]
+
+
+def warm_up() -> float:
+    """Compiles (or loads from numba's on-disk cache) every kernel for the argument types the
+    runner uses, so the first simulated stage is not charged with it. Returns the seconds it
+    took (0 after the first call in a process)."""
+    if _WARM[0]:
+        return 0.0
+    import time
+
+    start = time.perf_counter()
+    n, m = 2, 1
+    f2 = np.zeros((n, m))
+    M = np.ones((n, m, m))
+    phi, Ms_inv = np.empty((n, m, m)), np.empty((m, m))
+    phi_of(M, phi, Ms_inv)
+    phidot_of(M, M, phi, Ms_inv, np.empty((n, m, m)))
+    unhealthy(np.zeros(2), np.zeros(2), np.zeros(1), 1e8)
+    P = np.ones((5, n, m))
+    IX = np.zeros((2, n, m), dtype=np.int64)
+    JX = np.zeros((2, m), dtype=np.int64)
+    PH = np.zeros((2, n, m, m))
+    OUT = np.zeros((12, n, m))
+    REC = np.zeros((10, 1, n, m))
+    RS = np.zeros((2, 1))
+    ref = np.zeros((3, n, m))
+    ctrl = np.zeros(4)
+    for minus in (f2, None):
+        stage(CT, SIGN, False, True, False, 0, 0.0, 1.0, f2, f2, np.zeros(1), ctrl, f2, minus, M, M, ref, P, IX,
+              JX, PH, OUT, REC, RS)
+    _WARM[0] = True
+    return time.perf_counter() - start

@@ -98,7 +98,7 @@ ROWS = [
 
 def table(metrics: dict, title: str) -> str:
     """A compact console table."""
-    lines = [title]
+    lines = [title, "  (errors and s in m, or rad for hinge DOFs; effort in N^2 s)"]
     for label, key, fmt in ROWS:
         if key not in metrics:
             continue

@@ -177,6 +177,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     fast = _fast_law(controller, params)
 
     if fast is not None:
+        _kernels.warm_up()  # one-time compilation is not part of the run's wall time
         law, p1, p2, p3, p4, switching, bl = fast
         Ms_inv = np.empty((m, m))
         no_mdot = np.zeros((1, 1, 1))

@@ -16,6 +16,7 @@ asked.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -151,6 +152,31 @@ def view(path, *, web: bool = False, port: int = 9090, open_browser: bool = True
     if not path.is_file():
         print(f"error: {path}: no such recording", file=sys.stderr)
         return 1
+    with _terminate_as_interrupt():
+        return _view(path, web=web, port=port, open_browser=open_browser)
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM and SIGHUP (``kill``, ``timeout``, a closed terminal) stop the viewer the way
+    Ctrl-C does, so the server it started is always stopped too."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            previous[sig] = signal.signal(sig, handler)
+        except (ValueError, OSError):  # not the main thread
+            pass
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _view(path: Path, *, web: bool, port: int, open_browser: bool) -> int:
     if not web:
         try:
             # The native viewer also runs a gRPC server (port 9876 by default): bind it to

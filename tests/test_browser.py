@@ -222,3 +222,25 @@ def _terminate_tree(proc: subprocess.Popen) -> None:
                 os.kill(pid, signal.SIGKILL)
         except (OSError, ProcessLookupError):
             pass
+
+
+def test_sigterm_stops_the_web_viewer_and_its_server(rrd):
+    """`kill` (SIGTERM) on `formation-mj view --web` stops the rerun server it started too."""
+    port = viewer.free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "formation_mj", "view", str(rrd), "--web", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            env={**os.environ, "BROWSER": "true"})
+    try:
+        line = _read_line(proc, 60.0)
+        assert line.startswith("http://127.0.0.1:"), line
+        web_port, grpc_port = _ports(line.strip())
+        assert _listeners(web_port)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        deadline = time.time() + 10
+        while time.time() < deadline and (_listeners(web_port) or _listeners(grpc_port)):
+            time.sleep(0.2)
+        assert not _listeners(web_port) and not _listeners(grpc_port)
+    finally:
+        if proc.poll() is None:
+            _terminate_tree(proc)
