@@ -281,101 +281,119 @@ def law_stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref,
               work):
     """Computed torque (law = CT) or sliding mode (law = SMC) at one state.
 
-    Reads q, qdot (n, m) and the carried q_L from ``act[ql_act]``; fills qa, qa_dot (and s)
-    and writes qdot_L to the q_L integrators' ctrl (``d_ctrl[ql_actuators]``). When ``apply``
-    it computes the per-agent forces T and writes the agents' ctrl,
+    Reads q, qdot (n, m) and the carried q_L from ``act[ql_act]``; writes qdot_L to the q_L
+    integrators' ctrl (``d_ctrl[ql_actuators]``) and fills s (SMC). When ``apply`` it
+    computes the per-agent forces T and writes the agents' ctrl,
     ``d_ctrl[act_adr[i, k]] = T[i, act_dof[i, k]] / ctrl_gain[i, act_dof[i, k]]``, and with
-    ``need_ta`` also Ta = S^-T T (for the record). With ``need_v`` it returns the Lyapunov
-    function V (else 0). p1..p4 are the law's (n, m) parameters: CT (kp, kv, -, -), SMC (lambda, gamma,
-    m1, m2). ``work`` is (6, n, m) scratch.
+    ``need_ta`` also Ta = S^-T T. With ``need_v`` it also fills qa, qa_dot and returns the
+    Lyapunov function V (else 0). p1..p4 are the law's (n, m) parameters: CT (kp, kv, -, -),
+    SMC (lambda, gamma, m1, m2). ``work`` is (6, n, m) scratch.
 
     T is formed without going through T_a: with T_a = M_a w + C_a qdot_a (+ SMC terms t_a),
     S^T T_a = M (S^-1 w - b) + h (+ S^T t_a), b = (Sdot qdot)_L, because S^T S^-T = I and
-    S^-1 (b, 0) = b for every agent. That is three O(n) passes per stage instead of seven.
+    S^-1 (b, 0) = b for every agent. The passes are fused: one over the agents for qdot_L and
+    b, one for the decomposed errors and w, one backwards for S^-1's cumulative sums, one for
+    T and the ctrl (SMC adds one for S^T t_a): O(n m^2) with few sweeps over memory.
     """
     n, m = q.shape
-    for a in range(m):
-        qa[0, a] = act[ql_act[a]]
-    for j in range(1, n):
+    # pass 1: qdot_L = sum phi_i qdot_i and b = sum phidot_i qdot_i
+    qLd = np.zeros(m)
+    b = np.zeros(m)
+    for i in range(n):
         for a in range(m):
-            qa[j, a] = q[j - 1, a] - q[j, a]
-    S_mul(phi, qdot, qa_dot)
+            acc = 0.0
+            for c in range(m):
+                acc += phi[i, a, c] * qdot[i, c]
+            qLd[a] += acc
+        if has_mdot:
+            for a in range(m):
+                for c in range(m):
+                    b[a] += phidot[i, a, c] * qdot[i, c]
     for a in range(m):
-        d_ctrl[ql_actuators[a]] = qa_dot[0, a]
-    e = work[0]
-    ed = work[1]
+        d_ctrl[ql_actuators[a]] = qLd[a]
+    # pass 2: errors, s and w, row by row (row 0: L, row j: E_j = q_{j-1} - q_j)
     w = work[2]
+    V = 0.0
     for j in range(n):
         for a in range(m):
-            e[j, a] = qa[j, a] - ref[0, j, a]
-            ed[j, a] = qa_dot[j, a] - ref[1, j, a]
-    if law == CT:
-        for j in range(n):
-            for a in range(m):
-                w[j, a] = ref[2, j, a] - p2[j, a] * ed[j, a] - p1[j, a] * e[j, a]
-    else:
-        for j in range(n):
-            for a in range(m):
-                s[j, a] = ed[j, a] + p1[j, a] * e[j, a]
-                w[j, a] = ref[2, j, a] - p1[j, a] * ed[j, a]
-    if apply:
-        y = work[3]
-        S_inv_mul(phi, w, y)
-        b = np.zeros(m)
-        if has_mdot:
-            for i in range(n):
-                for a in range(m):
-                    for c in range(m):
-                        b[a] += phidot[i, a, c] * qdot[i, c]
-        for i in range(n):
-            for a in range(m):
-                acc = h[i, a]
-                for c in range(m):
-                    acc += M[i, a, c] * (y[i, c] - b[c])
-                T[i, a] = acc
-        if law == SMC:
-            ta = work[4]
-            if has_mdot:
-                Madot_mul(M, Mdot, phi, phidot, s, ta, work[3], work[5], work[2])
-                for j in range(n):
-                    for a in range(m):
-                        ta[j, a] *= -0.5
+            if j == 0:
+                x = act[ql_act[a]]
+                xd = qLd[a]
             else:
-                for j in range(n):
-                    for a in range(m):
-                        ta[j, a] = 0.0
-            for j in range(n):
-                for a in range(m):
-                    sj = s[j, a]
-                    k = p3[j, a] + 0.5 * p4[j, a] * abs(sj) + p2[j, a]
-                    if switching == SIGN:
-                        sw = 1.0 if sj > 0 else (-1.0 if sj < 0 else 0.0)
-                    else:
-                        sw = min(1.0, max(-1.0, sj / bl))
-                    ta[j, a] -= k * sw
-            S_T_mul(phi, ta, work[5])
-            for i in range(n):
-                for a in range(m):
-                    T[i, a] += work[5, i, a]
+                x = q[j - 1, a] - q[j, a]
+                xd = qdot[j - 1, a] - qdot[j, a]
+            e = x - ref[0, j, a]
+            ed = xd - ref[1, j, a]
+            if need_v:
+                qa[j, a] = x
+                qa_dot[j, a] = xd
+            if law == CT:
+                w[j, a] = ref[2, j, a] - p2[j, a] * ed - p1[j, a] * e
+                if need_v:
+                    V += 0.5 * ed * ed + 0.5 * p1[j, a] * e * e
+            else:
+                s[j, a] = ed + p1[j, a] * e
+                w[j, a] = ref[2, j, a] - p1[j, a] * ed
+    if need_v and law == SMC:  # 1/2 s^T M_a s = 1/2 y^T M y with y = S^-1 s
+        y = work[3]
+        S_inv_mul(phi, s, y)
         for i in range(n):
-            for k in range(m):
-                d = act_dof[i, k]
-                d_ctrl[act_adr[i, k]] = T[i, d] / ctrl_gain[i, d]
-        if need_ta:
-            S_inv_T_mul(phi, T, Ta)
-    V = 0.0
-    if need_v:
-        if law == CT:
+            for a in range(m):
+                for c in range(m):
+                    V += 0.5 * y[i, a] * M[i, a, c] * y[i, c]
+    if not apply:
+        return V
+    # pass 3 (backwards): R_i = sum_{j > i} w_E_j and corr = sum phi_i R_i, for S^-1 w
+    R = work[3]
+    corr = np.zeros(m)
+    for a in range(m):
+        R[n - 1, a] = 0.0
+    for i in range(n - 2, -1, -1):
+        for a in range(m):
+            R[i, a] = R[i + 1, a] + w[i + 1, a]
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for c in range(m):
+                acc += phi[i, a, c] * R[i, c]
+            corr[a] += acc
+    # pass 4: T_i = M_i (y_i - b) + h_i with y_i = R_i + w_L - corr
+    for i in range(n):
+        for a in range(m):
+            acc = h[i, a]
+            for c in range(m):
+                acc += M[i, a, c] * (R[i, c] + w[0, c] - corr[c] - b[c])
+            T[i, a] = acc
+    if law == SMC:
+        ta = work[4]
+        if has_mdot:
+            Madot_mul(M, Mdot, phi, phidot, s, ta, work[3], work[5], work[0])
             for j in range(n):
                 for a in range(m):
-                    V += 0.5 * ed[j, a] * ed[j, a] + 0.5 * p1[j, a] * e[j, a] * e[j, a]
-        else:  # 1/2 s^T M_a s = 1/2 y^T M y with y = S^-1 s
-            y = work[3]
-            S_inv_mul(phi, s, y)
-            for i in range(n):
+                    ta[j, a] *= -0.5
+        else:
+            for j in range(n):
                 for a in range(m):
-                    for c in range(m):
-                        V += 0.5 * y[i, a] * M[i, a, c] * y[i, c]
+                    ta[j, a] = 0.0
+        for j in range(n):
+            for a in range(m):
+                sj = s[j, a]
+                k = p3[j, a] + 0.5 * p4[j, a] * abs(sj) + p2[j, a]
+                if switching == SIGN:
+                    sw = 1.0 if sj > 0 else (-1.0 if sj < 0 else 0.0)
+                else:
+                    sw = min(1.0, max(-1.0, sj / bl))
+                ta[j, a] -= k * sw
+        S_T_mul(phi, ta, work[5])
+        for i in range(n):
+            for a in range(m):
+                T[i, a] += work[5, i, a]
+    for i in range(n):
+        for k in range(m):
+            d = act_dof[i, k]
+            d_ctrl[act_adr[i, k]] = T[i, d] / ctrl_gain[i, d]
+    if need_ta:
+        S_inv_T_mul(phi, T, Ta)
     return V
 
 

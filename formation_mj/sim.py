@@ -25,7 +25,7 @@ import time as _time
 import mujoco
 import numpy as np
 
-from . import _kernels
+from . import _kernels, _native
 from .builder import Layout
 from .controllers import GroupModel, State
 from .decomposition import Decomposition, average_position
@@ -116,7 +116,8 @@ class _Recorder:
 def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, reference,
              estimate: ModelTerms | None, q0: np.ndarray, v0: np.ndarray, duration: float,
              control: str = "continuous", control_period: float | None = None,
-             progress=None, catch_interrupt: bool = False, log_every: int = 1) -> Result:
+             progress=None, catch_interrupt: bool = False, log_every: int = 1,
+             native: bool = True) -> Result:
     """Runs one closed-loop simulation.
 
     Args:
@@ -136,10 +137,16 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             ``Result.interrupted`` set) instead of raising.
         log_every: record every k-th step boundary only (it must divide the step count);
             the control still runs at every stage.
+        native: allow the compiled C callback (:mod:`formation_mj._native`) where it applies
+            (exact model, constant inertia, a kernel law); the results are the same as the
+            Python callback's, bit for bit.
 
     Returns:
         A :class:`Result`.
     """
+    rerun_args = dict(controller=controller, params=params, reference=reference, estimate=estimate, q0=q0, v0=v0,
+                      duration=duration, control=control, control_period=control_period, progress=progress,
+                      catch_interrupt=catch_interrupt, log_every=log_every)
     n, m = layout.n, layout.m
     dt = model.opt.timestep
     nsteps = int(round(duration / dt))
@@ -215,6 +222,40 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             _kernels.stage(law, switching, Mdot is not no_mdot, apply, apply and hold > 1, row, t, bl, q, qdot,
                            act, ctrl, h_or_bias, minus, M, Mdot, refs.at(step, t), P, IX, JX, PH, OUT,
                            rec.block, rec.scalars)
+        if native and direct and _native.available(model, d):
+            _native.warm_up()
+            chunk = refs.chunk
+            T0, TH = np.full(chunk + 1, np.nan), np.full(chunk, np.nan)
+            R0, RH = np.zeros((chunk + 1, 3, n, m)), np.zeros((chunk, 3, n, m))
+            F = np.array([bl])
+            keep = dict(qpos=qpos, qvel=qvel, act=act, ctrl=ctrl, bias=d.qfrc_bias, passive=d.qfrc_passive,
+                        M=M_const, nomdot=no_mdot, T0=T0, TH=TH, R0=R0, RH=RH, P=P, IX=IX, JX=JX, PH=PH, OUT=OUT,
+                        REC=rec.block, RS=rec.scalars, F=F)
+            C = _native.context(keep, dict(n=n, m=m, law=law, switching=switching, hold=hold, base=-(chunk + 1),
+                                           chunk=chunk, K=rec.block.shape[0], N=rec.block.shape[1]))
+            _native.install_context(d, C)
+            slot = _native.S
+
+            def load(step):
+                times = refs.times
+                L0 = min(chunk + 1, len(times) - step)
+                T0[:] = np.nan
+                TH[:] = np.nan
+                T0[:L0] = times[step:step + L0]
+                TH[:L0 - 1] = T0[:L0 - 1] + 0.5 * dt
+                reference.sample(T0[:L0], out=R0[:L0])
+                if L0 > 1:
+                    reference.sample(TH[:L0 - 1], out=RH[:L0 - 1])
+                C[slot["base"]] = step
+
+            def before_step(k, row):
+                if k - C[slot["base"]] >= chunk:
+                    load(k)
+                C[slot["step"]] = k
+                C[slot["boundary"]] = 1
+                C[slot["row"]] = row
+
+            callback = _native.control.ctypes
     else:
         Ta, T, qa, qa_dot = (np.zeros((n, m)) for _ in range(4))
         const_D = [None]
@@ -273,6 +314,13 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                 if rec.s is not None:
                     rec.s[row] = out.s
 
+    if "before_step" not in locals():
+        def before_step(k, row):
+            state["step"] = k
+            state["boundary"] = True
+            state["row"] = row
+        C = None
+
     previous = mujoco.get_mjcb_control()
     previous_warning = mujoco.get_mju_user_warning()
     warnings = []
@@ -287,9 +335,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     try:
         warn0 = {w: d.warning[w].number for w in _BAD_WARNINGS}
         for k in range(nsteps):
-            state["step"] = k
-            state["boundary"] = True
-            state["row"] = k // log_every if k % log_every == 0 else -1
+            before_step(k, k // log_every if k % log_every == 0 else -1)
             mujoco.mj_step(model, d)
             # MuJoCo reports every warning through the handler above the first time it happens,
             # so the (slow) warning counters are read only when a message came in.
@@ -308,18 +354,21 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             if progress is not None and k % 250 == 0:
                 progress(k, nsteps)
         else:
-            state["step"] = nsteps
-            state["boundary"] = True
-            state["row"] = nsteps // log_every
+            before_step(nsteps, nsteps // log_every)
             mujoco.mj_forward(model, d)
     except KeyboardInterrupt:
         if not catch_interrupt:
             raise
-        rows = max(1, (state["step"] - 1) // log_every + 1)  # rows of steps < step are complete
+        step_now = state["step"] if C is None else int(C[_native.S["step"]])
+        rows = max(1, (step_now - 1) // log_every + 1)  # rows of steps < step are complete
         interrupted = float(rec.t[rows - 1])
     finally:
         mujoco.set_mjcb_control(previous)
         mujoco.set_mju_user_warning(previous_warning)
+    if C is not None and C[_native.S["miss"]]:
+        # A stage time outside the reference table (not seen with MuJoCo's integrators): the
+        # native callback left the ctrl untouched there, so redo the run on the Python path.
+        return simulate(model, layout, native=False, **rerun_args)
     result = rec.result(rows)
     result.diverged = diverged
     result.interrupted = interrupted

@@ -103,9 +103,10 @@ def test_divergence_exits_3_with_valid_partial_outputs(tmp_path):
 
 def test_ctrl_c_exits_130_and_closes_the_outputs(tmp_path):
     out = tmp_path / "runs"
+    # 2e6 steps (~30 s of simulation here), recorded every 50th: still running when Ctrl-C comes
     proc = subprocess.Popen([sys.executable, "-m", "formation_mj", "run", str(SEED_FILE), "--out", str(out),
-                             "--set", "duration=2000", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                             "--set", "duration=20000", "--set", "output.log_every=50", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(4.0)  # imports, validation and the first simulated seconds
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
@@ -114,8 +115,8 @@ def test_ctrl_c_exits_130_and_closes_the_outputs(tmp_path):
     doc = json.loads((out / "seed_ch6_ct.json").read_text())
     assert doc["metrics"]["interrupted"] is True
     with np.load(out / "seed_ch6_ct.npz") as z:
-        assert 1 < len(z["t"]) < 200001
-        np.testing.assert_allclose(np.diff(z["t"]), 0.01, atol=1e-9)
+        assert 1 < len(z["t"]) < 40001
+        np.testing.assert_allclose(np.diff(z["t"]), 0.5, atol=1e-8)
     verify = subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "rrd", "verify",
                              str(out / "seed_ch6_ct.rrd")], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr

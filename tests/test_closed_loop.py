@@ -189,7 +189,10 @@ def test_runs_are_bit_identical():
         np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
 
 
-def test_control_callback_is_restored_even_on_error():
+@pytest.mark.parametrize("estimate", [None, {"masses": [40, 20, 30, 10]}], ids=["native", "python-callback"])
+def test_control_callback_is_restored_even_on_error(estimate):
+    """The exact model runs the native callback (the reference fails in the Python loop); an
+    estimate model runs the Python callback (the reference fails inside the callback)."""
     import mujoco
 
     def sentinel(m, d):
@@ -197,12 +200,13 @@ def test_control_callback_is_restored_even_on_error():
 
     mujoco.set_mjcb_control(sentinel)
     try:
-        sc = formation_mj.scenario_from_dict(seed(duration=0.5))
-        bad = formation_mj.scenario_from_dict(seed(duration=0.5))
+        extra = {"estimate": estimate} if estimate else {}
+        sc = formation_mj.scenario_from_dict(seed(duration=0.5, **extra))
+        bad = formation_mj.scenario_from_dict(seed(duration=0.5, **extra))
         formation_mj.run(sc)
         assert mujoco.get_mjcb_control() is sentinel
         class Broken:
-            def sample(self, times):
+            def sample(self, times, out=None):
                 raise RuntimeError("boom")
 
             __call__ = sample
@@ -213,3 +217,14 @@ def test_control_callback_is_restored_even_on_error():
         assert mujoco.get_mjcb_control() is sentinel
     finally:
         mujoco.set_mjcb_control(None)
+
+
+@pytest.mark.parametrize("sim", [{}, {"control": "sampled", "control_period": 0.05}])
+def test_log_every_decimates_the_record_without_changing_the_run(sim):
+    """output.log_every = 4 keeps every 4th step boundary; the control still runs at every
+    stage, so the kept rows are bit-identical to the full record's."""
+    full = _run(seed(duration=3.0, sim=dict(sim)))
+    dec = _run(seed(duration=3.0, sim=dict(sim), output={"log_every": 4}))
+    assert len(dec.t) == 300 // 4 + 1
+    for k, v in dec.arrays().items():
+        np.testing.assert_array_equal(v, full.arrays()[k][::4], err_msg=k)

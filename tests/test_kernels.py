@@ -118,3 +118,40 @@ def test_unhealthy():
     assert K.unhealthy(ok, np.array([np.nan]), ok, 1e8)
     assert K.unhealthy(ok, ok, np.array([2e8]), 1e8)
     assert K.unhealthy(np.array([-np.inf]), ok, ok, 1e8)
+
+
+def test_native_callback_offsets_match_this_mujoco():
+    """The native callback reads mjData.time and mjData.userdata at fixed offsets; this MuJoCo
+    must have them there (else the runner silently uses the Python callback: update
+    formation_mj/_native.py)."""
+    import mujoco
+
+    from formation_mj import _native
+    from formation_mj.agents import ASSETS_DIR
+    from formation_mj.builder import build
+
+    model, _, _ = build(ASSETS_DIR / "point_mass.xml", 2)
+    assert _native.available(model, mujoco.MjData(model))
+
+
+@pytest.mark.parametrize("changes", [
+    {}, {"sim": {"control": "sampled", "control_period": 0.05}}, {"output": {"log_every": 5}},
+    {"controller": {"kind": "sliding_mode", "lambda": 2.0, "gamma": 200.0, "m1": 120.0, "switching": "sign",
+                    "_replace": True}},
+    {"sim": {"integrator": "Euler"}}, {"sim": {"integrator": "implicitfast"}},
+], ids=["ct", "sampled", "log_every", "smc-sign", "euler", "implicitfast"])
+def test_native_and_python_callbacks_give_bit_identical_runs(changes):
+    import formation_mj
+    from conftest import seed
+    from formation_mj import controllers
+    from formation_mj.sim import simulate
+
+    sc = formation_mj.scenario_from_dict(seed(duration=4.0, **changes))
+    plant = formation_mj.build_plant(sc)
+    kw = dict(controller=controllers.get(sc.controller), params=sc.controller_params, reference=sc.reference,
+              estimate=None, q0=sc.agents.initial_positions, v0=sc.agents.initial_velocities, duration=sc.duration,
+              control=sc.sim.control, control_period=sc.sim.control_period, log_every=sc.output.log_every)
+    a = simulate(plant.model, plant.layout, native=True, **kw)
+    b = simulate(plant.model, plant.layout, native=False, **kw)
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
