@@ -6,7 +6,8 @@ Every agent is attached from a freshly parsed child spec under the prefix ``agen
 * ``m`` zero-force integrator actuators ``formation/qL{k}`` whose activations carry the
   average coordinate q_L as a state stepped by the plant's own integrator (see
   :mod:`formation_mj.decomposition` for why q_L needs to be a state);
-* a light and a visual-only floor, for rendering.
+* a light and a visual-only floor, for rendering;
+* the scenario's obstacles as static world geoms ``obstacle{k}`` (see :mod:`formation_mj.obstacles`).
 
 :class:`Layout` holds the index arrays that map the composed model's flat vectors to
 per-agent ``(n, m)`` blocks.
@@ -22,6 +23,7 @@ import numpy as np
 
 from .agents import AgentInfo, compile_spec, inspect_agent, parse_agent, root_body
 from .errors import ModelError
+from .obstacles import add_to_spec as _add_obstacles
 
 INTEGRATORS = {
     "Euler": mujoco.mjtIntegrator.mjINT_EULER,
@@ -85,6 +87,7 @@ class World:
     integrator: str = "RK4"
     gravity: tuple = (0.0, 0.0, -9.81)
     contacts: bool = False
+    obstacles: tuple = ()  # formation_mj.obstacles.Obstacle: static world geoms obstacle{k}
 
 
 def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
@@ -94,7 +97,7 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
         agent_path: the agent MJCF file.
         count: n >= 1.
         masses: optional (n,) total mass per agent (kg); body masses and inertias are scaled.
-        world: timestep, integrator, gravity and contacts.
+        world: timestep, integrator, gravity, contacts and obstacles.
 
     Returns:
         (model, layout, info): the compiled MjModel, its :class:`Layout` and the agent's
@@ -113,6 +116,7 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
             raise ValueError(f"masses must have shape ({count},), got {masses.shape}")
     spec = mujoco.MjSpec()
     spec.modelname = f"formation_{agent_path.stem}_x{count}"
+    spec.nuserdata = 1  # userdata[0]: the native control callback's context (formation_mj._native)
     spec.option.timestep = world.timestep
     spec.option.integrator = INTEGRATORS[world.integrator]
     spec.option.gravity = np.asarray(world.gravity, dtype=float)
@@ -135,6 +139,7 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
     light.dir = [0, 0, -1]
     light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     light.castshadow = False
+    _add_obstacles(spec, world.obstacles)
 
     compiled_agent = None
     for i in range(count):

@@ -25,7 +25,8 @@ class Plant:
 
 def world_of(scenario: Scenario) -> World:
     s = scenario.sim
-    return World(timestep=s.timestep, integrator=s.integrator, gravity=s.gravity, contacts=s.contacts)
+    return World(timestep=s.timestep, integrator=s.integrator, gravity=s.gravity, contacts=s.contacts,
+                 obstacles=scenario.obstacles)
 
 
 def build_plant(scenario: Scenario) -> Plant:
@@ -71,4 +72,5 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_
         control_period=scenario.sim.control_period,
         progress=progress,
         catch_interrupt=catch_interrupt,
+        log_every=scenario.output.log_every,
     )

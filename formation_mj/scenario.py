@@ -23,6 +23,8 @@ from . import controllers
 from .agents import AgentInfo, inspect_agent, resolve_agent_path
 from .builder import INTEGRATORS
 from .errors import ModelError, ScenarioError
+from .obstacles import DEFAULT_RGBA, SIZE_LEN, SIZE_MEANING, Obstacle
+from .obstacles import TYPES as OBSTACLE_TYPES
 from .references import Formation, Polynomial, Reference, Sinusoids, Transition
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
@@ -36,10 +38,13 @@ SCHEMA = {
     "formation": {"initial", "transitions"},
     "controller": None,  # checked per controller kind
     "estimate": {"masses", "model"},
-    "output": {"video", "fps", "width", "height", "rerun"},
+    "output": {"video", "fps", "width", "height", "rerun", "log_every"},
     "metrics": {"threshold", "after"},
+    "compare": None,  # [compare.NAME] controller variants, checked by formation_mj.compare
+    "obstacles": None,  # an array of tables ([[obstacles]]), checked by _obstacles
 }
 TRANSITION_KEYS = {"start", "end", "to"}
+OBSTACLE_KEYS = {"type", "pos", "size", "rgba"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,6 +86,7 @@ class OutputConfig:
     width: int = 640
     height: int = 480
     rerun: bool = True
+    log_every: int = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,6 +113,7 @@ class Scenario:
     metrics: MetricsConfig
     source: Path | None
     resolved: dict
+    obstacles: tuple = ()  # formation_mj.obstacles.Obstacle
 
     @property
     def n(self) -> int:
@@ -289,7 +296,8 @@ class Checker:
     def choice(self, table, name, choices, *, default=None, required=False):
         v = self.string(table, name, default=default, required=required)
         if v is not None and v not in choices:
-            close = difflib.get_close_matches(v, list(choices), n=1, cutoff=0.5)
+            folded = [c for c in choices if c.lower() == v.lower()]
+            close = folded or difflib.get_close_matches(v, list(choices), n=1, cutoff=0.5)
             hint = f"; did you mean '{close[0]}'?" if close else ""
             self.fail(name, f"{v!r} is not one of {', '.join(choices)}{hint}")
         return v
@@ -402,6 +410,10 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     for section, keys in SCHEMA.items():
         if keys is not None and section in data:
             c.sub(section).unknown(c.table(data, section), keys)
+    if "compare" in data:  # variants for `formation-mj compare`: each must be a valid scenario
+        from .compare import check_variants
+
+        check_variants(data, source=source, base_dir=base_dir)
 
     name = c.string(data, "name", required=True)
     if not NAME_RE.match(name) or name in (".", ".."):
@@ -491,13 +503,17 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         prev_end = end
     reference = Reference(average=average, formation=Formation(initial=initial, transitions=tuple(transitions)))
 
+    obstacles = _obstacles(data, source)
+
     # [controller]
     ct_table = c.table(data, "controller", required=True)
     cc = c.sub("controller")
     ckind = cc.choice(ct_table, "kind", tuple(controllers.REGISTRY), required=True)
     module = controllers.get(ckind)
     cc.unknown(ct_table, module.KEYS)
-    ctx = controllers.Context(n=n, m=m, timestep=timestep, duration=duration, joint_names=info.joint_names)
+    ctx = controllers.Context(n=n, m=m, timestep=timestep, duration=duration, joint_names=info.joint_names,
+                              extra={"obstacles": obstacles, "integrator": integrator, "control": control,
+                                     "control_period": control_period})
     params = module.parse_params(ct_table, n, m, cc, ctx)
     if ckind == "computed_torque":
         _check_ct_discrete_stability(cc, params, timestep, integrator, control, control_period)
@@ -527,7 +543,12 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         width=co.integer(ot, "width", default=640, minimum=16, maximum=4096),
         height=co.integer(ot, "height", default=480, minimum=16, maximum=4096),
         rerun=co.boolean(ot, "rerun", default=True),
+        log_every=co.integer(ot, "log_every", default=1, minimum=1),
     )
+    nsteps = int(round(duration / timestep))
+    if nsteps % output.log_every:
+        co.fail("log_every", f"{output.log_every} does not divide the run's {nsteps} steps "
+                             f"(duration / sim.timestep)")
     mt = c.table(data, "metrics")
     cm = c.sub("metrics")
     metrics = MetricsConfig(threshold=cm.positive(mt, "threshold", default=1e-3),
@@ -541,10 +562,32 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
                           initial_velocities=v0)
     resolved = _resolved(data, name, description, duration, seed, sim, agents, reference, ckind, ct_table,
                          estimate, output, metrics)
+    resolved["obstacles"] = [ob.resolved() for ob in obstacles]
     return Scenario(name=name, description=description, duration=duration, seed=seed, sim=sim, agents=agents,
                     reference=reference, controller=ckind, controller_params=params, estimate=estimate,
                     output=output, metrics=metrics, source=Path(source) if source is not None else None,
-                    resolved=resolved)
+                    resolved=resolved, obstacles=obstacles)
+
+
+def _obstacles(data: dict, source) -> tuple:
+    """The top-level ``[[obstacles]]`` array: static world geoms (see :mod:`formation_mj.obstacles`)."""
+    raw = data.get("obstacles", [])
+    if not isinstance(raw, list) or not all(isinstance(x, dict) for x in raw):
+        Checker(source).fail("obstacles", "expected an array of tables ([[obstacles]])")
+    out = []
+    for k, ot in enumerate(raw):
+        co = Checker(source, f"obstacles[{k}]")
+        co.unknown(ot, OBSTACLE_KEYS)
+        kind = co.choice(ot, "type", OBSTACLE_TYPES, required=True)
+        pos = co.array(ot, "pos", (3,), required=True, what="world x, y, z of the centre")
+        size = co.array(ot, "size", (SIZE_LEN[kind],), required=True, positive=True,
+                        what=f"{kind}: {SIZE_MEANING[kind]}")
+        rgba = co.array(ot, "rgba", (4,), default=np.array(DEFAULT_RGBA), what="red, green, blue, alpha")
+        if np.any(rgba < 0) or np.any(rgba > 1):
+            co.fail("rgba", "values must lie in [0, 1]")
+        out.append(Obstacle(type=kind, pos=tuple(float(x) for x in pos), size=tuple(float(x) for x in size),
+                            rgba=tuple(float(x) for x in rgba)))
+    return tuple(out)
 
 
 def _check_ct_discrete_stability(cc: Checker, params, h, integrator, control, period) -> None:

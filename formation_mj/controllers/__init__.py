@@ -80,7 +80,11 @@ class Output:
 @dataclasses.dataclass(frozen=True)
 class Context:
     """Scenario facts beyond the ``[controller]`` table that a law may use (known to the
-    controller by design, not measured): sizes, the timestep and the agent's joint names."""
+    controller by design, not measured): sizes, the timestep and the agent's joint names.
+
+    ``extra`` (filled by the scenario): ``obstacles`` (tuple of
+    :class:`formation_mj.obstacles.Obstacle`, the ``[[obstacles]]`` array), ``integrator``,
+    ``control`` and ``control_period`` (for discrete-time stability checks)."""
 
     n: int
     m: int
@@ -106,10 +110,14 @@ def gain_array(value, n: int, m: int, *, L=None, E=None) -> np.ndarray:
 
 
 from . import computed_torque, sliding_mode  # noqa: E402
+from . import obstacle_potentials, potentials, synchronization  # noqa: E402  (chapter 2 and 4 baselines)
 
 REGISTRY = {
     computed_torque.NAME: computed_torque,
     sliding_mode.NAME: sliding_mode,
+    synchronization.NAME: synchronization,
+    potentials.NAME: potentials,
+    obstacle_potentials.NAME: obstacle_potentials,
 }
 
 
