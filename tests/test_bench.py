@@ -1,0 +1,92 @@
+"""The benchmark: its quick smoke mode writes every section (no timing assertions: performance
+targets are judged by the benchmark itself, never by timed tests), and its dense reference
+implementation gives the structured path's trajectories, so the contrast is honest."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import formation_mj
+from conftest import ROOT
+from formation_mj.bench import TARGETS, grid_scenario, run_dense
+
+SECTIONS = ("machine", "versions", "seed", "scaling", "dense", "memory", "sweep", "summary")
+
+
+def _positive_finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "formation_mj.bench", "--quick", "--json", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    for key in SECTIONS:
+        assert key in doc, key
+    assert doc["mode"] == "quick"
+    assert doc["machine"]["cpu_count"] >= 1 and doc["machine"]["platform"]
+    assert doc["versions"]["mujoco"] and doc["versions"]["numpy"]
+
+    seed = doc["seed"]
+    for k in ("ratio_full", "ratio_sim", "bare_s", "full_s", "sim_s"):
+        assert _positive_finite(seed[k]), (k, seed[k])
+    sizes = [p["n"] for p in doc["scaling"]["points"]]
+    assert len(sizes) == 3 and sizes == sorted(sizes)
+    for p in doc["scaling"]["points"]:
+        assert _positive_finite(p["ratio"]) and _positive_finite(p["us_per_step"])
+    assert _positive_finite(doc["scaling"]["growth"]["ratio"])
+    assert [p["n"] for p in doc["dense"]["points"]] == sizes
+    for p in doc["dense"]["points"]:
+        assert _positive_finite(p["ratio"]) and _positive_finite(p["ratio_to_structured"])
+        assert isinstance(p["extrapolated"], bool) and 1 <= p["steps_timed"] <= p["steps"]
+    assert _positive_finite(doc["memory"]["peak_rss_bytes"])
+
+    # The sweep figure is reported as not applicable, not faked.
+    assert doc["sweep"]["applicable"] is False and doc["sweep"]["speedup_2_workers"] is None
+    assert {r["key"] for r in doc["summary"]} == set(TARGETS)
+    # Quick mode never judges the targets.
+    assert all(r["met"] is None for r in doc["summary"])
+    for label in ("seed", "growth", "peak RSS", "sweep", "mujoco", "numpy", "CPU"):
+        assert label in proc.stdout, label
+
+
+@pytest.mark.parametrize("model", ["point_mass", "planar_body_offset"])
+def test_dense_reference_gives_the_structured_trajectories(model):
+    # planar_body_offset has a configuration-dependent M, so the dense Sdot / C_a term is used.
+    sc = formation_mj.scenario_from_dict(grid_scenario(5, 2.0, model=model))
+    structured = formation_mj.run(sc)
+    dense = run_dense(sc)
+    assert structured.diverged is None and dense.diverged is None
+    for k in ("t", "q", "qvel", "qa", "e", "edot", "u", "ua", "T", "V"):
+        a, b = getattr(structured, k), getattr(dense, k)
+        assert a.shape == b.shape, k
+        scale = max(1.0, float(np.abs(a).max()))
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9 * scale, err_msg=k)
+
+
+def test_dense_path_is_not_bypassed_by_the_loop():
+    # run_dense checks that its law and terms ran at every RK4 stage; here the counts directly.
+    from formation_mj import bench
+
+    sc = formation_mj.scenario_from_dict(grid_scenario(3, 0.05))
+    seen = {}
+    original = bench.DenseComputedTorque.compute
+
+    def counting(self, *args):
+        seen["calls"] = self.calls + 1
+        return original(self, *args)
+
+    bench.DenseComputedTorque.compute = counting
+    try:
+        run_dense(sc)
+    finally:
+        bench.DenseComputedTorque.compute = original
+    assert seen["calls"] >= 5 * 4
