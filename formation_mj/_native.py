@@ -76,8 +76,8 @@ def control(m_ptr, d_ptr):
         row = C[7]
     hold = C[4]
     step = C[5]
-    apply = hold == 1 or (boundary and step % hold == 0)
-    need_ta = apply and hold > 1
+    apply = hold == 0 or (boundary and step % hold == 0)  # hold 0: continuous control
+    need_ta = apply and hold > 0
     F = carray(_ptr(C[32]), (1,), np.float64)
     has_mdot = C[2] < 0  # never: a runtime value, so the kernel is the same specialisation as in Python
     _kernels.stage(C[2], C[3], has_mdot, apply, need_ta, row, t, F[0],

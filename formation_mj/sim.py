@@ -150,9 +150,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     n, m = layout.n, layout.m
     dt = model.opt.timestep
     nsteps = int(round(duration / dt))
-    hold = 1
+    hold = 0  # steps per sample; 0: continuous (the law runs at every integrator stage)
     if control == "sampled":
-        hold = int(round(control_period / dt))
+        hold = max(1, int(round(control_period / dt)))
     elif control != "continuous":
         raise ValueError(f"unknown control mode {control!r}")
 
@@ -218,8 +218,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                 state["boundary"] = False
                 row = state["row"]
             t = d_.time
-            apply = hold == 1 or (boundary and step % hold == 0)
-            _kernels.stage(law, switching, Mdot is not no_mdot, apply, apply and hold > 1, row, t, bl, q, qdot,
+            apply = hold == 0 or (boundary and step % hold == 0)
+            _kernels.stage(law, switching, Mdot is not no_mdot, apply, apply and hold > 0, row, t, bl, q, qdot,
                            act, ctrl, h_or_bias, minus, M, Mdot, refs.at(step, t), P, IX, JX, PH, OUT,
                            rec.block, rec.scalars)
         if native and direct and _native.available(model, d):
@@ -284,7 +284,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             if boundary:
                 state["boundary"] = False
                 row = state["row"]
-            apply = hold == 1 or (boundary and step % hold == 0)
+            apply = hold == 0 or (boundary and step % hold == 0)
             if not (apply or row >= 0):
                 return
             t = d_.time

@@ -228,3 +228,12 @@ def test_log_every_decimates_the_record_without_changing_the_run(sim):
     assert len(dec.t) == 300 // 4 + 1
     for k, v in dec.arrays().items():
         np.testing.assert_array_equal(v, full.arrays()[k][::4], err_msg=k)
+
+
+def test_sampled_at_the_timestep_holds_over_each_step():
+    """sampled with control_period = timestep is a zero-order hold per step (the law is
+    evaluated once per step, at its start), not continuous control."""
+    cont = _run(seed(duration=2.0))
+    samp = _run(seed(duration=2.0, sim={"control": "sampled", "control_period": 0.01}))
+    assert np.abs(samp.e - cont.e).max() > 1e-6
+    assert np.abs(samp.e[-1]).max() < 0.5 * np.abs(samp.e[0]).max()
