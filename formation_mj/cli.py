@@ -57,6 +57,10 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("recording", metavar="RUN.rrd", type=Path)
     w.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 and print its URL")
     w.add_argument("--port", type=int, default=9090, help="web viewer port (default 9090)")
+
+    from .compare import add_arguments as _compare_arguments
+
+    _compare_arguments(sub.add_parser("compare", help="run one scenario under several controllers, side by side"))
     return p
 
 
@@ -64,7 +68,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         return {"run": cmd_run, "validate": cmd_validate, "list": cmd_list, "info": cmd_info,
-                "view": cmd_view}[args.command](args)
+                "view": cmd_view, "compare": cmd_compare}[args.command](args)
     except FormationError as exc:
         _error(str(exc))
         return exc.exit_code
@@ -120,6 +124,12 @@ def cmd_run(args) -> int:
         from .video import check_gl
 
         check_gl()
+    from . import _kernels
+
+    took = _kernels.warm_up()
+    if took > 0.5 and not args.quiet:
+        print(f"compiled the control kernels in {took:.1f} s (once: numba caches them for later runs)",
+              file=sys.stderr)
     status = EXIT_OK
     for sc, video in zip(scenarios, video_wanted):
         code = _run_one(sc, out, video=video, rerun=sc.output.rerun and not args.no_rerun, quiet=args.quiet)
@@ -235,9 +245,24 @@ def cmd_list(args) -> int:
 def cmd_info(args) -> int:
     from .agents import inspect_agent, resolve_agent_path
 
-    info = inspect_agent(resolve_agent_path(args.agent, Path.cwd()))
+    from .agents import bundled_agents
+    from .errors import ModelError
+
+    path = resolve_agent_path(args.agent, Path.cwd())
+    try:
+        info = inspect_agent(path)
+    except ModelError as exc:
+        if not path.exists():
+            raise ModelError(path, f"file not found (bundled agents: {', '.join(bundled_agents())})") from None
+        raise exc
     print(info.describe())
     return EXIT_OK
+
+
+def cmd_compare(args) -> int:
+    from .compare import cmd
+
+    return cmd(args)
 
 
 def cmd_view(args) -> int:

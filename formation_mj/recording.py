@@ -120,8 +120,35 @@ def write_recording(path, scenario, plant, result) -> None:
         rec.disconnect()
 
 
+def log_run(rec: rr.RecordingStream, scenario, plant, result, *, prefix: str = "") -> None:
+    """Logs one run into an open recording, every entity under ``prefix`` (e.g. ``"/ct"``).
+
+    For writing several runs side by side into one recording (``formation-mj compare``): no
+    recording name and no blueprint are sent (the caller sends its own); the entity layout
+    under the prefix is the one :func:`write_recording` writes at the root.
+    """
+    _write(_Prefixed(rec, prefix) if prefix else rec, scenario, plant, result, standalone=False)
+
+
+class _Prefixed:
+    """A RecordingStream whose ``log`` / ``send_columns`` paths are put under a prefix."""
+
+    def __init__(self, rec: rr.RecordingStream, prefix: str):
+        self._rec = rec
+        self._prefix = "/" + prefix.strip("/")
+
+    def log(self, path, *args, **kwargs):
+        return self._rec.log(self._prefix + path, *args, **kwargs)
+
+    def send_columns(self, path, *args, **kwargs):
+        return self._rec.send_columns(self._prefix + path, *args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._rec, name)
+
+
 # ---------------------------------------------------------------------------------------------
-def _write(rec: rr.RecordingStream, scenario, plant, result) -> None:
+def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = True) -> None:
     model, layout = plant.model, plant.layout
     n, m = layout.n, layout.m
     names = tuple(plant.info.joint_names)
@@ -130,7 +157,8 @@ def _write(rec: rr.RecordingStream, scenario, plant, result) -> None:
     rows = visual_rows(t)
     vns = ns[rows]
 
-    rec.send_recording_name(scenario.name)
+    if standalone:
+        rec.send_recording_name(scenario.name)
 
     # Positions of the agents' root bodies at the visual frames, actual and desired.
     d = mujoco.MjData(model)
@@ -140,7 +168,9 @@ def _write(rec: rr.RecordingStream, scenario, plant, result) -> None:
     pos_des = _root_positions(model, d, roots, qd)
 
     _, scale = _xyt_scale(pos, pos_des, float(t[-1] - t[0]) if len(t) > 1 else 0.0)
-    rec.send_blueprint(_blueprint(result.s is not None, pos, pos_des, t, scale), make_active=True, make_default=True)
+    if standalone:
+        rec.send_blueprint(_blueprint(result.s is not None, pos, pos_des, t, scale), make_active=True,
+                           make_default=True)
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
     rec.log("/xyt", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
 
@@ -378,7 +408,16 @@ def _log_decomposed(rec, root, prefix, arr, n, m, names, ns) -> None:
             _series(rec, (*root, part, names[k]), arr[:, row, k], ns, f"{part}.{names[k]}", color)
 
 
+MAX_SERIES_AGENTS = 32
+"""Above this many agents the formation rows and per-agent inputs are logged as summaries
+(max abs and RMS over the rows, per DOF) instead of one series per coordinate: thousands of
+lines make the viewer slow and unreadable. The npz keeps every coordinate."""
+
+
 def _log_series(rec, result, n, m, names, ns) -> None:
+    if n > MAX_SERIES_AGENTS:
+        _log_summaries(rec, result, m, names, ns)
+        return
     _log_decomposed(rec, ("errors",), "e", result.e, n, m, names, ns)
     if result.s is not None:
         _log_decomposed(rec, ("sliding",), "s", result.s, n, m, names, ns)
@@ -387,6 +426,27 @@ def _log_series(rec, result, n, m, names, ns) -> None:
         for k in range(m):
             color = PALETTE[(i * m + k) % len(PALETTE)]
             _series(rec, ("inputs", "T", f"agent{i}", names[k]), result.T[:, i, k], ns, f"agent{i}.{names[k]}", color)
+    _series(rec, ("lyapunov", "V"), result.V, ns, "V", (20, 20, 20))
+
+
+def _log_summaries(rec, result, m, names, ns) -> None:
+    """Large groups: the L row as is; the E rows and the agents' inputs as max abs / RMS."""
+    groups = [("errors", "e", result.e)] + ([("sliding", "s", result.s)] if result.s is not None else [])
+    for root, sym, arr in groups:
+        for k in range(m):
+            _series(rec, (root, f"{sym}_L", names[k]), arr[:, 0, k], ns, f"{sym}_L.{names[k]}", PALETTE[k % len(PALETTE)])
+    for root, label, arr in [(("errors",), "e_E", result.e[:, 1:]), (("inputs", "T_a"), "T_E", result.ua[:, 1:]),
+                             (("inputs", "T"), "T_i", result.T)] + (
+            [(("sliding",), "s_E", result.s[:, 1:])] if result.s is not None else []):
+        for k in range(m):
+            col = arr[:, :, k]
+            _series(rec, (*root, f"{label}_max_abs", names[k]), np.abs(col).max(axis=1), ns,
+                    f"max |{label}.{names[k]}|", PALETTE[(2 * k) % len(PALETTE)])
+            _series(rec, (*root, f"{label}_rms", names[k]), np.sqrt(np.mean(col ** 2, axis=1)), ns,
+                    f"rms {label}.{names[k]}", PALETTE[(2 * k + 1) % len(PALETTE)])
+    for k in range(m):
+        _series(rec, ("inputs", "T_a", "T_L", names[k]), result.ua[:, 0, k], ns, f"T_L.{names[k]}",
+                PALETTE[k % len(PALETTE)])
     _series(rec, ("lyapunov", "V"), result.V, ns, "V", (20, 20, 20))
 
 

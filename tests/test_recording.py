@@ -328,3 +328,26 @@ def test_visual_rows():
     t = np.arange(11) * 0.1  # slower than 30 Hz: every row
     np.testing.assert_array_equal(R.visual_rows(t), np.arange(11))
     np.testing.assert_array_equal(R.visual_rows(np.arange(202) * 0.01)[-2:], [200, 201])
+
+
+def test_large_groups_log_summaries_not_one_series_per_coordinate(tmp_path):
+    """Above MAX_SERIES_AGENTS agents the E rows and inputs go to the viewer as max-abs / RMS
+    series (the npz keeps every coordinate): 40 agents give a handful of series, not 240."""
+    n = R.MAX_SERIES_AGENTS + 8
+    d = {"name": "big", "duration": 0.5, "sim": {"gravity": [0, 0, 0]},
+         "agents": {"model": "point_mass", "count": n, "initial_positions": [[2.0 * i, 0.0] for i in range(n)]},
+         "average": {"kind": "polynomial", "coefficients": [[0, 1.0], [0, 0]]},
+         "formation": {"initial": [[-2.0, 0.5]] * (n - 1)},
+         "controller": {"kind": "computed_torque", "kp": 10.0, "kv": 5.0}}
+    sc = formation_mj.scenario_from_dict(d)
+    plant = formation_mj.build_plant(sc)
+    result = formation_mj.run(sc, plant=plant)
+    path = tmp_path / "big.rrd"
+    R.write_recording(path, sc, plant, result)
+    with rr.server.Server(host="127.0.0.1", datasets={"big": [path]}) as srv:
+        client = srv.client()
+        paths = [p for p in client.get_dataset("big").schema().entity_paths() if p.startswith(("/errors", "/inputs"))]
+        assert len(paths) < 30, paths
+        table = _read(client, "big", [R.entity_path("errors", "e_E_max_abs", "x")])
+        got = _scalar_column(table, R.entity_path("errors", "e_E_max_abs", "x"))
+        np.testing.assert_array_equal(got, np.abs(result.e[:, 1:, 0]).max(axis=1))
