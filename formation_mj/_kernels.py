@@ -15,7 +15,8 @@ Conventions as in :mod:`formation_mj.decomposition`: per-agent and decomposed ar
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import carray, cfunc, njit, types
+from numba.extending import intrinsic
 
 CT, SMC = 0, 1
 SIGN, SATURATION = 0, 1
@@ -109,21 +110,30 @@ def S_mul(phi, v, out):
 
 
 @njit(cache=True)
-def S_inv_mul(phi, xa, out):
-    """out = S^-1 x_a."""
+def tail_sums(phi, xa, R):
+    """The two sums behind S^-1: R_i = sum_{j > i} x_E_j (rows of xa below i) into R, and
+    returns corr = sum_i phi_i R_i, so that (S^-1 x_a)_i = R_i + x_L - corr."""
     n, m = xa.shape
     corr = np.zeros(m)
     for a in range(m):
-        out[n - 1, a] = 0.0
+        R[n - 1, a] = 0.0
     for i in range(n - 2, -1, -1):
         for a in range(m):
-            out[i, a] = out[i + 1, a] + xa[i + 1, a]
+            R[i, a] = R[i + 1, a] + xa[i + 1, a]
     for i in range(n):
         for a in range(m):
             acc = 0.0
             for b in range(m):
-                acc += phi[i, a, b] * out[i, b]
+                acc += phi[i, a, b] * R[i, b]
             corr[a] += acc
+    return corr
+
+
+@njit(cache=True)
+def S_inv_mul(phi, xa, out):
+    """out = S^-1 x_a."""
+    n, m = xa.shape
+    corr = tail_sums(phi, xa, out)
     for i in range(n):
         for a in range(m):
             out[i, a] += xa[0, a] - corr[a]
@@ -343,20 +353,9 @@ def law_stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref,
                     V += 0.5 * y[i, a] * M[i, a, c] * y[i, c]
     if not apply:
         return V
-    # pass 3 (backwards): R_i = sum_{j > i} w_E_j and corr = sum phi_i R_i, for S^-1 w
+    # pass 3 (backwards): the sums of S^-1 w
     R = work[3]
-    corr = np.zeros(m)
-    for a in range(m):
-        R[n - 1, a] = 0.0
-    for i in range(n - 2, -1, -1):
-        for a in range(m):
-            R[i, a] = R[i + 1, a] + w[i + 1, a]
-    for i in range(n):
-        for a in range(m):
-            acc = 0.0
-            for c in range(m):
-                acc += phi[i, a, c] * R[i, c]
-            corr[a] += acc
+    corr = tail_sums(phi, w, R)
     # pass 4: T_i = M_i (y_i - b) + h_i with y_i = R_i + w_L - corr
     for i in range(n):
         for a in range(m):
@@ -440,3 +439,69 @@ def warm_up() -> float:
               JX, PH, OUT, REC, RS)
     _WARM[0] = True
     return time.perf_counter() - start
+
+
+# ---- the native control callback (see formation_mj._native) ----------------------------------
+# It lives in this file because numba's on-disk cache is invalidated per source file: a cached
+# callback in another file would keep calling an old compiled copy of ``stage``.
+WORD_TIME = 20081       # mjData.time, in 8-byte words from the struct's start (mujoco 4.0.x)
+WORD_USERDATA = 20101   # mjData.userdata (a pointer)
+
+SLOTS = ("n", "m", "law", "switching", "hold", "step", "boundary", "row", "base", "chunk", "miss",
+         "K", "N", "qpos", "qvel", "act", "ctrl", "bias", "passive", "M", "nomdot", "T0", "TH", "R0", "RH",
+         "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F")
+
+
+@intrinsic
+def _ptr(typingctx, addr):
+    """An int64 address as a ``void *``."""
+    sig = types.voidptr(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
+
+    return sig, codegen
+
+
+@cfunc(types.void(types.voidptr, types.voidptr), cache=True)
+def control(m_ptr, d_ptr):
+    words = carray(d_ptr, (WORD_USERDATA + 1,), np.int64)
+    t = carray(d_ptr, (WORD_TIME + 1,), np.float64)[WORD_TIME]
+    C = carray(_ptr(carray(_ptr(words[WORD_USERDATA]), (1,), np.int64)[0]), (len(SLOTS),), np.int64)
+    n, m = C[0], C[1]
+    nv = n * m
+    chunk = C[9]
+    k = C[5] - C[8]
+    T0 = carray(_ptr(C[21]), (chunk + 1,), np.float64)
+    TH = carray(_ptr(C[22]), (chunk,), np.float64)
+    if t == T0[k]:
+        ref = carray(_ptr(C[23]), (chunk + 1, 3, n, m), np.float64)[k]
+    elif k < chunk and t == TH[k]:
+        ref = carray(_ptr(C[24]), (chunk, 3, n, m), np.float64)[k]
+    elif t == T0[k + 1]:
+        ref = carray(_ptr(C[23]), (chunk + 1, 3, n, m), np.float64)[k + 1]
+    else:
+        C[10] = 1
+        return
+    boundary = C[6] == 1
+    row = -1
+    if boundary:
+        C[6] = 0
+        row = C[7]
+    hold = C[4]
+    step = C[5]
+    apply = hold == 0 or (boundary and step % hold == 0)  # hold 0: continuous control
+    need_ta = apply and hold > 0
+    F = carray(_ptr(C[32]), (1,), np.float64)
+    has_mdot = C[2] < 0  # never: a runtime value, so the kernel is the same specialisation as in Python
+    stage(C[2], C[3], has_mdot, apply, need_ta, row, t, F[0],
+                   carray(_ptr(C[13]), (n, m), np.float64), carray(_ptr(C[14]), (n, m), np.float64),
+                   carray(_ptr(C[15]), (m,), np.float64), carray(_ptr(C[16]), (nv + m,), np.float64),
+                   carray(_ptr(C[17]), (n, m), np.float64), carray(_ptr(C[18]), (n, m), np.float64),
+                   carray(_ptr(C[19]), (n, m, m), np.float64), carray(_ptr(C[20]), (1, 1, 1), np.float64),
+                   ref, carray(_ptr(C[25]), (5, n, m), np.float64), carray(_ptr(C[26]), (2, n, m), np.int64),
+                   carray(_ptr(C[27]), (2, m), np.int64), carray(_ptr(C[28]), (2, n, m, m), np.float64),
+                   carray(_ptr(C[29]), (12, n, m), np.float64), carray(_ptr(C[30]), (C[11], C[12], n, m), np.float64),
+                   carray(_ptr(C[31]), (2, C[12]), np.float64))
+
+

@@ -24,71 +24,11 @@ from __future__ import annotations
 import ctypes
 
 import numpy as np
-from numba import carray, cfunc, types
-from numba.extending import intrinsic
 
 from . import _kernels
+from ._kernels import SLOTS, WORD_TIME, WORD_USERDATA, control  # noqa: F401  (one source file, see there)
 
-WORD_TIME = 20081       # mjData.time, in 8-byte words from the struct's start (mujoco 4.0.x)
-WORD_USERDATA = 20101   # mjData.userdata (a pointer)
-
-SLOTS = ("n", "m", "law", "switching", "hold", "step", "boundary", "row", "base", "chunk", "miss",
-         "K", "N", "qpos", "qvel", "act", "ctrl", "bias", "passive", "M", "nomdot", "T0", "TH", "R0", "RH",
-         "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F")
 S = {name: i for i, name in enumerate(SLOTS)}
-
-
-@intrinsic
-def _ptr(typingctx, addr):
-    """An int64 address as a ``void *``."""
-    sig = types.voidptr(types.int64)
-
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
-
-    return sig, codegen
-
-
-@cfunc(types.void(types.voidptr, types.voidptr), cache=True)
-def control(m_ptr, d_ptr):
-    words = carray(d_ptr, (WORD_USERDATA + 1,), np.int64)
-    t = carray(d_ptr, (WORD_TIME + 1,), np.float64)[WORD_TIME]
-    C = carray(_ptr(carray(_ptr(words[WORD_USERDATA]), (1,), np.int64)[0]), (len(SLOTS),), np.int64)
-    n, m = C[0], C[1]
-    nv = n * m
-    chunk = C[9]
-    k = C[5] - C[8]
-    T0 = carray(_ptr(C[21]), (chunk + 1,), np.float64)
-    TH = carray(_ptr(C[22]), (chunk,), np.float64)
-    if t == T0[k]:
-        ref = carray(_ptr(C[23]), (chunk + 1, 3, n, m), np.float64)[k]
-    elif k < chunk and t == TH[k]:
-        ref = carray(_ptr(C[24]), (chunk, 3, n, m), np.float64)[k]
-    elif t == T0[k + 1]:
-        ref = carray(_ptr(C[23]), (chunk + 1, 3, n, m), np.float64)[k + 1]
-    else:
-        C[10] = 1
-        return
-    boundary = C[6] == 1
-    row = -1
-    if boundary:
-        C[6] = 0
-        row = C[7]
-    hold = C[4]
-    step = C[5]
-    apply = hold == 0 or (boundary and step % hold == 0)  # hold 0: continuous control
-    need_ta = apply and hold > 0
-    F = carray(_ptr(C[32]), (1,), np.float64)
-    has_mdot = C[2] < 0  # never: a runtime value, so the kernel is the same specialisation as in Python
-    _kernels.stage(C[2], C[3], has_mdot, apply, need_ta, row, t, F[0],
-                   carray(_ptr(C[13]), (n, m), np.float64), carray(_ptr(C[14]), (n, m), np.float64),
-                   carray(_ptr(C[15]), (m,), np.float64), carray(_ptr(C[16]), (nv + m,), np.float64),
-                   carray(_ptr(C[17]), (n, m), np.float64), carray(_ptr(C[18]), (n, m), np.float64),
-                   carray(_ptr(C[19]), (n, m, m), np.float64), carray(_ptr(C[20]), (1, 1, 1), np.float64),
-                   ref, carray(_ptr(C[25]), (5, n, m), np.float64), carray(_ptr(C[26]), (2, n, m), np.int64),
-                   carray(_ptr(C[27]), (2, m), np.int64), carray(_ptr(C[28]), (2, n, m, m), np.float64),
-                   carray(_ptr(C[29]), (12, n, m), np.float64), carray(_ptr(C[30]), (C[11], C[12], n, m), np.float64),
-                   carray(_ptr(C[31]), (2, C[12]), np.float64))
 
 
 def available(model, data) -> bool:

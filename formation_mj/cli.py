@@ -111,13 +111,7 @@ def cmd_run(args) -> int:
         _error(f"name: {', '.join(sorted(dup))} is used by more than one scenario (outputs would collide)")
         return EXIT_INVALID
     out = args.out
-    if out.exists() and not out.is_dir():
-        _error(f"--out {out}: exists and is not a directory")
-        return EXIT_INVALID
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        _error(f"--out {out}: cannot create it ({exc.strerror})")
+    if not prepare_out_dir(out):
         return EXIT_INVALID
     video_wanted = [args.video or sc.output.video for sc in scenarios]
     if any(video_wanted):
@@ -137,6 +131,19 @@ def cmd_run(args) -> int:
             return code
         status = max(status, code)
     return status
+
+
+def prepare_out_dir(out: Path) -> bool:
+    """Creates the output directory; False (after a one-line error) when it cannot be used."""
+    if out.exists() and not out.is_dir():
+        _error(f"--out {out}: exists and is not a directory")
+        return False
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _error(f"--out {out}: cannot create it ({exc.strerror})")
+        return False
+    return True
 
 
 def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool) -> int:

@@ -422,7 +422,7 @@ def add_arguments(p) -> None:
 
 
 def cmd(args) -> int:
-    from .cli import EXIT_DIVERGED, EXIT_INVALID, EXIT_OK, _error
+    from .cli import EXIT_DIVERGED, EXIT_INVALID, EXIT_OK, _error, prepare_out_dir
 
     names = None
     if args.controllers is not None:
@@ -432,13 +432,7 @@ def cmd(args) -> int:
             return EXIT_INVALID
     base, variants = load_variants(args.scenario, names, args.overrides)
     out = args.out
-    if out.exists() and not out.is_dir():
-        _error(f"--out {out}: exists and is not a directory")
-        return EXIT_INVALID
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        _error(f"--out {out}: cannot create it ({exc.strerror})")
+    if not prepare_out_dir(out):
         return EXIT_INVALID
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr))
     runs = run_variants(variants, log=log)

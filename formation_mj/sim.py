@@ -179,6 +179,14 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     source = plant_terms or estimate
     constant_M = source.layout.constant_inertia
     state = {"row": -1, "step": 0, "boundary": False}
+
+    def take_boundary():
+        """(step, at a step boundary, record row or -1): the first callback of a step is at
+        its boundary (MuJoCo's step starts with a full forward pass)."""
+        if state["boundary"]:
+            state["boundary"] = False
+            return state["step"], True, state["row"]
+        return state["step"], False, -1
     qpos, qvel, act, ctrl = d.qpos, d.qvel, d.act, d.ctrl  # views into d: d_ in the callback is d
     q, qdot = qpos.reshape(n, m), qvel.reshape(n, m)
     fast = _fast_law(controller, params)
@@ -211,12 +219,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                     _kernels.phi_of(M, PH[0], Ms_inv)
                     if terms.Mdot is not None:
                         _kernels.phidot_of(M, Mdot, PH[0], Ms_inv, PH[1])
-            step = state["step"]
-            boundary = state["boundary"]
-            row = -1
-            if boundary:
-                state["boundary"] = False
-                row = state["row"]
+            step, boundary, row = take_boundary()
             t = d_.time
             apply = hold == 0 or (boundary and step % hold == 0)
             _kernels.stage(law, switching, Mdot is not no_mdot, apply, apply and hold > 0, row, t, bl, q, qdot,
@@ -278,12 +281,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             np.subtract(q[:-1], q[1:], out=qa[1:])
             qa_dot[:] = D.S(qdot)
             ctrl[layout.ql_actuators] = qa_dot[0]
-            step = state["step"]
-            boundary = state["boundary"]
-            row = -1
-            if boundary:
-                state["boundary"] = False
-                row = state["row"]
+            step, boundary, row = take_boundary()
             apply = hold == 0 or (boundary and step % hold == 0)
             if not (apply or row >= 0):
                 return
