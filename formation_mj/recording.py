@@ -394,60 +394,60 @@ def decomposed_labels(prefix: str, n: int):
     return [(0, f"{prefix}_L")] + [(j, f"{prefix}_E[{j}]") for j in range(1, n)]
 
 
-def _series(rec, parts, values, ns, name, color) -> None:
-    path = entity_path(*parts)
-    rec.log(path, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True, strict=True)
-    rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
-                     columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)), strict=True)
+def series_layout(result, names, *, summaries: bool | None = None):
+    """The time-series entities of a run: a list of (path, values (N, K), labels (K,)).
 
+    One entity per group, each row holding all its components (rerun draws one line per
+    instance, named by ``SeriesLines``): ``errors/e_L`` (e_L.x, ...), ``errors/e_E`` (e_E[1].x,
+    ..., 1-based rows), ``sliding/s_L`` and ``sliding/s_E`` (sliding mode), ``inputs/T_a/T_L``,
+    ``inputs/T_a/T_E``, ``inputs/T`` (agent0.x, ...) and ``lyapunov/V``. With ``summaries``
+    (default: more than :data:`MAX_SERIES_AGENTS` agents) the E rows and the agents' inputs are
+    max abs and RMS per DOF instead (``errors/e_E_summary`` ...): thousands of lines make the
+    viewer slow and unreadable, and the npz keeps every coordinate.
+    """
+    N, n, m = result.e.shape
+    if summaries is None:
+        summaries = n > MAX_SERIES_AGENTS
 
-def _log_decomposed(rec, root, prefix, arr, n, m, names, ns) -> None:
-    for row, part in decomposed_labels(prefix, n):
-        for k in range(m):
-            color = PALETTE[(row * m + k) % len(PALETTE)]
-            _series(rec, (*root, part, names[k]), arr[:, row, k], ns, f"{part}.{names[k]}", color)
+    def rows_block(sym, arr, first, last):
+        labels = [f"{part}.{names[k]}" for row, part in decomposed_labels(sym, n)[first:last] for k in range(m)]
+        return arr[:, first:last].reshape(N, -1), labels
+
+    def summary(label, arr):
+        vals = np.concatenate([np.abs(arr).max(axis=1), np.sqrt(np.mean(arr ** 2, axis=1))], axis=1)
+        return vals, [f"max |{label}.{k}|" for k in names] + [f"rms {label}.{k}" for k in names]
+
+    out = []
+    groups = [("errors", "e", result.e)] + ([("sliding", "s", result.s)] if result.s is not None else [])
+    groups.append((("inputs", "T_a"), "T", result.ua))
+    for root, sym, arr in groups:
+        root = root if isinstance(root, tuple) else (root,)
+        out.append((entity_path(*root, f"{sym}_L"), *rows_block(sym, arr, 0, 1)))
+        if n > 1:
+            if summaries:
+                out.append((entity_path(*root, f"{sym}_E_summary"), *summary(f"{sym}_E", arr[:, 1:])))
+            else:
+                out.append((entity_path(*root, f"{sym}_E"), *rows_block(sym, arr, 1, n)))
+    if summaries:
+        out.append((entity_path("inputs", "T_summary"), *summary("T_i", result.T)))
+    else:
+        out.append((entity_path("inputs", "T"), result.T.reshape(N, -1),
+                    [f"agent{i}.{names[k]}" for i in range(n) for k in range(m)]))
+    out.append((entity_path("lyapunov", "V"), result.V.reshape(N, 1), ["V"]))
+    return out
 
 
 MAX_SERIES_AGENTS = 32
-"""Above this many agents the formation rows and per-agent inputs are logged as summaries
-(max abs and RMS over the rows, per DOF) instead of one series per coordinate: thousands of
-lines make the viewer slow and unreadable. The npz keeps every coordinate."""
 
 
 def _log_series(rec, result, n, m, names, ns) -> None:
-    if n > MAX_SERIES_AGENTS:
-        _log_summaries(rec, result, m, names, ns)
-        return
-    _log_decomposed(rec, ("errors",), "e", result.e, n, m, names, ns)
-    if result.s is not None:
-        _log_decomposed(rec, ("sliding",), "s", result.s, n, m, names, ns)
-    _log_decomposed(rec, ("inputs", "T_a"), "T", result.ua, n, m, names, ns)
-    for i in range(n):
-        for k in range(m):
-            color = PALETTE[(i * m + k) % len(PALETTE)]
-            _series(rec, ("inputs", "T", f"agent{i}", names[k]), result.T[:, i, k], ns, f"agent{i}.{names[k]}", color)
-    _series(rec, ("lyapunov", "V"), result.V, ns, "V", (20, 20, 20))
-
-
-def _log_summaries(rec, result, m, names, ns) -> None:
-    """Large groups: the L row as is; the E rows and the agents' inputs as max abs / RMS."""
-    groups = [("errors", "e", result.e)] + ([("sliding", "s", result.s)] if result.s is not None else [])
-    for root, sym, arr in groups:
-        for k in range(m):
-            _series(rec, (root, f"{sym}_L", names[k]), arr[:, 0, k], ns, f"{sym}_L.{names[k]}", PALETTE[k % len(PALETTE)])
-    for root, label, arr in [(("errors",), "e_E", result.e[:, 1:]), (("inputs", "T_a"), "T_E", result.ua[:, 1:]),
-                             (("inputs", "T"), "T_i", result.T)] + (
-            [(("sliding",), "s_E", result.s[:, 1:])] if result.s is not None else []):
-        for k in range(m):
-            col = arr[:, :, k]
-            _series(rec, (*root, f"{label}_max_abs", names[k]), np.abs(col).max(axis=1), ns,
-                    f"max |{label}.{names[k]}|", PALETTE[(2 * k) % len(PALETTE)])
-            _series(rec, (*root, f"{label}_rms", names[k]), np.sqrt(np.mean(col ** 2, axis=1)), ns,
-                    f"rms {label}.{names[k]}", PALETTE[(2 * k + 1) % len(PALETTE)])
-    for k in range(m):
-        _series(rec, ("inputs", "T_a", "T_L", names[k]), result.ua[:, 0, k], ns, f"T_L.{names[k]}",
-                PALETTE[k % len(PALETTE)])
-    _series(rec, ("lyapunov", "V"), result.V, ns, "V", (20, 20, 20))
+    for path, values, labels in series_layout(result, names):
+        K = len(labels)
+        colors = [PALETTE[k % len(PALETTE)] for k in range(K)] if K > 1 else [(20, 20, 20)]
+        rec.log(path, rr.SeriesLines(names=labels, colors=colors, widths=[1.5] * K), static=True, strict=True)
+        rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
+                         columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64).ravel())
+                         .partition([K] * values.shape[0]), strict=True)
 
 
 # -- blueprint --------------------------------------------------------------------------------

@@ -156,7 +156,6 @@ def test_cli_rrd_holds_the_npz_errors_and_sliding_variable(tmp_path):
     npz arrays (rerun stores Scalars as float64)."""
     import rerun as rr
 
-    from formation_mj.recording import entity_path
     from test_recording import _read, _scalar_column
 
     out = tmp_path / "runs"
@@ -168,10 +167,8 @@ def test_cli_rrd_holds_the_npz_errors_and_sliding_variable(tmp_path):
         client = srv.client()
         for prefix, arr in (("errors", e), ("sliding", s)):
             name = "e" if prefix == "errors" else "s"
-            paths = {entity_path(prefix, f"{name}_L", "x"): arr[:, 0, 0],
-                     entity_path(prefix, f"{name}_E[2]", "y"): arr[:, 2, 1],
-                     entity_path(prefix, f"{name}_E[3]", "x"): arr[:, 3, 0]}
-            table = _read(client, "run", list(paths))
+            table = _read(client, "run", [f"/{prefix}/**"])
             assert table.num_rows == len(t)
-            for path, expected in paths.items():
-                np.testing.assert_array_equal(_scalar_column(table, path), expected)
+            np.testing.assert_array_equal(_scalar_column(table, f"/{prefix}/{name}_L"), arr[:, 0])
+            np.testing.assert_array_equal(_scalar_column(table, f"/{prefix}/{name}_E").reshape(arr[:, 1:].shape),
+                                          arr[:, 1:])

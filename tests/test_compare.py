@@ -80,10 +80,10 @@ def test_the_recording_verifies_and_holds_every_run_under_its_prefix(compared):
     printed = subprocess.run([str(RERUN), "rrd", "print", str(rrd)], capture_output=True, text=True,
                              timeout=120).stdout
     for name in VARIANTS:
-        assert f"/{name}/errors/e_L/x" in printed
+        assert f"/{name}/errors/e_L" in printed
         assert f"/{name}/world/bodies/ellipsoids" in printed
         assert f"/compare/max_abs_e/{name}" in printed
-    assert "/smc_sign/sliding/s_L/x" in printed and "/ct/sliding" not in printed
+    assert "/smc_sign/sliding/s_L" in printed and "/ct/sliding" not in printed
 
 
 def test_scenario_files_as_variants(tmp_path):

@@ -106,9 +106,10 @@ def _read(client, name: str, contents, index: str | None = "sim_time"):
 
 
 def _scalar_column(table, path: str) -> np.ndarray:
+    """A series entity's values, (N, K): one column per component (instance)."""
     col = table.column(f"{path}:Scalars:scalars").to_pylist()
-    assert all(c is not None and len(c) == 1 for c in col), path
-    return np.array([c[0] for c in col], dtype=np.float64)
+    assert all(c is not None for c in col), path
+    return np.array(col, dtype=np.float64)
 
 
 def _ns(table) -> np.ndarray:
@@ -139,41 +140,37 @@ def test_error_series_equal_result(runs, server):
     # Every step is there, at t rounded to the nearest ns.
     assert len(table) == len(r.t) == 201
     np.testing.assert_array_equal(_ns(table), np.rint(r.t * 1e9).astype(np.int64))
-    # rerun's Scalar is float64: the values are the result's, bit for bit.
-    np.testing.assert_array_equal(_scalar_column(table, R.entity_path("errors", "e_E[2]", "y")), r.e[:, 2, 1])
-    assert r"/errors/e_E\[2\]/y" == R.entity_path("errors", "e_E[2]", "y")
-    for row, part in R.decomposed_labels("e", n):
-        for k in range(m):
-            got = _scalar_column(table, R.entity_path("errors", part, names[k]))
-            np.testing.assert_array_equal(got, r.e[:, row, k])
+    # rerun's Scalar is float64: the values are the result's, bit for bit; one entity per group,
+    # one instance per component, in the order of the labels.
+    np.testing.assert_array_equal(_scalar_column(table, "/errors/e_L"), r.e[:, 0])
+    eE = _scalar_column(table, "/errors/e_E")
+    assert eE.shape == (len(r.t), (n - 1) * m)
+    np.testing.assert_array_equal(eE.reshape(-1, n - 1, m), r.e[:, 1:])
+    layout = {p: labels for p, _, labels in R.series_layout(r, names)}
+    assert layout["/errors/e_E"][(2 - 1) * m + 1] == "e_E[2].y"
+    np.testing.assert_array_equal(eE[:, layout["/errors/e_E"].index("e_E[2].y")], r.e[:, 2, 1])
 
 
 def test_sliding_inputs_and_V_equal_result(runs, server):
     r = runs["smc"]["result"]
     assert r.s is not None
     n, m = r.s.shape[1:]
-    names = ("x", "y")
     table = _read(server, "smc", ["/sliding/**", "/inputs/**", "/lyapunov/**"])
     assert len(table) == len(r.t)
-    for row, part in R.decomposed_labels("s", n):
-        for k in range(m):
-            np.testing.assert_array_equal(_scalar_column(table, R.entity_path("sliding", part, names[k])), r.s[:, row, k])
-    np.testing.assert_array_equal(_scalar_column(table, R.entity_path("sliding", "s_E[1]", "y")), r.s[:, 1, 1])
-    for row, part in R.decomposed_labels("T", n):
-        for k in range(m):
-            np.testing.assert_array_equal(_scalar_column(table, R.entity_path("inputs", "T_a", part, names[k])),
-                                          r.ua[:, row, k])
-    for i in range(n):
-        for k in range(m):
-            np.testing.assert_array_equal(_scalar_column(table, R.entity_path("inputs", "T", f"agent{i}", names[k])),
-                                          r.T[:, i, k])
-    np.testing.assert_array_equal(_scalar_column(table, "/lyapunov/V"), r.V)
+    for path, values, labels in R.series_layout(r, ("x", "y")):
+        got = _scalar_column(table, path) if not path.startswith("/errors") else None
+        if got is not None:
+            np.testing.assert_array_equal(got, values, err_msg=path)
+    np.testing.assert_array_equal(_scalar_column(table, "/sliding/s_E").reshape(-1, n - 1, m), r.s[:, 1:])
+    np.testing.assert_array_equal(_scalar_column(table, "/inputs/T_a/T_L"), r.ua[:, 0])
+    np.testing.assert_array_equal(_scalar_column(table, "/inputs/T").reshape(-1, n, m), r.T)
+    np.testing.assert_array_equal(_scalar_column(table, "/lyapunov/V")[:, 0], r.V)
 
 
 def test_no_sliding_entities_without_s(server):
     paths = server.get_dataset("ct").schema().entity_paths()
     assert not [p for p in paths if p.startswith("/sliding")]
-    assert "/lyapunov/V" in paths and r"/inputs/T/agent3/y" in paths
+    assert "/lyapunov/V" in paths and "/inputs/T" in paths
 
 
 def test_entities(runs, server):
@@ -196,10 +193,11 @@ def test_entities(runs, server):
 
 
 def test_series_styling_is_static(server):
-    table = _read(server, "smc", [r"/errors/e_E\[2\]/x"], index=None)
-    assert table.column(r"/errors/e_E\[2\]/x:SeriesLines:names").to_pylist() == [["e_E[2].x"]]
+    table = _read(server, "smc", ["/errors/e_E"], index=None)
+    labels = table.column("/errors/e_E:SeriesLines:names").to_pylist()[0]
+    assert labels[:3] == ["e_E[1].x", "e_E[1].y", "e_E[2].x"]
     schema = server.get_dataset("smc").schema()
-    col = schema.column_for(r"/sliding/s_L/y", "SeriesLines:names")
+    col = schema.column_for("/sliding/s_L", "SeriesLines:names")
     assert col is not None and col.is_static
 
 
@@ -347,7 +345,8 @@ def test_large_groups_log_summaries_not_one_series_per_coordinate(tmp_path):
     with rr.server.Server(host="127.0.0.1", datasets={"big": [path]}) as srv:
         client = srv.client()
         paths = [p for p in client.get_dataset("big").schema().entity_paths() if p.startswith(("/errors", "/inputs"))]
-        assert len(paths) < 30, paths
-        table = _read(client, "big", [R.entity_path("errors", "e_E_max_abs", "x")])
-        got = _scalar_column(table, R.entity_path("errors", "e_E_max_abs", "x"))
-        np.testing.assert_array_equal(got, np.abs(result.e[:, 1:, 0]).max(axis=1))
+        assert len(paths) < 10, paths
+        table = _read(client, "big", ["/errors/e_E_summary"])
+        got = _scalar_column(table, "/errors/e_E_summary")
+        assert got.shape[1] == 4  # max abs and RMS for x and y, not 2 x 39 lines
+        np.testing.assert_array_equal(got[:, 0], np.abs(result.e[:, 1:, 0]).max(axis=1))
