@@ -110,9 +110,10 @@ def S_mul(phi, v, out):
 
 
 @njit(cache=True)
-def tail_sums(phi, xa, R):
+def tail_sums(phi, xa, R, diag=False):
     """The two sums behind S^-1: R_i = sum_{j > i} x_E_j (rows of xa below i) into R, and
-    returns corr = sum_i phi_i R_i, so that (S^-1 x_a)_i = R_i + x_L - corr."""
+    returns corr = sum_i phi_i R_i, so that (S^-1 x_a)_i = R_i + x_L - corr (``diag``: phi_i
+    diagonal, only its diagonal is read)."""
     n, m = xa.shape
     corr = np.zeros(m)
     for a in range(m):
@@ -122,10 +123,13 @@ def tail_sums(phi, xa, R):
             R[i, a] = R[i + 1, a] + xa[i + 1, a]
     for i in range(n):
         for a in range(m):
-            acc = 0.0
-            for b in range(m):
-                acc += phi[i, a, b] * R[i, b]
-            corr[a] += acc
+            if diag:
+                corr[a] += phi[i, a, a] * R[i, a]
+            else:
+                acc = 0.0
+                for b in range(m):
+                    acc += phi[i, a, b] * R[i, b]
+                corr[a] += acc
     return corr
 
 
@@ -249,22 +253,19 @@ def stage(law, switching, has_mdot, apply, need_ta, row, t, bl, q, qdot, act, d_
     :func:`law_stage`; with ``row`` >= 0 (a recorded step boundary) it also records that row.
 
     h = h_or_bias - minus when ``minus`` is given (the plant's qfrc_bias and qfrc_passive), else
-    h_or_bias. P = (p1, p2, p3, p4, ctrl_gain), IX = (act_adr, act_dof), JX = (ql_act,
+    h_or_bias. ``switching`` + 10 flags diagonal inertia blocks (a cheaper pass over phi and M). P = (p1, p2, p3, p4, ctrl_gain), IX = (act_adr, act_dof), JX = (ql_act,
     ql_actuators), PH = (phi, phidot), OUT = (Ta, T, qa, qa_dot, s, work[6], h); REC is the
     recorder's (K, N, n, m) block in the order of ``sim._Recorder.NAMES`` and RS its (t, V).
     """
     n, m = q.shape
     if minus is None:
-        h = h_or_bias
-    else:
-        h = OUT[11]
-        for i in range(n):
-            for a in range(m):
-                h[i, a] = h_or_bias[i, a] - minus[i, a]
+        minus = OUT[11]  # zeros: h is given whole
     boundary = row >= 0
     ta = need_ta or boundary
-    V = law_stage(law, q, qdot, act, JX[0], h, M, PH[0], PH[1], Mdot, has_mdot, ref, P[0], P[1], P[2], P[3],
-                  switching, bl, IX[0], IX[1], P[4], JX[1], apply, ta, boundary, d_ctrl,
+    diag = switching >= 10  # the caller's flag: every M block (and so phi) is diagonal
+    sw = switching % 10
+    V = law_stage(law, q, qdot, act, JX[0], h_or_bias, minus, M, PH[0], PH[1], Mdot, has_mdot, diag, ref, P[0],
+                  P[1], P[2], P[3], sw, bl, IX[0], IX[1], P[4], JX[1], apply, ta, boundary, d_ctrl,
                   OUT[0], OUT[1], OUT[2], OUT[3], OUT[4], OUT[5:11])
     if boundary:
         RS[0, row] = t
@@ -286,18 +287,20 @@ def stage(law, switching, has_mdot, apply, need_ta, row, t, bl, q, qdot, act, d_
 
 
 @njit(cache=True)
-def law_stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref, p1, p2, p3, p4, switching, bl,
-              act_adr, act_dof, ctrl_gain, ql_actuators, apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, s,
-              work):
+def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdot, diag, ref, p1, p2, p3, p4,
+              switching, bl, act_adr, act_dof, ctrl_gain, ql_actuators, apply, need_ta, need_v, d_ctrl, Ta, T, qa,
+              qa_dot, s, work):
     """Computed torque (law = CT) or sliding mode (law = SMC) at one state.
 
-    Reads q, qdot (n, m) and the carried q_L from ``act[ql_act]``; writes qdot_L to the q_L
+    Reads q, qdot (n, m) and the carried q_L from ``act[ql_act]``, h - minus as the model's
+    C qdot + g - passive forces (minus: zeros when h is whole); writes qdot_L to the q_L
     integrators' ctrl (``d_ctrl[ql_actuators]``) and fills s (SMC). When ``apply`` it
     computes the per-agent forces T and writes the agents' ctrl,
     ``d_ctrl[act_adr[i, k]] = T[i, act_dof[i, k]] / ctrl_gain[i, act_dof[i, k]]``, and with
     ``need_ta`` also Ta = S^-T T. With ``need_v`` it also fills qa, qa_dot and returns the
     Lyapunov function V (else 0). p1..p4 are the law's (n, m) parameters: CT (kp, kv, -, -),
-    SMC (lambda, gamma, m1, m2). ``work`` is (6, n, m) scratch.
+    SMC (lambda, gamma, m1, m2). ``work`` is (6, n, m) scratch. ``diag``: every M_i (and so
+    phi_i) is diagonal, so only the diagonals are read.
 
     T is formed without going through T_a: with T_a = M_a w + C_a qdot_a (+ SMC terms t_a),
     S^T T_a = M (S^-1 w - b) + h (+ S^T t_a), b = (Sdot qdot)_L, because S^T S^-T = I and
@@ -310,11 +313,15 @@ def law_stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref,
     qLd = np.zeros(m)
     b = np.zeros(m)
     for i in range(n):
-        for a in range(m):
-            acc = 0.0
-            for c in range(m):
-                acc += phi[i, a, c] * qdot[i, c]
-            qLd[a] += acc
+        if diag:
+            for a in range(m):
+                qLd[a] += phi[i, a, a] * qdot[i, a]
+        else:
+            for a in range(m):
+                acc = 0.0
+                for c in range(m):
+                    acc += phi[i, a, c] * qdot[i, c]
+                qLd[a] += acc
         if has_mdot:
             for a in range(m):
                 for c in range(m):
@@ -355,13 +362,16 @@ def law_stage(law, q, qdot, act, ql_act, h, M, phi, phidot, Mdot, has_mdot, ref,
         return V
     # pass 3 (backwards): the sums of S^-1 w
     R = work[3]
-    corr = tail_sums(phi, w, R)
+    corr = tail_sums(phi, w, R, diag)
     # pass 4: T_i = M_i (y_i - b) + h_i with y_i = R_i + w_L - corr
     for i in range(n):
         for a in range(m):
-            acc = h[i, a]
-            for c in range(m):
-                acc += M[i, a, c] * (R[i, c] + w[0, c] - corr[c] - b[c])
+            acc = h[i, a] - minus[i, a]
+            if diag:
+                acc += M[i, a, a] * (R[i, a] + w[0, a] - corr[a] - b[a])
+            else:
+                for c in range(m):
+                    acc += M[i, a, c] * (R[i, c] + w[0, c] - corr[c] - b[c])
             T[i, a] = acc
     if law == SMC:
         ta = work[4]

@@ -52,7 +52,8 @@ class Result:
         q, qvel: joint positions and velocities.
         qa, qa_des: decomposed coordinates and their reference; e = qa - qa_des; edot.
         s: sliding variable (sliding-mode runs only, else None).
-        u: actuator ctrl, per agent in the agent file's actuator order.
+        u: actuator ctrl, per agent in the agent file's actuator order ((N, n, a) with a < m
+            for an under-actuated agent).
         ua: T_a, the decomposed input; T: per-agent joint forces S^T T_a.
         V: (N,) the controller's Lyapunov function.
         diverged: None, or (time, reason) when the run stopped early (arrays are truncated to
@@ -97,8 +98,11 @@ class _Recorder:
 
     NAMES = ("q", "qvel", "qa", "qa_des", "e", "edot", "ua", "T", "u", "s")  # _kernels.stage order
 
-    def __init__(self, N: int, n: int, m: int, sliding: bool):
+    def __init__(self, N: int, n: int, m: int, sliding: bool, n_act: int | None = None):
         names = self.NAMES if sliding else self.NAMES[:-1]
+        if n_act is not None and n_act != m:  # under-actuated: u is (N, n, n_act), outside the block
+            names = tuple(k for k in names if k != "u")
+            self.u = np.zeros((N, n, n_act))
         self.block = np.zeros((len(names), N, n, m))
         self.scalars = np.zeros((2, N))
         self.t, self.V = self.scalars
@@ -174,7 +178,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     sliding = controller.NAME == "sliding_mode"
     if nsteps % log_every:
         raise ValueError(f"log_every ({log_every}) must divide the number of steps ({nsteps})")
-    rec = _Recorder(nsteps // log_every + 1, n, m, sliding)
+    rec = _Recorder(nsteps // log_every + 1, n, m, sliding, layout.n_act)
     refs = _ReferenceTable(reference, dt, nsteps, n, m)
     source = plant_terms or estimate
     constant_M = source.layout.constant_inertia
@@ -207,6 +211,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         if constant_M:
             _kernels.phi_of(terms0.M, PH[0], Ms_inv)
         M_const = terms0.M.copy()
+        offdiag = M_const * (1.0 - np.eye(m))
+        if constant_M and not offdiag.any():
+            switching += 10  # the kernels' flag for diagonal inertia blocks (point masses)
 
         def callback(m_, d_):
             if direct:
@@ -264,6 +271,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         const_D = [None]
         act_idx = layout.act_adr.ravel()
         rows_ix = np.arange(n)[:, None]
+        unactuated = np.ones((n, m), dtype=bool)  # DOFs without an actuator (under-actuated agents)
+        unactuated[rows_ix, layout.act_dof] = False
+        check_unactuated = bool(unactuated.any())
 
         def decompose(terms):
             # Constant inertia blocks give a constant S: build it once.
@@ -294,6 +304,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                     Ta[:] = out.Ta
                     T[:] = D.S_T(out.Ta)
                 else:  # a per-agent law: log its forces in decomposed coordinates too
+                    if check_unactuated and np.any(out.T[unactuated] != 0):
+                        raise ValueError(f"controller {controller.NAME}: joint forces on DOFs without an "
+                                         "actuator (an under-actuated law must put them on actuated DOFs only)")
                     T[:] = out.T
                     Ta[:] = D.S_inv_T(out.T)
                 ctrl[act_idx] = (T[rows_ix, layout.act_dof] / layout.ctrl_gain[rows_ix, layout.act_dof]).ravel()
@@ -307,7 +320,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                 rec.edot[row] = qa_dot - ref[1]
                 rec.ua[row] = Ta
                 rec.T[row] = T
-                rec.u[row] = ctrl[act_idx].reshape(n, m)
+                rec.u[row] = ctrl[act_idx].reshape(n, -1)
                 rec.V[row] = out.V
                 if rec.s is not None:
                     rec.s[row] = out.s

@@ -62,8 +62,8 @@ def _stage(law, params, n, m, M, Mdot, rng, switching=0, bl=1.0):
     gain = rng.uniform(0.5, 3.0, size=(n, m)) * rng.choice([-1, 1], size=(n, m))
     ctrl = np.zeros(n * m + m)
     Ta, T, qa, qa_dot, s = (np.zeros((n, m)) for _ in range(5))
-    V = K.law_stage(law, q, qdot, act, np.arange(m), h, M, phi, phidot,
-                Mdot if Mdot is not None else np.zeros((1, 1, 1)), Mdot is not None, ref, *params,
+    V = K.law_stage(law, q, qdot, act, np.arange(m), h, np.zeros_like(h), M, phi, phidot,
+                Mdot if Mdot is not None else np.zeros((1, 1, 1)), Mdot is not None, False, ref, *params,
                 switching, bl, act_adr, act_dof, gain, np.arange(n * m, n * m + m), True, True, True, ctrl,
                 Ta, T, qa, qa_dot, s, np.empty((6, n, m)))
     x = dict(q=q, qdot=qdot, act=act, ref=ref, h=h, act_dof=act_dof, gain=gain)
@@ -155,3 +155,27 @@ def test_native_and_python_callbacks_give_bit_identical_runs(changes):
     b = simulate(plant.model, plant.layout, native=False, **kw)
     for k, v in a.arrays().items():
         np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+
+
+def test_diagonal_inertia_pass_equals_the_general_one():
+    """The diag flag (point masses) reads only the blocks' diagonals: same T to round-off."""
+    rng = np.random.default_rng(5)
+    n, m = 6, 2
+    M = rng.uniform(1, 40, size=(n, 1, 1)) * np.eye(m)
+    phi, Ms_inv = np.empty((n, m, m)), np.empty((m, m))
+    K.phi_of(M, phi, Ms_inv)
+    q, qdot, h = rng.normal(size=(3, n, m))
+    ref = rng.normal(size=(3, n, m))
+    kp, kv = rng.uniform(1, 20, size=(2, n, m))
+    zero = np.zeros((n, m))
+    outs = []
+    for diag in (False, True):
+        ctrl = np.zeros(n * m + m)
+        T = np.zeros((n, m))
+        K.law_stage(K.CT, q, qdot, rng.normal(size=m) * 0 + 1.0, np.arange(m), h, zero, M, phi, np.zeros((n, m, m)),
+                    np.zeros((1, 1, 1)), False, diag, ref, kp, kv, zero, zero, 0, 1.0, np.arange(n * m).reshape(n, m),
+                    np.tile(np.arange(m), (n, 1)), np.ones((n, m)), np.arange(n * m, n * m + m), True, True, True,
+                    ctrl, np.zeros((n, m)), T, np.zeros((n, m)), np.zeros((n, m)), np.zeros((n, m)),
+                    np.empty((6, n, m)))
+        outs.append(T.copy())
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-14, atol=1e-12)
