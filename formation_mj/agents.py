@@ -3,6 +3,10 @@
 An agent file holds exactly one root body under ``<worldbody>``; its joints are the
 agent's configuration q_i (slide and hinge joints only, so nq = nv = m), and it has one
 actuator per DOF whose force is ``gain * gear * ctrl`` on exactly one joint.
+
+Under-actuated agents (fewer actuators than DOFs, each still on its own joint, e.g. the
+wheeled ``diff_drive.xml``) pass only with ``inspect_agent(path, underactuated=True)``, which
+the scenario and the builder use for controllers that declare ``UNDERACTUATED = True``.
 """
 
 from __future__ import annotations
@@ -32,12 +36,12 @@ class AgentInfo:
 
     Attributes:
         path: the MJCF file.
-        dof: m, the number of DOFs (= joints, = actuators).
+        dof: m, the number of DOFs (= joints; = actuators unless under-actuated).
         joint_names, joint_types: per DOF, in qpos order.
         actuator_names: in actuator order.
-        act_dof: (m,) the local DOF that actuator k drives.
+        act_dof: (n_act,) the local DOF that actuator k drives.
         ctrl_gain: (m,) joint force per unit ctrl of the actuator on each DOF (gear * gain),
-            indexed by DOF.
+            indexed by DOF (0 on a DOF without actuator).
         body_names, body_masses: the bodies of the agent and their masses (kg).
         total_mass: sum of body_masses.
         constant_inertia: True when every joint is a slide joint, so M_i does not depend on
@@ -58,6 +62,15 @@ class AgentInfo:
     constant_inertia: bool
     ctrlrange: np.ndarray | None
 
+    @property
+    def n_act(self) -> int:
+        """The number of actuators (= dof when fully actuated)."""
+        return len(self.actuator_names)
+
+    @property
+    def fully_actuated(self) -> bool:
+        return self.n_act == self.dof
+
     def describe(self) -> str:
         """A human-readable summary, as printed by ``formation-mj info``."""
         lines = [
@@ -70,7 +83,9 @@ class AgentInfo:
                 f"{a or '(unnamed)'} -> {self.joint_names[d]} (force/ctrl {self.ctrl_gain[d]:.6g})"
                 for a, d in zip(self.actuator_names, self.act_dof)),
             f"  inertia: {'constant' if self.constant_inertia else 'configuration-dependent'}",
-            "  usable: yes (fully actuated, one actuator per DOF)",
+            "  usable: yes (fully actuated, one actuator per DOF)" if self.fully_actuated else
+            f"  usable: under-actuated ({self.n_act} actuators, {self.dof} DOFs): only with controllers that "
+            "handle it (lawton)",
         ]
         return "\n".join(lines)
 
@@ -123,8 +138,12 @@ def root_body(spec: mujoco.MjSpec, path: Path) -> mujoco.MjsBody:
     return roots[0]
 
 
-def inspect_agent(path: Path) -> AgentInfo:
+def inspect_agent(path: Path, *, underactuated: bool = False) -> AgentInfo:
     """Parses, compiles and checks one agent file.
+
+    Args:
+        underactuated: accept fewer actuators than DOFs (at least one, each on its own joint);
+            only for controllers that declare ``UNDERACTUATED = True``.
 
     Raises:
         ModelError: naming the file and the reason the agent cannot be used.
@@ -136,10 +155,10 @@ def inspect_agent(path: Path) -> AgentInfo:
         model = compile_spec(spec)
     except Exception as exc:
         raise ModelError(path, f"does not compile: {_first_line(exc)}") from None
-    return _check_model(model, path)
+    return _check_model(model, path, underactuated)
 
 
-def _check_model(model: mujoco.MjModel, path: Path) -> AgentInfo:
+def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False) -> AgentInfo:
     if model.njnt == 0:
         raise ModelError(path, "the agent has no joints, so no DOFs to control")
     types = []
@@ -154,9 +173,9 @@ def _check_model(model: mujoco.MjModel, path: Path) -> AgentInfo:
     if model.neq:
         raise ModelError(path, "equality constraints couple the agent's DOFs; an agent must be fully actuated "
                                "and unconstrained")
-    if model.nu != m:
+    if model.nu != m and not (underactuated and 1 <= model.nu < m):
         raise ModelError(path, f"not fully actuated: {m} DOFs but {model.nu} actuators (need one per DOF)")
-    act_dof = np.zeros(m, dtype=int)
+    act_dof = np.zeros(model.nu, dtype=int)
     ctrl_gain = np.zeros(m)
     seen = {}
     for a in range(model.nu):

@@ -6,7 +6,8 @@ Every agent is attached from a freshly parsed child spec under the prefix ``agen
 * ``m`` zero-force integrator actuators ``formation/qL{k}`` whose activations carry the
   average coordinate q_L as a state stepped by the plant's own integrator (see
   :mod:`formation_mj.decomposition` for why q_L needs to be a state);
-* a light and a visual-only floor, for rendering;
+* a light and a floor, visual-only unless ``World.floor`` (then it collides with the agents'
+  geoms when contacts are on; wheeled agents need it);
 * the scenario's obstacles as static world geoms ``obstacle{k}`` (see :mod:`formation_mj.obstacles`).
 
 :class:`Layout` holds the index arrays that map the composed model's flat vectors to
@@ -45,8 +46,9 @@ class Layout:
     Attributes:
         n, m: number of agents and DOFs per agent.
         qpos_adr, dof_adr: (n, m) indices into qpos / qvel (agent-major, so q = qpos.reshape(n, m)).
-        act_adr: (n, m) the actuator index of agent i's k-th actuator (agent file order).
-        act_dof: (n, m) the local DOF that this actuator drives.
+        act_adr: (n, a) the actuator index of agent i's k-th actuator (agent file order); a = m
+            unless the agent is under-actuated (``n_act``).
+        act_dof: (n, a) the local DOF that this actuator drives.
         ctrl_gain: (n, m) joint force per unit ctrl, per DOF.
         ql_actuators: (m,) the integrator actuators whose ctrl is qdot_L.
         ql_act: (m,) their indices into ``data.act`` (the carried q_L).
@@ -71,6 +73,11 @@ class Layout:
     geom_ids: tuple
     constant_inertia: bool
 
+    @property
+    def n_act(self) -> int:
+        """Actuators per agent (= m when fully actuated)."""
+        return self.act_adr.shape[1]
+
     def M_blocks(self, data: mujoco.MjData, out: np.ndarray | None = None) -> np.ndarray:
         """The per-agent inertia blocks M_i, (n, m, m), read from ``data.M``."""
         blocks = np.take(data.M, self.M_index, out=out)
@@ -87,17 +94,21 @@ class World:
     integrator: str = "RK4"
     gravity: tuple = (0.0, 0.0, -9.81)
     contacts: bool = False
+    floor: bool = False  # the floor plane collides (contype/conaffinity 1); needs contacts
     obstacles: tuple = ()  # formation_mj.obstacles.Obstacle: static world geoms obstacle{k}
 
 
-def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
+def build(agent_path: Path, count: int, *, masses=None, world: World = World(), underactuated: bool = False,
+          force_limits=None):
     """Composes ``count`` copies of an agent file.
 
     Args:
         agent_path: the agent MJCF file.
         count: n >= 1.
         masses: optional (n,) total mass per agent (kg); body masses and inertias are scaled.
-        world: timestep, integrator, gravity, contacts and obstacles.
+        world: timestep, integrator, gravity, contacts, floor and obstacles.
+        underactuated: accept an agent with fewer actuators than DOFs (see
+            :func:`~formation_mj.agents.inspect_agent`).
 
     Returns:
         (model, layout, info): the compiled MjModel, its :class:`Layout` and the agent's
@@ -107,7 +118,7 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
         ModelError: the agent file cannot be used.
     """
     agent_path = Path(agent_path)
-    info = inspect_agent(agent_path)
+    info = inspect_agent(agent_path, underactuated=underactuated)
     if count < 1:
         raise ValueError("count must be >= 1")
     if masses is not None:
@@ -130,8 +141,8 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
     floor.type = mujoco.mjtGeom.mjGEOM_PLANE
     floor.size = [0, 0, 0.05]
     floor.rgba = [0.85, 0.87, 0.9, 1]
-    floor.contype = 0
-    floor.conaffinity = 0
+    floor.contype = 1 if world.floor else 0
+    floor.conaffinity = 1 if world.floor else 0
     floor.group = 3
     light = spec.worldbody.add_light()
     light.name = "sun"
@@ -149,6 +160,8 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
                 compiled_agent = compile_spec(parse_agent(agent_path))
             _scale_masses(child, compiled_agent, masses[i] / info.total_mass)
         frame = spec.worldbody.add_frame()
+        if force_limits is not None:
+            _limit_forces(child, info, np.asarray(force_limits, dtype=float)[i])
         frame.attach_body(root_body(child, agent_path), agent_prefix(i), "")
 
     first_joint = agent_prefix(0) + info.joint_names[0]
@@ -171,6 +184,15 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World()):
     return model, _layout(model, info, count), info
 
 
+def _limit_forces(child: mujoco.MjSpec, info: AgentInfo, limits: np.ndarray) -> None:
+    """Actuator ctrlrange such that the joint force of each DOF stays within +-limits (m,)."""
+    for k, act in enumerate(child.actuators):
+        dof = info.act_dof[k]
+        bound = float(limits[dof]) / abs(float(info.ctrl_gain[dof]))
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.ctrlrange = [-bound, bound]
+
+
 def _scale_masses(child: mujoco.MjSpec, compiled: mujoco.MjModel, factor: float) -> None:
     """Sets explicit inertials on every body: the compiled ones times ``factor``."""
     bodies = [b for b in child.bodies if b is not child.worldbody and b.name != "world"]
@@ -187,10 +209,11 @@ def _scale_masses(child: mujoco.MjSpec, compiled: mujoco.MjModel, factor: float)
 
 def _layout(model: mujoco.MjModel, info: AgentInfo, n: int) -> Layout:
     m = info.dof
+    na = info.n_act
     qpos_adr = np.zeros((n, m), dtype=int)
     dof_adr = np.zeros((n, m), dtype=int)
-    act_adr = np.zeros((n, m), dtype=int)
-    act_dof = np.zeros((n, m), dtype=int)
+    act_adr = np.zeros((n, na), dtype=int)
+    act_dof = np.zeros((n, na), dtype=int)
     ctrl_gain = np.zeros((n, m))
     body_ids = []
     geom_ids = []
@@ -204,8 +227,8 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int) -> Layout:
         bodies = [b for b in range(1, model.nbody) if model.body_rootid[b] == root]
         body_ids.append(bodies)
         geom_ids.append(np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies], dtype=int))
-        for k in range(m):
-            a = i * m + k
+        for k in range(na):
+            a = i * na + k
             dof = model.jnt_dofadr[model.actuator_trnid[a, 0]]
             local = np.flatnonzero(dof_adr[i] == dof)
             if local.size != 1:

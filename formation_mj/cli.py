@@ -61,6 +61,12 @@ def _parser() -> argparse.ArgumentParser:
     from .compare import add_arguments as _compare_arguments
 
     _compare_arguments(sub.add_parser("compare", help="run one scenario under several controllers, side by side"))
+
+    from .sweep import add_arguments as _sweep_arguments
+    from .tune import add_arguments as _tune_arguments
+
+    _sweep_arguments(sub.add_parser("sweep", help="Monte-Carlo / grid sweep of a scenario, in parallel"))
+    _tune_arguments(sub.add_parser("tune", help="optimise controller gains on a metric objective (CMA-ES)"))
     return p
 
 
@@ -68,7 +74,8 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         return {"run": cmd_run, "validate": cmd_validate, "list": cmd_list, "info": cmd_info,
-                "view": cmd_view, "compare": cmd_compare}[args.command](args)
+                "view": cmd_view, "compare": cmd_compare, "sweep": cmd_sweep,
+                "tune": cmd_tune}[args.command](args)
     except FormationError as exc:
         _error(str(exc))
         return exc.exit_code
@@ -157,7 +164,8 @@ def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool) -> int:
     finally:
         if bar:
             bar.close()
-    m = metrics_mod.compute(result, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration)
+    m = metrics_mod.compute(result, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration,
+                            scenario=sc, ctrl_range=plant.ctrl_range())
     m["interrupted"] = result.interrupted is not None
     m["interrupted_time"] = result.interrupted
     outputs = {}
@@ -268,6 +276,18 @@ def cmd_info(args) -> int:
 
 def cmd_compare(args) -> int:
     from .compare import cmd
+
+    return cmd(args)
+
+
+def cmd_sweep(args) -> int:
+    from .sweep import cmd
+
+    return cmd(args)
+
+
+def cmd_tune(args) -> int:
+    from .tune import cmd
 
     return cmd(args)
 

@@ -28,7 +28,7 @@ def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | N
 
 
 def compute(result: Result, *, threshold: float = 1e-3, after: float | None = None,
-            duration: float | None = None) -> dict:
+            duration: float | None = None, scenario=None, ctrl_range=None) -> dict:
     """The metrics of one run as a JSON-ready dict.
 
     Args:
@@ -37,6 +37,12 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         after: start of the steady-state window (s); default the settling time, or the last
             20 % of the run when it never settles.
         duration: the scenario's duration (for the real-time factor).
+        scenario: optional; a controller module with ``extra_metrics(result, params)`` (e.g.
+            ``lawton``'s hand-point errors) then adds its own figures, and the scenario's
+            disturbances give the rejection figures (per kick: peak max abs(e) and recovery
+            time; RMS while a persistent disturbance acts).
+        ctrl_range: (n, m, 2) the agents' actuator ctrl ranges (inf where unlimited), for the
+            fraction of time each agent saturates.
     """
     t = result.t
     e = np.abs(result.e)
@@ -72,11 +78,47 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         "diverged_reason": result.diverged[1] if result.diverged else None,
         "steps": int(len(t) - 1),
     }
+    disturbances = getattr(scenario, "disturbances", None)
+    if disturbances:
+        out["disturbance"] = disturbance_rejection(result, disturbances, threshold)
+    if ctrl_range is not None and np.isfinite(ctrl_range).any():
+        u = result.u
+        sat = (u <= ctrl_range[None, :, :, 0]) | (u >= ctrl_range[None, :, :, 1])
+        out["saturated_fraction"] = [float(x) for x in sat.any(axis=2).mean(axis=0)]
+        out["saturated_fraction_any"] = float(sat.any(axis=(1, 2)).mean())
     if result.s is not None:
         s = np.abs(result.s).max(axis=(1, 2))
         out["max_abs_s"] = float(s.max())
         out["max_abs_s_after"] = float(s[w].max()) if w.any() else None
+    if scenario is not None:
+        from . import controllers
+
+        extra = getattr(controllers.get(scenario.controller), "extra_metrics", None)
+        if extra is not None:
+            out.update(extra(result, scenario.controller_params))
     return out
+
+
+def disturbance_rejection(result: Result, disturbances, threshold: float) -> dict:
+    """Per kick: the peak max abs(e) until the next kick (or the end) and the time until
+    max abs(e) is back below ``threshold`` for good (None: never); RMS error while persistent
+    disturbances act."""
+    t = result.t
+    err = np.abs(result.e).max(axis=(1, 2))
+    kicks = sorted(disturbances.kicks())
+    rows = []
+    for k, (tk, agents) in enumerate(kicks):
+        end = kicks[k + 1][0] if k + 1 < len(kicks) else np.inf
+        w = (t >= tk) & (t < end)
+        if not w.any():
+            continue
+        ts = settling_time(t[w], err[w], threshold)
+        rows.append({"time": tk, "agents": list(agents), "peak_error": float(err[w].max()),
+                     "recovery_time": None if ts is None else float(ts - tk)})
+    mask = disturbances.active_mask(t)
+    return {"kicks": rows,
+            "rms_e_while_disturbed": float(np.sqrt(np.mean(result.e[mask] ** 2))) if mask.any() else None,
+            "max_abs_F": float(np.abs(result.F).max()) if result.F is not None and len(result.F) else 0.0}
 
 
 ROWS = [
@@ -89,8 +131,11 @@ ROWS = [
     ("max |s|", "max_abs_s", "{:.3g}"),
     ("max |s| after", "max_abs_s_after", "{:.3g}"),
     ("RMS e", "rms_e", "{:.3g}"),
+    ("hand-point |r~| final", "hand_error_final", "{:.3g}"),
+    ("hand formation final", "hand_formation_error_final", "{:.3g}"),
     ("effort int |T|^2 dt", "control_effort", "{:.4g}"),
     ("TV(T) per s", "total_variation_T_per_s", "{:.4g}"),
+    ("saturated (any agent)", "saturated_fraction_any", "{:.1%}"),
     ("wall time [s]", "wall_time_s", "{:.2f}"),
     ("real-time factor", "real_time_factor", "{:.1f}"),
 ]

@@ -22,17 +22,30 @@ class Plant:
     layout: Layout
     info: object
 
+    def ctrl_range(self) -> np.ndarray:
+        """(n, k, 2) ctrl range of each agent's actuators (agent file order), +-inf if unlimited."""
+        adr = self.layout.act_adr
+        rng = self.model.actuator_ctrlrange[adr].copy()
+        rng[~self.model.actuator_ctrllimited[adr].astype(bool)] = (-np.inf, np.inf)
+        return rng
+
 
 def world_of(scenario: Scenario) -> World:
     s = scenario.sim
     return World(timestep=s.timestep, integrator=s.integrator, gravity=s.gravity, contacts=s.contacts,
-                 obstacles=scenario.obstacles)
+                 floor=s.floor, obstacles=scenario.obstacles)
+
+
+def _underactuated(scenario: Scenario) -> bool:
+    """The scenario's controller declares it handles under-actuated agents."""
+    return bool(getattr(controllers.get(scenario.controller), "UNDERACTUATED", False))
 
 
 def build_plant(scenario: Scenario) -> Plant:
     """Composes the scenario's agents into the plant model."""
     a = scenario.agents
-    model, layout, info = build(a.model, a.count, masses=a.masses, world=world_of(scenario))
+    model, layout, info = build(a.model, a.count, masses=a.masses, world=world_of(scenario),
+                                underactuated=_underactuated(scenario), force_limits=a.force_limits)
     return Plant(model=model, layout=layout, info=info)
 
 
@@ -44,7 +57,8 @@ def build_estimate(scenario: Scenario) -> ModelTerms | None:
     a = scenario.agents
     path = est.model if est.model is not None else a.model
     masses = est.masses if est.masses is not None else (a.masses if est.model is None else None)
-    model, layout, _ = build(path, a.count, masses=masses, world=world_of(scenario))
+    model, layout, _ = build(path, a.count, masses=masses, world=world_of(scenario),
+                             underactuated=_underactuated(scenario))
     return ModelTerms(model, layout)
 
 
@@ -73,4 +87,6 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_
         progress=progress,
         catch_interrupt=catch_interrupt,
         log_every=scenario.output.log_every,
+        disturbances=scenario.disturbances,
+        disturbance_belief=scenario.estimate.disturbance,
     )

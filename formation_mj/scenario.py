@@ -32,12 +32,13 @@ NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 # key -> allowed subkeys (None: a leaf); the schema for unknown-key detection.
 SCHEMA = {
     "name": None, "description": None, "duration": None, "seed": None,
-    "sim": {"timestep", "integrator", "control", "control_period", "gravity", "contacts"},
-    "agents": {"model", "count", "masses", "initial_positions", "initial_velocities"},
+    "sim": {"timestep", "integrator", "control", "control_period", "gravity", "contacts", "floor"},
+    "agents": {"model", "count", "masses", "initial_positions", "initial_velocities", "force_limits"},
     "average": {"kind", "coefficients", "offset", "amplitude", "omega", "phase"},
     "formation": {"initial", "transitions"},
     "controller": None,  # checked per controller kind
-    "estimate": {"masses", "model"},
+    "estimate": {"masses", "model", "disturbance"},
+    "disturbances": None,  # an array of tables ([[disturbances]]), checked by formation_mj.disturbances
     "output": {"video", "fps", "width", "height", "rerun", "log_every"},
     "metrics": {"threshold", "after"},
     "compare": None,  # [compare.NAME] controller variants, checked by formation_mj.compare
@@ -55,6 +56,7 @@ class SimConfig:
     control_period: float
     gravity: tuple
     contacts: bool
+    floor: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +67,7 @@ class AgentsConfig:
     masses: np.ndarray | None
     initial_positions: np.ndarray
     initial_velocities: np.ndarray
+    force_limits: np.ndarray | None = None  # (n, m) N (N m): |T| limit per DOF, as actuator ctrlrange
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +76,7 @@ class EstimateConfig:
 
     masses: np.ndarray | None = None
     model: Path | None = None
+    disturbance: float = 0.0  # F^ = disturbance * F ("unknown" 0, "known" 1)
 
     @property
     def exact(self) -> bool:
@@ -114,6 +118,7 @@ class Scenario:
     source: Path | None
     resolved: dict
     obstacles: tuple = ()  # formation_mj.obstacles.Obstacle
+    disturbances: object = None  # formation_mj.disturbances.Disturbances
 
     @property
     def n(self) -> int:
@@ -436,6 +441,9 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         cs.fail("control_period", "only applies to sim.control = \"sampled\"")
     gravity = cs.array(st, "gravity", (3,), default=np.array([0.0, 0.0, -9.81]))
     contacts = cs.boolean(st, "contacts", default=False)
+    floor = cs.boolean(st, "floor", default=False)
+    if floor and not contacts:
+        cs.fail("floor", "a colliding floor needs sim.contacts = true")
     steps = duration / timestep
     if steps > 5e7:
         c.fail("duration", f"{_fmt(duration)} s at sim.timestep {_fmt(timestep)} is {steps:.3g} steps (more than 5e7)")
@@ -447,9 +455,21 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     ca = c.sub("agents")
     model_name = ca.string(at, "model", required=True)
     model_path = resolve_agent_path(model_name, base_dir)
+    # Under-actuated agents only for controllers that declare they handle them.
+    raw_kind = data.get("controller", {}).get("kind") if isinstance(data.get("controller"), dict) else None
+    if not isinstance(raw_kind, str):
+        raw_kind = None  # reported later as the controller.kind problem
+    underactuated = bool(getattr(controllers.REGISTRY.get(raw_kind), "UNDERACTUATED", False))
     try:
-        info = inspect_agent(model_path)
+        info = inspect_agent(model_path, underactuated=underactuated)
     except ModelError as exc:
+        if not underactuated and "not fully actuated" in str(exc) and raw_kind in controllers.REGISTRY:
+            try:
+                inspect_agent(model_path, underactuated=True)
+            except ModelError:
+                pass
+            else:
+                ca.fail("model", f"{exc}; controller '{raw_kind}' does not handle under-actuated agents")
         ca.fail("model", str(exc))
     n = ca.integer(at, "count", required=True, minimum=1, maximum=100000)
     m = info.dof
@@ -459,6 +479,15 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}")
     v0 = ca.array(at, "initial_velocities", (n, m), default=np.zeros((n, m)),
                   what=f"count rows x {m} DOFs of {model_path.name}")
+    force_limits = None
+    if "force_limits" in at:
+        lim = _numeric_array(at["force_limits"])
+        if lim is None or not (lim.ndim == 0 or lim.shape in ((m,), (n, m))):
+            ca.fail("force_limits", f"expected a number, a list of {m} (one per DOF) or {n} x {m}, "
+                                    f"got {_short(at['force_limits'])}")
+        if not np.all(np.isfinite(lim)) or np.any(lim <= 0):
+            ca.fail("force_limits", "limits must be positive and finite")
+        force_limits = np.broadcast_to(lim, (n, m)).astype(float).copy()
 
     # [average]
     avt = c.table(data, "average", required=True)
@@ -513,7 +542,8 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     cc.unknown(ct_table, module.KEYS)
     ctx = controllers.Context(n=n, m=m, timestep=timestep, duration=duration, joint_names=info.joint_names,
                               extra={"obstacles": obstacles, "integrator": integrator, "control": control,
-                                     "control_period": control_period})
+                                     "control_period": control_period, "contacts": contacts, "floor": floor,
+                                     "gravity": tuple(float(g) for g in gravity)})
     params = module.parse_params(ct_table, n, m, cc, ctx)
     if ckind == "computed_torque":
         _check_ct_discrete_stability(cc, params, timestep, integrator, control, control_period)
@@ -526,13 +556,17 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     if "model" in et:
         est_model = resolve_agent_path(ce.string(et, "model"), base_dir)
         try:
-            est_info = inspect_agent(est_model)
+            est_info = inspect_agent(est_model, underactuated=underactuated)
         except ModelError as exc:
             ce.fail("model", str(exc))
         if est_info.dof != m or est_info.joint_types != info.joint_types:
             ce.fail("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "
                              f"{list(info.joint_types)}")
-    estimate = EstimateConfig(masses=est_masses, model=est_model)
+    from . import disturbances as dist_mod
+
+    estimate = EstimateConfig(masses=est_masses, model=est_model,
+                              disturbance=dist_mod.parse_belief(et.get("disturbance"), ce))
+    disturbances = dist_mod.parse(data, source, Checker, n, m, timestep, seed)
 
     # [output], [metrics]
     ot = c.table(data, "output")
@@ -557,16 +591,21 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         cm.fail("after", f"{_fmt(metrics.after)} must be before the end of the run ({_fmt(duration)} s)")
 
     sim = SimConfig(timestep=timestep, integrator=integrator, control=control, control_period=control_period,
-                    gravity=tuple(float(g) for g in gravity), contacts=contacts)
+                    gravity=tuple(float(g) for g in gravity), contacts=contacts, floor=floor)
     agents = AgentsConfig(model=model_path, info=info, count=n, masses=masses, initial_positions=q0,
-                          initial_velocities=v0)
+                          initial_velocities=v0, force_limits=force_limits)
     resolved = _resolved(data, name, description, duration, seed, sim, agents, reference, ckind, ct_table,
                          estimate, output, metrics)
     resolved["obstacles"] = [ob.resolved() for ob in obstacles]
+    resolved["disturbances"] = [d.resolved() for d in disturbances.entries]
+    if disturbances:
+        resolved["estimate"]["disturbance"] = estimate.disturbance
+    if force_limits is not None:
+        resolved["agents"]["force_limits"] = force_limits.tolist()
     return Scenario(name=name, description=description, duration=duration, seed=seed, sim=sim, agents=agents,
                     reference=reference, controller=ckind, controller_params=params, estimate=estimate,
                     output=output, metrics=metrics, source=Path(source) if source is not None else None,
-                    resolved=resolved, obstacles=obstacles)
+                    resolved=resolved, obstacles=obstacles, disturbances=disturbances)
 
 
 def _obstacles(data: dict, source) -> tuple:

@@ -56,6 +56,8 @@ class Result:
             for an under-actuated agent).
         ua: T_a, the decomposed input; T: per-agent joint forces S^T T_a.
         V: (N,) the controller's Lyapunov function.
+        F: the disturbance joint forces applied at the step boundaries (runs with disturbances
+            only, else None).
         diverged: None, or (time, reason) when the run stopped early (arrays are truncated to
             the last valid step).
         interrupted: None, or the time at which Ctrl-C stopped the run (``simulate`` with
@@ -75,11 +77,12 @@ class Result:
     ua: np.ndarray
     T: np.ndarray
     V: np.ndarray
+    F: np.ndarray | None = None
     diverged: tuple | None = None
     interrupted: float | None = None
     wall_time: float = 0.0
 
-    ARRAYS = ("t", "q", "qvel", "qa", "qa_des", "e", "edot", "s", "u", "ua", "T", "V")
+    ARRAYS = ("t", "q", "qvel", "qa", "qa_des", "e", "edot", "s", "u", "ua", "T", "V", "F")
 
     def arrays(self) -> dict:
         """The arrays by name (``s`` only when present)."""
@@ -110,6 +113,7 @@ class _Recorder:
             setattr(self, name, self.block[k])
         if not sliding:
             self.s = None
+        self.F = None
 
     def result(self, rows: int) -> Result:
         r = Result(**{k: getattr(self, k) for k in Result.ARRAYS})
@@ -121,7 +125,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
              estimate: ModelTerms | None, q0: np.ndarray, v0: np.ndarray, duration: float,
              control: str = "continuous", control_period: float | None = None,
              progress=None, catch_interrupt: bool = False, log_every: int = 1,
-             native: bool = True) -> Result:
+             native: bool = True, disturbances=None, disturbance_belief: float = 0.0) -> Result:
     """Runs one closed-loop simulation.
 
     Args:
@@ -141,6 +145,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             ``Result.interrupted`` set) instead of raising.
         log_every: record every k-th step boundary only (it must divide the step count);
             the control still runs at every stage.
+        disturbances: optional :class:`~formation_mj.disturbances.Disturbances`, applied at
+            every stage through ``qfrc_applied``; the controller is told F^ =
+            ``disturbance_belief`` * F.
         native: allow the compiled C callback (:mod:`formation_mj._native`) where it applies
             (exact model, constant inertia, a kernel law); the results are the same as the
             Python callback's, bit for bit.
@@ -150,7 +157,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     """
     rerun_args = dict(controller=controller, params=params, reference=reference, estimate=estimate, q0=q0, v0=v0,
                       duration=duration, control=control, control_period=control_period, progress=progress,
-                      catch_interrupt=catch_interrupt, log_every=log_every)
+                      catch_interrupt=catch_interrupt, log_every=log_every, disturbances=disturbances,
+                      disturbance_belief=disturbance_belief)
     n, m = layout.n, layout.m
     dt = model.opt.timestep
     nsteps = int(round(duration / dt))
@@ -179,7 +187,22 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     if nsteps % log_every:
         raise ValueError(f"log_every ({log_every}) must divide the number of steps ({nsteps})")
     rec = _Recorder(nsteps // log_every + 1, n, m, sliding, layout.n_act)
-    refs = _ReferenceTable(reference, dt, nsteps, n, m)
+    refs = _ReferenceTable(reference, dt, nsteps, (3, n, m))
+    dist = disturbances if disturbances else None
+    if dist is not None:
+        dtab = _ReferenceTable(_Sampled(dist.sample), dt, nsteps, (n, m))
+        applied = d.qfrc_applied.reshape(n, m)
+        F_hat = np.zeros((n, m))
+        minus_buf = np.zeros((n, m))
+
+    def disturb(step, t):
+        """Applies F(t) and returns the controller's belief F^ (None when it believes 0)."""
+        F = dtab.at(step, t)
+        applied[:] = F
+        if disturbance_belief == 0.0:
+            return None
+        np.multiply(F, disturbance_belief, out=F_hat)
+        return F_hat
     source = plant_terms or estimate
     constant_M = source.layout.constant_inertia
     state = {"row": -1, "step": 0, "boundary": False}
@@ -228,11 +251,18 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                         _kernels.phidot_of(M, Mdot, PH[0], Ms_inv, PH[1])
             step, boundary, row = take_boundary()
             t = d_.time
+            if dist is not None:
+                Fh = disturb(step, t)
+                if Fh is not None:  # the law subtracts F^: fold it into the "minus" term
+                    if minus is None:
+                        minus = Fh
+                    else:
+                        minus = np.add(minus, Fh, out=minus_buf)
             apply = hold == 0 or (boundary and step % hold == 0)
             _kernels.stage(law, switching, Mdot is not no_mdot, apply, apply and hold > 0, row, t, bl, q, qdot,
                            act, ctrl, h_or_bias, minus, M, Mdot, refs.at(step, t), P, IX, JX, PH, OUT,
                            rec.block, rec.scalars)
-        if native and direct and _native.available(model, d):
+        if native and direct and dist is None and _native.available(model, d):
             _native.warm_up()
             chunk = refs.chunk
             T0, TH = np.full(chunk + 1, np.nan), np.full(chunk, np.nan)
@@ -297,8 +327,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                 return
             t = d_.time
             ref = refs.at(step, t)
+            Fh = disturb(step, t) if dist is not None else None
             x = State(q=q, qdot=qdot, qa=qa, qa_dot=qa_dot)
-            out = controller.compute(t, x, ref, GroupModel(D, terms.h, qdot), params)
+            out = controller.compute(t, x, ref, GroupModel(D, terms.h, qdot, F_hat=Fh), params)
             if apply:
                 if out.Ta is not None:
                     Ta[:] = out.Ta
@@ -381,6 +412,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         # native callback left the ctrl untouched there, so redo the run on the Python path.
         return simulate(model, layout, native=False, **rerun_args)
     result = rec.result(rows)
+    if dist is not None:
+        result.F = dist.sample(result.t)
     result.diverged = diverged
     result.interrupted = interrupted
     result.wall_time = _time.perf_counter() - start
@@ -411,13 +444,13 @@ class _ReferenceTable:
     integrator's stages) is evaluated directly, so the result never depends on the table.
     """
 
-    def __init__(self, reference, dt: float, nsteps: int, n: int, m: int, chunk: int = 256):
+    def __init__(self, reference, dt: float, nsteps: int, shape: tuple, chunk: int = 256):
         self.reference = reference
         self.dt = dt
         self.chunk = chunk
         self.times = np.add.accumulate(np.concatenate([[0.0], np.full(nsteps + 1, dt)]))
         self.base = -1
-        self.buf = np.empty((3, n, m))
+        self.buf = np.empty(shape)
 
     def _load(self, step: int) -> None:
         self.base = step
@@ -441,6 +474,17 @@ class _ReferenceTable:
             if k + 1 < len(self.t0) and t == self.t0[k + 1]:
                 return self.r0[k + 1]
         return self.reference(t, out=self.buf)
+
+
+class _Sampled:
+    """Adapts a vectorised ``sample(times)`` to the table's interface (``__call__(t, out)``)."""
+
+    def __init__(self, sample):
+        self.sample = sample
+
+    def __call__(self, t: float, out: np.ndarray) -> np.ndarray:
+        out[...] = self.sample(np.array([t]))[0]
+        return out
 
 
 def _check(d: mujoco.MjData, warn0: dict) -> str | None:

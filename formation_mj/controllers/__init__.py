@@ -15,6 +15,10 @@ A controller is a module with
   (``Output.Ta``); a law designed per agent returns the joint forces ``Output.T`` and the runner
   logs T_a = S^-T T.
 
+A module may declare ``UNDERACTUATED = True``: it handles agents with fewer actuators than
+DOFs (its ``Output.T`` must vanish on the DOFs without an actuator; the runner checks). Every
+other controller gets fully actuated agents only.
+
 A new controller is one module plus one entry in :data:`REGISTRY`.
 """
 
@@ -111,6 +115,7 @@ def gain_array(value, n: int, m: int, *, L=None, E=None) -> np.ndarray:
 
 from . import computed_torque, sliding_mode  # noqa: E402
 from . import obstacle_potentials, potentials, synchronization  # noqa: E402  (chapter 2 and 4 baselines)
+from . import lawton  # noqa: E402  (chapter 2 baseline on under-actuated wheeled robots)
 
 REGISTRY = {
     computed_torque.NAME: computed_torque,
@@ -118,6 +123,7 @@ REGISTRY = {
     synchronization.NAME: synchronization,
     potentials.NAME: potentials,
     obstacle_potentials.NAME: obstacle_potentials,
+    lawton.NAME: lawton,
 }
 
 

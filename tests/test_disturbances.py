@@ -1,0 +1,124 @@
+"""Disturbances (qfrc_applied, what the controller knows) and actuator force limits."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+import formation_mj
+from formation_mj import metrics
+from formation_mj.errors import ScenarioError
+from conftest import seed
+
+MASSES = np.array([42.0, 20.0, 32.0, 12.0])
+CONST = {"kind": "constant", "force": [30.0, -12.0]}
+
+
+def _run(d):
+    sc = formation_mj.scenario_from_dict(d)
+    plant = formation_mj.build_plant(sc)
+    return sc, plant, formation_mj.run(sc, plant=plant)
+
+
+def test_constant_unknown_force_gives_the_analytic_offset():
+    """F^ = 0: M_a (e'' + kv e' + kp e) = F_a, so e_L settles at sum F_i / (M_L kp) = 4 F / (106 kp)."""
+    sc, _, r = _run(seed(duration=30.0, disturbances=[CONST]))
+    np.testing.assert_array_equal(r.F[5], np.tile(CONST["force"], (4, 1)))  # what qfrc_applied got
+    expected = 4 * np.array(CONST["force"]) / (MASSES.sum() * 10.0)
+    np.testing.assert_allclose(r.e[-1, 0], expected, rtol=0, atol=1e-9)  # e^{-2.5 t} decay at 30 s
+
+
+def test_known_force_is_cancelled_and_a_wrong_estimate_halves_the_offset():
+    _, _, clean = _run(seed(duration=10.0))
+    _, _, known = _run(seed(duration=10.0, disturbances=[CONST], estimate={"disturbance": "known"}))
+    # F applied and F^ = F subtracted at the same stages: the same run up to round-off
+    np.testing.assert_allclose(known.e, clean.e, atol=1e-9)
+    _, _, unknown = _run(seed(duration=30.0, disturbances=[CONST]))
+    _, _, half = _run(seed(duration=30.0, disturbances=[CONST], estimate={"disturbance": 0.5}))
+    np.testing.assert_allclose(half.e[-1], 0.5 * unknown.e[-1], rtol=1e-6, atol=1e-12)
+
+
+def test_random_force_is_seeded_band_limited_and_has_the_stated_sigma():
+    dist = {"kind": "random", "sigma": [5.0, 2.0], "bandwidth": 0.5, "agents": [1, 3]}
+    a = _run(seed(duration=200.0, disturbances=[dist], output={"log_every": 10}))[2]
+    b = _run(seed(duration=200.0, disturbances=[dist], output={"log_every": 10}))[2]
+    c = _run(seed(duration=200.0, disturbances=[dist], output={"log_every": 10}, seed=7))[2]
+    np.testing.assert_array_equal(a.F, b.F)
+    assert not np.array_equal(a.F, c.F)
+    assert not a.F[:, [0, 2]].any()  # only agents 1 and 3
+    std = a.F[:, [1, 3]].std(axis=0)
+    # 32 random tones over 200 s: the sample std is within ~15 % of sigma
+    np.testing.assert_allclose(std, np.array([[5.0, 2.0]] * 2), rtol=0.15)
+    spectrum = np.abs(np.fft.rfft(a.F[:, 1, 0]))
+    freqs = np.fft.rfftfreq(len(a.t), d=a.t[1] - a.t[0])
+    assert spectrum[freqs > 0.6].max() < 0.05 * spectrum.max()  # nothing above the band
+
+
+def test_kick_delivers_its_impulse():
+    """With negligible feedback (kp = kv = 1e-9, constant reference) a 10 N s kick on agent 0
+    changes its velocity by J / m_0: the raised-cosine pulse over 5 steps is integrated by RK4
+    exactly (a whole period of a cosine on an even grid), so the match is to ~1e-9."""
+    q0 = [[0, 30], [0, 20], [0, 10], [0, 0]]
+    d = seed(duration=3.0, agents={"initial_positions": q0}, controller={"kp": 1e-9, "kv": 1e-9},
+             average={"coefficients": [[0.0], [float((MASSES * [30, 20, 10, 0]).sum() / MASSES.sum())]]},
+             disturbances=[{"kind": "kick", "impulse": [10.0, -4.0], "time": 1.0, "duration": 0.05, "agents": [0]}])
+    _, _, r = _run(d)
+    k0, k1 = 100, 106
+    np.testing.assert_allclose(r.qvel[k1, 0] - r.qvel[k0, 0], np.array([10.0, -4.0]) / MASSES[0], rtol=1e-6)
+    assert np.abs(r.qvel[k1, 1:]).max() < 1e-9  # the others are not kicked
+
+
+def test_kick_rejection_figures():
+    q0 = [[0, 30], [0, 20], [0, 10], [0, 0]]
+    d = seed(duration=8.0, agents={"initial_positions": q0},
+             average={"coefficients": [[0.0], [float((MASSES * [30, 20, 10, 0]).sum() / MASSES.sum())]]},
+             disturbances=[{"kind": "kick", "impulse": [10.0, 0.0], "time": 2.0, "agents": [0]}])
+    sc, _, r = _run(d)
+    assert np.abs(r.e[:200]).max() < 1e-9  # at rest in formation before the kick
+    m = metrics.compute(r, threshold=1e-3, scenario=sc)
+    (kick,) = m["disturbance"]["kicks"]
+    assert kick["peak_error"] > 0.01
+    assert 0 < kick["recovery_time"] < 6.0
+
+
+def test_force_limits_clamp_the_actuators_and_are_reported():
+    sc, plant, r = _run(seed(duration=10.0, agents={"force_limits": [200.0, 150.0]}))
+    rng = plant.ctrl_range()
+    np.testing.assert_allclose(rng[:, :, 1], np.tile([200.0, 150.0], (4, 1)))
+    m = metrics.compute(r, scenario=sc, ctrl_range=rng)
+    assert 0 < m["saturated_fraction_any"] < 1
+    assert len(m["saturated_fraction"]) == 4
+    # the applied actuator force never exceeds the limit (replayed through MuJoCo)
+    d = mujoco.MjData(plant.model)
+    worst = 0.0
+    for k in range(0, len(r.t), 7):
+        d.qpos[:] = r.q[k].ravel()
+        d.qvel[:] = r.qvel[k].ravel()
+        d.ctrl[plant.layout.act_adr.ravel()] = r.u[k].ravel()
+        mujoco.mj_forward(plant.model, d)
+        worst = max(worst, np.abs(d.qfrc_actuator.reshape(4, 2) / [200.0, 150.0]).max())
+    assert worst <= 1.0 + 1e-12
+    # and the saturated run converges more slowly than the unlimited one
+    _, _, free = _run(seed(duration=10.0))
+    assert np.abs(r.e[200]).max() > np.abs(free.e[200]).max()
+
+
+@pytest.mark.parametrize("entry,key,fragment", [
+    ({"kind": "constant", "force": [1.0, 2.0], "agents": [4]}, "disturbances[0].agents", "out of range"),
+    ({"kind": "random", "sigma": [1.0, 1.0], "bandwidth": 80.0}, "disturbances[0].bandwidth", "Nyquist"),
+    ({"kind": "kick", "impulse": [1.0, 0.0]}, "disturbances[0].time", "missing"),
+    ({"kind": "constant", "force": [1.0, 2.0], "omega": [1.0, 1.0]}, "disturbances[0].omega", "does not apply"),
+    ({"kind": "gust", "force": [1.0, 2.0]}, "disturbances[0].kind", "is not one of"),
+])
+def test_disturbance_validation(entry, key, fragment):
+    with pytest.raises(ScenarioError) as exc:
+        formation_mj.scenario_from_dict(seed(disturbances=[entry]), source="x.toml")
+    assert str(exc.value).startswith(f"x.toml: {key}: ") and fragment in str(exc.value)
+
+
+def test_belief_and_limit_validation():
+    with pytest.raises(ScenarioError, match="estimate.disturbance: expected"):
+        formation_mj.scenario_from_dict(seed(estimate={"disturbance": "sometimes"}), source="x.toml")
+    with pytest.raises(ScenarioError, match="agents.force_limits: limits must be positive"):
+        formation_mj.scenario_from_dict(seed(agents={"force_limits": [0.0, 1.0]}), source="x.toml")
