@@ -1,0 +1,668 @@
+"""Monte-Carlo sweeps over scenario values: ``formation-mj sweep SPEC.toml``.
+
+A sweep spec is TOML data (nothing in it is evaluated)::
+
+    name = "estimate_mass_spread"          # output stem
+    base = "../seed_ch6_smc_sat.toml"      # the scenario, relative to the spec
+    seed = 1                               # root of every random draw
+    samples = 8                            # random draws per grid point
+    set = ["duration=3"]                   # --set-style overrides of the base (optional)
+
+    [[axes]]                               # a grid axis: these values, each in turn
+    key = "controller.gamma"
+    values = [150.0, 250.0]
+
+    [[axes]]                               # a random axis: `samples` seeded draws
+    key = "estimate.masses"
+    distribution = "uniform"               # uniform | normal | lognormal
+    spread = 0.3                           # relative: base * (1 + U(-0.3, 0.3)), per element
+
+The runs are the cartesian product of the grid axes, times ``samples`` random draws. Random
+draw j uses ``numpy.random.default_rng(SeedSequence(seed).spawn(samples)[j])`` (the random axes
+in spec order), so every grid point sees the same draws (common random numbers) and the same
+spec and seed give the same runs. Every run is validated as a full scenario before any runs.
+
+Runs execute in worker processes (``--workers``) or, with ``--ray ADDRESS``, as Ray tasks; the
+job function is the same, so the results are identical.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import itertools
+import json
+import math
+import os
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScenarioError
+from .scenario import Checker, apply_overrides, read_toml, scenario_from_dict
+
+SPEC_KEYS = ("name", "description", "base", "seed", "samples", "set", "axes")
+AXIS_KEYS = ("key", "values", "distribution", "low", "high", "mean", "std", "median", "sigma", "spread", "base")
+DISTRIBUTIONS = ("uniform", "normal", "lognormal")
+PERCENTILES = (5, 25, 50, 75, 95)
+# Metrics that measure the machine, not the run: excluded from determinism claims.
+TIMING_METRICS = ("wall_time_s", "real_time_factor")
+# Metric columns of the table, in order (those present in a run).
+METRIC_COLUMNS = (
+    "max_abs_e_L", "max_abs_e_E", "settling_time", "steady_state_band", "max_abs_e_L_after",
+    "max_abs_e_E_after", "rms_e", "rms_e_after", "ise", "iae", "itae", "control_effort", "max_abs_T",
+    "total_variation_T_per_s", "max_abs_s", "max_abs_s_after", "diverged", "diverged_time", "steps",
+    "wall_time_s",
+)
+
+
+# ----------------------------------------------------------------------------- TOML values
+def toml_value(v) -> str:
+    """A TOML inline value for plain data (numbers, booleans, strings, lists, tables)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        if math.isnan(f):
+            return "nan"
+        if math.isinf(f):
+            return "inf" if f > 0 else "-inf"
+        return repr(f)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, np.ndarray):
+        return toml_value(v.tolist())
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def _toml_key(k: str) -> str:
+    import re
+
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+def get_path(data: dict, key: str):
+    """The value at a dotted key path (``a.b[2].c``); KeyError when absent."""
+    import re
+
+    target = data
+    for seg in key.split("."):
+        mt = re.fullmatch(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)", seg)
+        if not mt or not isinstance(target, dict) or mt.group(1) not in target:
+            raise KeyError(key)
+        target = target[mt.group(1)]
+        for i in re.findall(r"\[(\d+)\]", mt.group(2)):
+            if not isinstance(target, list) or int(i) >= len(target):
+                raise KeyError(key)
+            target = target[int(i)]
+    return target
+
+
+def set_values(data: dict, values: dict, *, source=None) -> dict:
+    """``data`` with ``{dotted key: value}`` applied through the ``--set`` machinery (a copy)."""
+    return apply_overrides(data, [f"{k}={toml_value(v)}" for k, v in values.items()], source=source)
+
+
+# ----------------------------------------------------------------------------- the spec
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    key: str
+    values: tuple | None = None  # a grid axis
+    distribution: str | None = None  # a random axis
+    params: dict = dataclasses.field(default_factory=dict)
+    base: object = None  # centre of relative draws (a number or an array)
+
+    @property
+    def random(self) -> bool:
+        return self.values is None
+
+    def draw(self, rng: np.random.Generator):
+        """One draw, with the base value's shape (a float or a nested list)."""
+        p, base = self.params, self.base
+        shape = np.shape(base) if base is not None else ()
+        if self.distribution == "uniform":
+            if "spread" in p:
+                x = np.asarray(base, float) * (1.0 + rng.uniform(-p["spread"], p["spread"], size=shape))
+            else:
+                x = rng.uniform(p["low"], p["high"], size=shape)
+        elif self.distribution == "normal":
+            if "spread" in p:
+                x = np.asarray(base, float) * (1.0 + p["spread"] * rng.standard_normal(size=shape))
+            else:
+                x = p["mean"] + p["std"] * rng.standard_normal(size=shape)
+        else:  # lognormal: median * exp(sigma * N(0, 1))
+            median = p["median"] if "median" in p else np.asarray(base, float)
+            x = np.asarray(median, float) * np.exp(p["sigma"] * rng.standard_normal(size=shape))
+        x = np.asarray(x, float)
+        return float(x) if x.ndim == 0 else x.tolist()
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    path: Path
+    name: str
+    description: str
+    base_path: Path
+    base_data: dict  # the base scenario's document with the spec's `set` applied
+    seed: int
+    samples: int
+    overrides: tuple
+    axes: tuple
+
+    @property
+    def grid_axes(self):
+        return [a for a in self.axes if not a.random]
+
+    @property
+    def random_axes(self):
+        return [a for a in self.axes if a.random]
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One run: plain data, picklable, the same for the process pool and for Ray."""
+
+    index: int
+    name: str
+    values: dict  # axis key -> value
+    grid_point: int
+    sample: int
+    seed: int
+    data: dict  # the full scenario document
+    source: str
+    base_dir: str
+    keep_dir: str | None = None
+
+
+def load_spec(path, overrides=()) -> Spec:
+    """Reads and checks a sweep spec (the base scenario too); ScenarioError on any problem."""
+    path = Path(path)
+    doc = read_toml(path)
+    c = Checker(path)
+    c.unknown(doc, SPEC_KEYS)
+    name = c.string(doc, "name", default=path.stem.removesuffix(".sweep"))
+    from .scenario import NAME_RE
+
+    if not NAME_RE.match(name) or name in (".", ".."):
+        c.fail("name", f"{name!r} may use only letters, digits, '_', '.' and '-'")
+    description = c.string(doc, "description", default="")
+    base_rel = c.string(doc, "base", required=True)
+    base_path = (path.parent / base_rel) if not Path(base_rel).is_absolute() else Path(base_rel)
+    seed = c.integer(doc, "seed", default=0, minimum=0)
+    raw_set = doc.get("set", [])
+    if not isinstance(raw_set, list) or not all(isinstance(x, str) for x in raw_set):
+        c.fail("set", "expected a list of \"KEY=VALUE\" strings")
+    sets = tuple(raw_set) + tuple(overrides)
+    try:
+        base_data = read_toml(base_path)
+    except ScenarioError as exc:
+        c.fail("base", f"{base_path}: {exc.problem}")
+    base_data = apply_overrides(base_data, sets, source=path)
+    raw_axes = doc.get("axes", [])
+    if not isinstance(raw_axes, list) or not all(isinstance(x, dict) for x in raw_axes):
+        c.fail("axes", "expected an array of tables ([[axes]])")
+    if not raw_axes:
+        c.fail("axes", "a sweep needs at least one [[axes]] table")
+    axes, seen = [], set()
+    for i, at in enumerate(raw_axes):
+        axes.append(_axis(Checker(path, f"axes[{i}]"), at, base_data))
+        if axes[-1].key in seen:
+            Checker(path, f"axes[{i}]").fail("key", f"{axes[-1].key!r} is swept by an earlier axis")
+        seen.add(axes[-1].key)
+    has_random = any(a.random for a in axes)
+    samples = c.integer(doc, "samples", default=1, minimum=1, maximum=100000)
+    if "samples" in doc and not has_random and samples != 1:
+        c.fail("samples", "only applies with a random axis (one with `distribution`)")
+    if has_random and "samples" not in doc:
+        c.fail("samples", "missing: the number of random draws per grid point")
+    return Spec(path=path, name=name, description=description, base_path=base_path, base_data=base_data,
+                seed=seed, samples=samples, overrides=sets, axes=tuple(axes))
+
+
+def _axis(c: Checker, at: dict, base_data: dict) -> Axis:
+    c.unknown(at, AXIS_KEYS)
+    key = c.string(at, "key", required=True)
+    try:
+        apply_overrides(base_data, [f"{key}=0"])  # the key path itself must be well formed
+    except ScenarioError as exc:
+        c.fail("key", exc.problem)
+    if "values" in at:
+        if "distribution" in at:
+            c.fail("values", "give either values (a grid) or distribution (random draws), not both")
+        extra = [k for k in at if k not in ("key", "values")]
+        if extra:
+            c.fail(extra[0], "only applies to a random axis (with `distribution`)")
+        vals = at["values"]
+        if not isinstance(vals, list) or not vals:
+            c.fail("values", "expected a non-empty list of values")
+        return Axis(key=key, values=tuple(vals))
+    dist = c.choice(at, "distribution", DISTRIBUTIONS, required=True)
+    allowed = {"uniform": ({"low", "high"}, {"spread"}), "normal": ({"mean", "std"}, {"spread"}),
+               "lognormal": ({"sigma"}, {"sigma", "median"})}[dist]
+    given = {k for k in at if k not in ("key", "distribution", "base")}
+    if not any(given == s or given <= s and s - given <= {"median"} for s in allowed):
+        want = " or ".join("{" + ", ".join(sorted(s)) + "}" for s in allowed)
+        c.fail("distribution", f"{dist} takes {want}; got {', '.join(sorted(given)) or 'no parameters'}")
+    params = {}
+    for k in sorted(given):
+        params[k] = c.number(at, k, nonneg=k in ("spread", "std", "sigma"),
+                             positive=k == "median")
+    if dist == "uniform" and "low" in params and params["high"] <= params["low"]:
+        c.fail("high", f"{params['high']:g} must be above low ({params['low']:g})")
+    relative = "spread" in params or (dist == "lognormal" and "median" not in params)
+    base = None
+    if "base" in at:
+        base = at["base"]
+        if not isinstance(base, (int, float, list)) or isinstance(base, bool):
+            c.fail("base", "expected a number or a list of numbers")
+        arr = c.array_value(base, "base", (None,) * np.ndim(base)) if isinstance(base, list) else None
+        base = arr.tolist() if arr is not None else float(base)
+    elif relative:
+        try:
+            base = get_path(base_data, key)
+        except KeyError:
+            c.fail("base", f"{key} is not set in the base scenario: give the centre of the draws as `base`")
+        if isinstance(base, bool) or not isinstance(base, (int, float, list)):
+            c.fail("base", f"the base scenario's {key} is not numeric")
+        base = c.array_value(base, "base", (None,) * np.ndim(base)).tolist() if isinstance(base, list) else float(base)
+    return Axis(key=key, distribution=dist, params=params, base=base)
+
+
+def jobs(spec: Spec, *, keep_dir: Path | None = None) -> list[Job]:
+    """Every run of the sweep, each validated as a full scenario (ScenarioError otherwise)."""
+    grid = spec.grid_axes
+    rand = spec.random_axes
+    points = list(itertools.product(*[a.values for a in grid])) if grid else [()]
+    children = np.random.SeedSequence(spec.seed).spawn(spec.samples)
+    draws = []
+    for j in range(spec.samples):
+        rng = np.random.default_rng(children[j])
+        draws.append({a.key: a.draw(rng) for a in rand})
+    sample_seeds = [int(ch.generate_state(1, dtype=np.uint32)[0]) for ch in children]
+    out = []
+    width = len(str(len(points) * spec.samples - 1))
+    for g, point in enumerate(points):
+        for j in range(spec.samples):
+            index = g * spec.samples + j
+            values = dict(zip([a.key for a in grid], point))
+            values.update(draws[j])
+            name = f"{spec.name}_{index:0{width}d}"
+            upd = dict(values)
+            upd["name"] = name
+            if "seed" not in values:
+                upd["seed"] = sample_seeds[j]
+            where = f"run {index} ({_describe(values)})"
+            try:
+                data = set_values(spec.base_data, upd, source=spec.path)
+                scenario_from_dict(data, source=f"{spec.path}: {where}", base_dir=spec.base_path.parent)
+            except ScenarioError as exc:
+                raise ScenarioError(spec.path, f"{where}", f"{exc.key + ': ' if exc.key else ''}{exc.problem}") \
+                    from None
+            out.append(Job(index=index, name=name, values=values, grid_point=g, sample=j,
+                           seed=upd.get("seed", values.get("seed")), data=data, source=str(spec.base_path),
+                           base_dir=str(spec.base_path.parent), keep_dir=str(keep_dir) if keep_dir else None))
+    return out
+
+
+def _describe(values: dict) -> str:
+    parts = []
+    for k, v in values.items():
+        if isinstance(v, float):
+            parts.append(f"{k}={v:.4g}")
+        elif isinstance(v, list):
+            parts.append(f"{k}=[{', '.join(f'{x:.4g}' if isinstance(x, float) else str(x) for x in v)}]"
+                         if all(not isinstance(x, list) for x in v) else f"{k}=[...]")
+        else:
+            parts.append(f"{k}={v}")
+    return ", ".join(parts)
+
+
+# ----------------------------------------------------------------------------- one run
+def extra_metrics(result) -> dict:
+    """Integral error measures over the recorded rows (sum over every decomposed component)."""
+    t = result.t
+    e = result.e
+    sq = (e ** 2).sum(axis=(1, 2))
+    ab = np.abs(e).sum(axis=(1, 2))
+
+    def trapz(y):
+        return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t))) if len(t) > 1 else 0.0
+
+    return {"ise": trapz(sq), "iae": trapz(ab), "itae": trapz(t * ab),
+            "max_abs_T": float(np.abs(result.T).max()) if result.T.size else 0.0}
+
+
+def run_job(job: Job) -> dict:
+    """Runs one job; returns its metrics and error-norm time series (plain data, picklable)."""
+    from . import _gl  # noqa: F401  (before mujoco)
+    from . import metrics as metrics_mod
+    from .runner import build_plant, run
+
+    sc = scenario_from_dict(job.data, source=job.source, base_dir=job.base_dir)
+    plant = build_plant(sc)
+    result = run(sc, plant=plant)
+    kwargs = {"ctrl_range": plant.ctrl_range()} if hasattr(plant, "ctrl_range") else {}
+    m = metrics_mod.compute(result, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration,
+                            scenario=sc, **kwargs)  # as `formation-mj run` computes them
+    m.update(extra_metrics(result))
+    e = np.abs(result.e)
+    norms = {"max_abs_e": e.max(axis=(1, 2)), "max_abs_e_L": e[:, 0].max(axis=1),
+             "max_abs_e_E": e[:, 1:].max(axis=(1, 2)) if e.shape[1] > 1 else np.zeros(len(result.t))}
+    if job.keep_dir:
+        from .cli import _json_safe
+
+        keep = Path(job.keep_dir)
+        np.savez(keep / f"{job.name}.npz", **result.arrays())
+        (keep / f"{job.name}.json").write_text(json.dumps(
+            {"values": job.values, "scenario": sc.resolved, "metrics": _json_safe(m)}, indent=2,
+            allow_nan=False, default=float))
+    return {"index": job.index, "metrics": m, "t": result.t, "norms": norms}
+
+
+# ----------------------------------------------------------------------------- executors
+def run_pool(job_list: list[Job], workers: int, log=None) -> list[dict]:
+    """Runs the jobs in local worker processes; results in job order."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    import multiprocessing
+
+    results = [None] * len(job_list)
+    ctx = multiprocessing.get_context("spawn")  # MuJoCo/numba state is not fork-safe
+    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(job_list))), mp_context=ctx) as ex:
+        futs = {ex.submit(run_job, j): k for k, j in enumerate(job_list)}
+        for done, fut in enumerate(as_completed(futs), 1):
+            results[futs[fut]] = fut.result()
+            if log:
+                log(f"  [{done}/{len(job_list)}] {job_list[futs[fut]].name}")
+    return results
+
+
+def run_ray(job_list: list[Job], address: str, workers: int | None = None, log=None) -> list[dict]:
+    """Runs the jobs as Ray tasks (``address = "local"``: a private local instance)."""
+    try:
+        import ray
+    except ImportError:
+        raise ScenarioError(None, "--ray", "ray is not installed (pip install 'formation-mj[ray]')") from None
+    started = False
+    if not ray.is_initialized():
+        try:
+            if address == "local":
+                ray.init(num_cpus=max(1, min(workers or 2, os.cpu_count() or 1)), include_dashboard=False,
+                         log_to_driver=False, configure_logging=False)
+            else:
+                ray.init(address=address, log_to_driver=False, configure_logging=False)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ScenarioError(None, f"--ray {address}", f"cannot start or reach Ray: {first}") from None
+        started = True
+    try:
+        task = ray.remote(num_cpus=1)(run_job)
+        refs = [task.remote(j) for j in job_list]
+        results = []
+        for k, ref in enumerate(refs, 1):
+            results.append(ray.get(ref))
+            if log:
+                log(f"  [{k}/{len(job_list)}] {job_list[k - 1].name}")
+        return results
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ----------------------------------------------------------------------------- aggregation
+def _cell(v):
+    if v is None:
+        return ""
+    if isinstance(v, float) and not math.isfinite(v):
+        return ""
+    if isinstance(v, list):
+        return json.dumps(v)
+    return v
+
+
+def table(job_list: list[Job], results: list[dict]) -> list[dict]:
+    """One row per run: index, name, grid point, sample, seed, the axis values and the metrics."""
+    rows = []
+    for j, r in zip(job_list, results):
+        row = {"index": j.index, "name": j.name, "grid_point": j.grid_point, "sample": j.sample, "seed": j.seed}
+        row.update(j.values)
+        for k in METRIC_COLUMNS:
+            if k in r["metrics"]:
+                row[k] = r["metrics"][k]
+        for k, v in r["metrics"].items():  # any other scalar figure (a controller's extra metrics)
+            if k not in row and k not in ("settling_threshold", "steady_window_start", "real_time_factor",
+                                          "diverged_reason") and (v is None or isinstance(v, (int, float))):
+                row[k] = v
+        rows.append(row)
+    return rows
+
+
+def csv_text(rows: list[dict]) -> str:
+    cols = []
+    for r in rows:
+        cols.extend(k for k in r if k not in cols)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([_cell(r.get(k)) for k in cols])
+    return buf.getvalue()
+
+
+def bands(job_list: list[Job], results: list[dict], grid_keys=()) -> dict:
+    """Percentiles across runs (per grid point) of the error norms over time.
+
+    Returns {"t": array, "groups": [{"grid_point", "values", "runs", SERIES: (len(P), N)}]} or
+    {} when the runs do not share one time grid (a swept duration or timestep). Runs that
+    stopped early (diverged) count as missing after their end.
+    """
+    longest = max(results, key=lambda r: len(r["t"]))["t"]
+    for r in results:
+        if not np.array_equal(r["t"], longest[:len(r["t"])]):
+            return {}
+    out = {"t": longest, "percentiles": list(PERCENTILES), "groups": []}
+    for g in sorted({j.grid_point for j in job_list}):
+        members = [r for j, r in zip(job_list, results) if j.grid_point == g]
+        first = next(j for j in job_list if j.grid_point == g)
+        grp = {"grid_point": g, "values": {k: v for k, v in first.values.items()
+                                           if k in grid_keys}, "runs": len(members)}
+        for series in ("max_abs_e", "max_abs_e_L", "max_abs_e_E"):
+            stack = np.full((len(members), len(longest)), np.nan)
+            for k, r in enumerate(members):
+                stack[k, :len(r["t"])] = r["norms"][series]
+            with warnings.catch_warnings():  # all-NaN columns (every run stopped) stay NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                grp[series] = np.nanpercentile(stack, PERCENTILES, axis=0)
+        out["groups"].append(grp)
+    return out
+
+
+def metric_percentiles(rows: list[dict], grid_keys) -> list[dict]:
+    """p5..p95 of each numeric metric across the runs of each grid point (and 'all')."""
+    groups = {}
+    for r in rows:
+        groups.setdefault(r["grid_point"], []).append(r)
+    out = []
+    for g, members in [("all", rows)] + sorted(groups.items()):
+        entry = {"grid_point": g, "runs": len(members)}
+        if g != "all":
+            entry["values"] = {k: members[0][k] for k in grid_keys}
+        stats = {}
+        keys = [k for k in members[0] if k not in ("index", "name", "grid_point", "sample", "seed")
+                and k not in grid_keys]
+        for k in keys:
+            if k in TIMING_METRICS or k in ("steps", "diverged", "diverged_time"):
+                continue
+            vals = [r.get(k) for r in members]
+            vals = [float(v) for v in vals if isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v)]
+            if vals:
+                stats[k] = {f"p{p}": float(np.percentile(vals, p)) for p in PERCENTILES}
+                stats[k]["mean"] = float(np.mean(vals))
+                stats[k]["n"] = len(vals)
+        entry["diverged"] = sum(bool(r.get("diverged")) for r in members)
+        entry["metrics"] = stats
+        out.append(entry)
+    return out
+
+
+def plot_summary(path, spec: Spec, band: dict, rows: list[dict], grid_keys) -> None:
+    """Error-norm percentile bands per grid point and the spread of the steady-state band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [2.2, 1]})
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    labels = {}
+    for g in sorted({r["grid_point"] for r in rows}):
+        first = next(r for r in rows if r["grid_point"] == g)
+        labels[g] = ", ".join(f"{k}={_short(first[k])}" for k in grid_keys) or "all runs"
+    if band:
+        t = band["t"]
+        for k, grp in enumerate(band["groups"]):
+            c = colors[k % len(colors)]
+            p = np.maximum(grp["max_abs_e"], 1e-12)
+            ax.fill_between(t, p[0], p[4], color=c, alpha=0.15, lw=0)
+            ax.fill_between(t, p[1], p[3], color=c, alpha=0.3, lw=0)
+            ax.plot(t, p[2], color=c, lw=1.4, label=f"{labels[grp['grid_point']]} (n={grp['runs']})")
+        ax.set_yscale("log")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("max |e(t)|  (p5-p95, p25-p75, median)")
+        ax.legend(fontsize=8, loc="best")
+    else:
+        ax.text(0.5, 0.5, "runs do not share a time grid: no bands", ha="center", transform=ax.transAxes)
+    ax.grid(True, which="both", alpha=0.3)
+    metric = "steady_state_band" if any(r.get("steady_state_band") is not None for r in rows) else "max_abs_e_E"
+    data, names = [], []
+    for g, lab in labels.items():
+        vals = [r.get(metric) for r in rows if r["grid_point"] == g]
+        data.append([v for v in vals if isinstance(v, (int, float)) and v is not None and math.isfinite(v)] or [np.nan])
+        names.append(lab)
+    bx.boxplot(data, whis=(5, 95))
+    bx.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=7, ha="right")
+    bx.set_yscale("log")
+    bx.set_ylabel(f"{metric} (whiskers p5-p95)")
+    bx.grid(True, which="both", alpha=0.3)
+    fig.suptitle(f"{spec.name}: {len(rows)} runs", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _short(v):
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return "[...]"
+    return str(v)
+
+
+def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address: str | None = None,
+              keep_runs: bool = False, log=None) -> dict:
+    """Builds, validates and runs every job, then writes the aggregated outputs; returns the document."""
+    from . import __version__
+    from .cli import _json_safe, _stage
+
+    keep_dir = out / f"{spec.name}.runs" if keep_runs else None
+    job_list = jobs(spec, keep_dir=keep_dir)  # all validated before anything runs
+    if keep_dir is not None:
+        keep_dir.mkdir(parents=True, exist_ok=True)
+    grid_keys = [a.key for a in spec.grid_axes]
+    workers = workers or os.cpu_count() or 1
+    if log:
+        where = f"Ray ({ray_address})" if ray_address else f"{min(workers, len(job_list))} worker processes"
+        log(f"{spec.name}: {len(job_list)} runs on {where}")
+    results = run_ray(job_list, ray_address, workers, log) if ray_address else run_pool(job_list, workers, log)
+    rows = table(job_list, results)
+    band = bands(job_list, results, grid_keys)
+    doc = {
+        "formation_mj": __version__, "spec": str(spec.path), "name": spec.name, "base": str(spec.base_path),
+        "seed": spec.seed, "samples": spec.samples, "set": list(spec.overrides),
+        "axes": [dataclasses.asdict(a) for a in spec.axes], "executor": f"ray:{ray_address}" if ray_address else
+        f"processes:{workers}", "runs": rows, "percentiles": metric_percentiles(rows, grid_keys),
+    }
+    stem = f"{spec.name}.sweep"
+    staged = {}
+    try:
+        staged["csv"] = _stage(out, stem, ".csv", lambda p: p.write_text(csv_text(rows)))
+        if band:
+            arrays = {"t": band["t"], "percentiles": np.array(PERCENTILES, float)}
+            for grp in band["groups"]:
+                for s in ("max_abs_e", "max_abs_e_L", "max_abs_e_E"):
+                    arrays[f"g{grp['grid_point']}_{s}"] = grp[s]
+            staged["bands.npz"] = _stage(out, stem, ".bands.npz", lambda p: np.savez(p, **arrays))
+            doc["bands"] = {"file": str(out / f"{stem}.bands.npz"), "percentiles": list(PERCENTILES),
+                            "series": ["max_abs_e", "max_abs_e_L", "max_abs_e_E"],
+                            "groups": [{"grid_point": g["grid_point"], "values": g["values"], "runs": g["runs"],
+                                        "arrays": f"g{g['grid_point']}_<series>"} for g in band["groups"]]}
+        staged["png"] = _stage(out, stem, ".png", lambda p: plot_summary(p, spec, band, rows, grid_keys))
+        doc["outputs"] = {k: str(out / f"{stem}.{k}") for k in list(staged) + ["json"]}
+        staged["json"] = _stage(out, stem, ".json", lambda p: p.write_text(
+            json.dumps(_json_safe(doc), indent=2, allow_nan=False, default=float)))
+    except BaseException:
+        for tmp, _ in staged.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    for tmp, final in staged.values():
+        os.replace(tmp, final)
+    doc["_results"] = results
+    return doc
+
+
+# ----------------------------------------------------------------------------- command line
+def add_arguments(p) -> None:
+    p.add_argument("spec", metavar="SPEC.toml", type=Path)
+    p.add_argument("--out", type=Path, default=Path("runs"), help="output directory (default: runs/)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: os.cpu_count())")
+    p.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run the jobs on a Ray cluster (an address, 'auto', or 'local' for a private instance)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a base-scenario value in every run (before the axes); repeatable")
+    p.add_argument("--keep-runs", action="store_true", help="also write every run's NAME.npz/.json to DIR/NAME.runs/")
+    p.add_argument("--quiet", action="store_true", help="no progress lines, no summary")
+
+
+def cmd(args) -> int:
+    from .cli import EXIT_DIVERGED, EXIT_INVALID, EXIT_OK, _error, prepare_out_dir
+
+    if args.workers is not None and args.workers < 1:
+        _error(f"--workers {args.workers}: must be at least 1")
+        return EXIT_INVALID
+    spec = load_spec(args.spec, args.overrides)
+    if not prepare_out_dir(args.out):
+        return EXIT_INVALID
+    log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr))
+    doc = run_sweep(spec, args.out, workers=args.workers, ray_address=args.ray, keep_runs=args.keep_runs, log=log)
+    if not args.quiet:
+        print(summary_text(doc))
+    diverged = [r["name"] for r in doc["runs"] if r.get("diverged")]
+    if diverged:
+        _error(f"{spec.name}: {len(diverged)} of {len(doc['runs'])} runs diverged ({', '.join(diverged[:5])}"
+               f"{', ...' if len(diverged) > 5 else ''}); all outputs written")
+        return EXIT_DIVERGED
+    return EXIT_OK
+
+
+def summary_text(doc: dict) -> str:
+    lines = [f"{doc['name']}: {len(doc['runs'])} runs -> {doc['outputs']['json']} (+ .csv, .png)"]
+    for entry in doc["percentiles"]:
+        head = "all runs" if entry["grid_point"] == "all" else ", ".join(
+            f"{k}={_short(v)}" for k, v in entry.get("values", {}).items())
+        st = entry["metrics"]
+        parts = []
+        for k in ("steady_state_band", "max_abs_e_E", "ise", "control_effort"):
+            if k in st:
+                parts.append(f"{k} p50 {st[k]['p50']:.3g} [p5 {st[k]['p5']:.3g}, p95 {st[k]['p95']:.3g}]")
+        lines.append(f"  {head} (n={entry['runs']}, diverged {entry['diverged']}): " + "; ".join(parts))
+    return "\n".join(lines)

@@ -1,0 +1,174 @@
+"""formation-mj sweep: spec validation, deterministic seeded draws, the aggregated outputs, and
+bit-identical results from the process pool and a local Ray instance."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from formation_mj import sweep
+from formation_mj.errors import ScenarioError
+
+SPEC = ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"
+BASE = ROOT / "scenarios" / "seed_ch6_smc_sat.toml"
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "formation_mj", *map(str, args)], capture_output=True, text=True,
+                          env=dict(os.environ), timeout=300)
+
+
+def _spec(tmp_path, text: str, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(f'base = "{BASE}"\n' + text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def pooled(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    p = _cli("sweep", SPEC, "--out", out, "--workers", "2", "--keep-runs")
+    return out, p
+
+
+def test_the_bundled_sweep_writes_table_bands_and_plot(pooled):
+    out, p = pooled
+    assert p.returncode == 0, p.stderr
+    stem = out / "estimate_mass_spread.sweep"
+    for suffix in (".json", ".csv", ".png", ".bands.npz"):
+        assert stem.with_name(stem.name + suffix).is_file(), suffix
+    assert not list(out.glob(".*tmp*"))
+    doc = json.loads((out / "estimate_mass_spread.sweep.json").read_text())
+    assert len(doc["runs"]) == 8  # 2 gains x 4 draws
+    rows = list(csv.DictReader((out / "estimate_mass_spread.sweep.csv").open()))
+    assert len(rows) == 8 and "controller.gamma" in rows[0] and "steady_state_band" in rows[0]
+    assert {r["controller.gamma"] for r in rows} == {"150.0", "250.0"}
+    # common random numbers: draw j is the same estimate for both gains, and within +-30 %
+    base = np.array([37, 24, 35, 9.0])
+    by = {(r["grid_point"], r["sample"]): r for r in doc["runs"]}
+    for j in range(4):
+        assert by[(0, j)]["estimate.masses"] == by[(1, j)]["estimate.masses"]
+        assert np.all(np.abs(np.array(by[(0, j)]["estimate.masses"]) / base - 1) <= 0.3)
+    assert len({tuple(by[(0, j)]["estimate.masses"]) for j in range(4)}) == 4
+    bands = np.load(out / "estimate_mass_spread.sweep.bands.npz")
+    p_ = bands["g0_max_abs_e"]
+    assert p_.shape == (5, len(bands["t"])) and np.all(p_[0] <= p_[2]) and np.all(p_[2] <= p_[4])
+    assert [e["grid_point"] for e in doc["percentiles"]] == ["all", 0, 1]
+    assert len(list((out / "estimate_mass_spread.runs").glob("*.npz"))) == 8
+    assert "controller.gamma=250" in p.stdout
+
+
+def test_same_spec_and_seed_give_the_same_table(tmp_path, pooled):
+    out, _ = pooled
+    spec = sweep.load_spec(SPEC)
+    jobs = sweep.jobs(spec)
+    assert [j.values for j in jobs] == [j.values for j in sweep.jobs(sweep.load_spec(SPEC))]
+    results = [sweep.run_job(j) for j in jobs]  # in-process: the same numbers as the pool
+    rows = sweep.table(jobs, results)
+    doc = json.loads((out / "estimate_mass_spread.sweep.json").read_text())
+    strip = lambda rs: [{k: v for k, v in r.items() if k not in sweep.TIMING_METRICS} for r in rs]  # noqa: E731
+    assert strip(json.loads(json.dumps(rows, default=float))) == strip(doc["runs"])
+    other = tmp_path / "other_seed.toml"
+    other.write_text(SPEC.read_text().replace("seed = 2005", "seed = 7").replace('"../', f'"{SPEC.parent}/../'))
+    assert [j.values for j in sweep.jobs(sweep.load_spec(other))] != [j.values for j in jobs]
+
+
+def test_ray_gives_bit_identical_results(pooled, tmp_path):
+    pytest.importorskip("ray", reason="ray is not installed (pip install 'formation-mj[ray]')")
+    out, _ = pooled
+    p = _cli("sweep", SPEC, "--out", tmp_path, "--ray", "local", "--workers", "2", "--keep-runs", "--quiet")
+    assert p.returncode == 0, p.stderr
+    a = json.loads((out / "estimate_mass_spread.sweep.json").read_text())
+    b = json.loads((tmp_path / "estimate_mass_spread.sweep.json").read_text())
+    assert a["executor"].startswith("processes:") and b["executor"] == "ray:local"
+    strip = lambda rs: [{k: v for k, v in r.items() if k not in sweep.TIMING_METRICS} for r in rs]  # noqa: E731
+    assert strip(a["runs"]) == strip(b["runs"])  # every metric, exactly
+    for x, y in [(out / "estimate_mass_spread.sweep.bands.npz", tmp_path / "estimate_mass_spread.sweep.bands.npz")] + [
+            (f, tmp_path / "estimate_mass_spread.runs" / f.name) for f in sorted((out / "estimate_mass_spread.runs").glob("*.npz"))]:
+        ax, ay = np.load(x), np.load(y)
+        assert sorted(ax.files) == sorted(ay.files)
+        for k in ax.files:
+            assert ax[k].tobytes() == ay[k].tobytes(), (x.name, k)
+
+
+def test_grid_axes_form_the_cartesian_product_and_distributions_draw(tmp_path):
+    spec = sweep.load_spec(_spec(tmp_path, """
+name = "g"
+seed = 3
+samples = 3
+[[axes]]
+key = "controller.gamma"
+values = [100.0, 200.0]
+[[axes]]
+key = "controller.lambda"
+values = [1.0, 2.0, 3.0]
+[[axes]]
+key = "agents.initial_positions"
+distribution = "normal"
+spread = 0.1
+[[axes]]
+key = "controller.m1"
+distribution = "lognormal"
+median = 120.0
+sigma = 0.2
+[[axes]]
+key = "duration"
+distribution = "uniform"
+low = 1.0
+high = 2.0
+"""))
+    jobs = sweep.jobs(spec)
+    assert len(jobs) == 2 * 3 * 3
+    assert [(j.values["controller.gamma"], j.values["controller.lambda"]) for j in jobs[::3]] == [
+        (g, lam) for g in (100.0, 200.0) for lam in (1.0, 2.0, 3.0)]
+    assert np.array(jobs[0].values["agents.initial_positions"]).shape == (4, 2)
+    assert all(1.0 <= j.values["duration"] <= 2.0 and j.values["controller.m1"] > 0 for j in jobs)
+    assert jobs[0].data["controller"]["m1"] == jobs[0].values["controller.m1"]
+    assert len({j.name for j in jobs}) == len(jobs)
+
+
+@pytest.mark.parametrize("text, key, problem", [
+    ('[[axes]]\nkey = "controller.kp"\nvalues = [1]\n', "run 0", "controller.kp: unknown key"),
+    ('samples = 2\n[[axes]]\nkey = "controller.gamma"\nvalues = [1.0]\n', "samples", "only applies"),
+    ('[[axes]]\nkey = "controller.gamma"\ndistribution = "uniform"\nspread = 0.1\n', "samples", "missing"),
+    ('samples = 2\n[[axes]]\nkey = "controller.gamma"\ndistribution = "gauss"\n', "axes[0].distribution",
+     "not one of"),
+    ('samples = 2\n[[axes]]\nkey = "controller.gamma"\ndistribution = "normal"\nlow = 1\n',
+     "axes[0].distribution", "normal takes"),
+    ('[[axes]]\nkey = "controller.gamma"\nvalues = [1.0]\nspread = 2\n', "axes[0].spread", "only applies"),
+    ('[[axes]]\nkey = "controller.gamma"\nvalues = [-1.0]\n', "run 0", "gamma"),
+    ('[[axes]]\nkey = "controller.gama"\nvalues = [1.0]\n', "run 0", "unknown key"),
+    ('samples = 2\n[[axes]]\nkey = "agents.nothing"\ndistribution = "normal"\nspread = 0.1\n', "axes[0].base",
+     "not set"),
+    ('axes = []\n', "axes", "at least one"),
+    ('sede = 1\n[[axes]]\nkey = "controller.gamma"\nvalues = [1.0]\n', "sede", "did you mean 'seed'"),
+])
+def test_spec_errors_are_one_line_with_file_and_key(tmp_path, text, key, problem):
+    path = _spec(tmp_path, text)
+    with pytest.raises(ScenarioError) as exc:
+        sweep.jobs(sweep.load_spec(path))
+    msg = str(exc.value)
+    assert str(path) in msg and key in msg and problem in msg, msg
+
+
+def test_cli_invalid_spec_exits_2_before_running(tmp_path):
+    path = _spec(tmp_path, '[[axes]]\nkey = "controller.gamma"\nvalues = [100.0, -1.0]\n')
+    p = _cli("sweep", path, "--out", tmp_path / "o")
+    assert p.returncode == 2
+    line = p.stderr.strip()
+    assert line.startswith("error: ") and "\n" not in line and "run 1" in line
+    assert not (tmp_path / "o" / "s.sweep.json").exists()
+
+
+def test_toml_values_round_trip_through_overrides():
+    import tomllib
+
+    for v in (0.1, 1e-300, -2.5e10, 3, True, "sign", [[1.0, 2], [3.25, -4e-7]], [], {"a": [1, 2]}):
+        assert tomllib.loads(f"v = {sweep.toml_value(v)}")["v"] == v

@@ -1,0 +1,108 @@
+"""formation-mj tune: the objective grammar, penalised proposals, reproducibility, improvement over
+the starting gains, and a tuned scenario file that validates."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from conftest import ROOT
+from formation_mj import tune
+from formation_mj.errors import ScenarioError
+from formation_mj.scenario import load_scenario
+
+CT = ROOT / "scenarios" / "seed_ch6_ct.toml"
+ARGS = ["--params", "controller.kp,controller.kv", "--objective", "ise+0.001*effort", "--budget", "19",
+        "--seed", "4", "--set", "duration=4"]
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "formation_mj", *map(str, args)], capture_output=True, text=True,
+                          env=dict(os.environ), timeout=300)
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tune")
+    p = _cli("tune", CT, *ARGS, "--out", out)
+    return out, p
+
+
+def test_tuning_improves_the_objective_and_writes_a_valid_scenario(tuned):
+    out, p = tuned
+    assert p.returncode == 0, p.stderr
+    doc = json.loads((out / "seed_ch6_ct.tune.json").read_text())
+    assert len(doc["history"]) <= 19
+    start, best = doc["start"], doc["best"]
+    assert start["values"] == {"controller.kp": 10.0, "controller.kv": 5.0}
+    assert best["objective"] < 0.5 * start["objective"]
+    assert (out / "seed_ch6_ct.tune.png").stat().st_size > 1000
+    sc = load_scenario(out / "seed_ch6_ct.tuned.toml")
+    assert sc.name == "seed_ch6_ct_tuned" and sc.duration == 4.0
+    kp, kv = best["values"]["controller.kp"], best["values"]["controller.kv"]
+    assert sc.resolved["controller"]["kp"] == kp and sc.resolved["controller"]["kv"] == kv
+    assert "# tuned by formation-mj tune" in (out / "seed_ch6_ct.tuned.toml").read_text()
+    # the rest of the document is the base scenario's
+    base = tomllib.loads(CT.read_text())
+    text = tomllib.loads((out / "seed_ch6_ct.tuned.toml").read_text())
+    assert text["formation"] == base["formation"] and text["agents"] == base["agents"]
+
+
+def test_tuning_is_reproducible_with_the_same_seed(tuned, tmp_path):
+    out, _ = tuned
+    res = tune.tune(CT, "controller.kp,controller.kv", "ise+0.001*effort", budget=19, seed=4,
+                    overrides=["duration=4"])
+    doc = json.loads((out / "seed_ch6_ct.tune.json").read_text())
+    assert [e["values"] for e in res["history"]] == [e["values"] for e in doc["history"]]
+    assert res["best"]["objective"] == doc["best"]["objective"]
+    other = tune.tune(CT, "controller.kp,controller.kv", "ise+0.001*effort", budget=7, seed=5,
+                      overrides=["duration=4"])
+    assert [e["values"] for e in other["history"][1:]] != [e["values"] for e in doc["history"][1:7]]
+
+
+def test_unstable_and_saturating_proposals_are_penalised_not_fatal(tmp_path):
+    # kp = 2e5 at h = 0.01 (RK4) fails the discrete-stability check: the start is a penalised point
+    res = tune.tune(CT, "controller.kp", "ise", budget=8, seed=1, overrides=["duration=1", "controller.kp=2e5"])
+    start = res["history"][0]
+    assert not start["feasible"] and start["reason"].startswith("invalid:") and "unstable" in start["reason"]
+    assert start["penalised"] >= tune.PENALTY and len(res["history"]) == 7  # 1 + one generation of 6
+    # a force limit below the starting gains' peak force rejects them
+    res = tune.tune(CT, "controller.kp,controller.kv", "ise", budget=7, seed=1, overrides=["duration=1"],
+                    max_force=500.0)
+    start = res["history"][0]
+    assert not start["feasible"] and start["reason"].startswith("max |T|") and start["penalised"] > tune.PENALTY
+    assert all(e["metrics"]["max_force"] <= 500.0 for e in res["history"] if e["feasible"])
+
+
+@pytest.mark.parametrize("text, ok", [
+    ("ise+0.001*effort", [(1.0, "ise"), (0.001, "effort")]),
+    ("ise + 1e-3*effort - tv*2", [(1.0, "ise"), (0.001, "effort"), (-2.0, "tv")]),
+    ("band", [(1.0, "band")]),
+    ("__import__('os')", None), ("ise**2", None), ("isee", None), ("", None), ("ise+", None), ("ise+-tv", None),
+    ("-tv+ise", [(-1.0, "tv"), (1.0, "ise")]),
+])
+def test_the_objective_grammar(text, ok):
+    if ok is None:
+        with pytest.raises(ScenarioError):
+            tune.parse_objective(text)
+    else:
+        assert tune.parse_objective(text) == ok
+
+
+@pytest.mark.parametrize("extra", [["--objective", "ise+foo"], ["--params", "controller.nothing"],
+                                   ["--params", "controller.kind"], ["--bounds", "controller.kp=5:1"],
+                                   ["--budget", "1"], ["--max-force", "-1"]])
+def test_cli_errors_are_one_line_exit_2(tmp_path, capsys, extra):
+    from formation_mj.cli import main
+
+    code = main(["tune", str(CT), "--params", "controller.kp", "--objective", "ise", "--out", str(tmp_path),
+                 *extra])
+    err = capsys.readouterr().err
+    assert code == 2, (extra, err)
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert not list(tmp_path.iterdir())
