@@ -21,7 +21,7 @@ Sections (keys of the JSON document):
   time is extrapolated; the output says so.
 * ``memory``: peak RSS (VmHWM) of the n = 1000, 10 s run with the rrd recording written,
   measured inside a fresh subprocess so that this process's allocations do not count.
-* ``sweep``: the 2-worker sweep speed-up; not applicable until the sweep feature exists.
+* ``sweep``: the 2-worker speed-up of the bundled sweep spec over one worker.
 
 numpy's BLAS/LAPACK is limited to one thread by default (``--blas-threads``; the script restarts
 itself with ``OPENBLAS_NUM_THREADS`` etc. set, since the limit must precede numpy's import), so
@@ -442,10 +442,25 @@ def bench_memory(cfg: Config) -> dict:
 
 
 def bench_sweep(cfg: Config) -> dict:
+    """Wall time of the bundled sweep spec's runs through the process pool with 1 and with 2
+    workers (same pool machinery, so start-up is counted alike); speed-up = t1 / t2."""
+    from . import sweep as sweep_mod
+
+    spec_path = ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"
+    quick = cfg.mode == "quick"
+    overrides = ["duration=2"] if quick else ["duration=40"]
+    spec = sweep_mod.load_spec(spec_path, overrides)
+    job_list = sweep_mod.jobs(spec)[: 4 if quick else 12]
+    times = {}
+    for workers in (1, 2):
+        start = time.perf_counter()
+        sweep_mod.run_pool(job_list, workers)
+        times[workers] = time.perf_counter() - start
     return {
-        "applicable": False, "speedup_2_workers": None, "target": TARGETS["sweep_speedup_2"][1],
-        "note": "not applicable: the parallel sweep feature does not exist yet (its issue has "
-                "not landed); nothing is measured",
+        "applicable": True, "speedup_2_workers": times[1] / times[2], "target": TARGETS["sweep_speedup_2"][1],
+        "runs": len(job_list), "serial_s": times[1], "two_workers_s": times[2],
+        "note": f"{len(job_list)} runs of {spec_path.name} ({overrides[0]}): 1 worker {times[1]:.1f} s, "
+                f"2 workers {times[2]:.1f} s (spawned worker processes, start-up included)",
     }
 
 
@@ -518,7 +533,7 @@ def _fmt(value, unit: str) -> str:
 
 def _status(met, quick: bool, applicable: bool = True) -> str:
     if not applicable:
-        return "n/a (no sweep yet)"
+        return "n/a"
     if quick:
         return "n/a (quick)"
     return "met" if met else "NOT met"

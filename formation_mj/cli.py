@@ -6,6 +6,7 @@ Exit codes: 0 success; 2 invalid input; 3 the simulation diverged; 130 interrupt
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -168,8 +169,7 @@ def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool) -> int:
                             scenario=sc, ctrl_range=plant.ctrl_range())
     m["interrupted"] = result.interrupted is not None
     m["interrupted_time"] = result.interrupted
-    outputs = {}
-    try:
+    with staged_outputs() as outputs:
         outputs["npz"] = _stage(out, sc.name, ".npz", lambda p: np.savez(p, **result.arrays()))
         if rerun:
             from .recording import write_recording
@@ -183,12 +183,6 @@ def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool) -> int:
                "outputs": {k: str(out / f"{sc.name}{'.' + k}") for k in outputs}}
         outputs["json"] = _stage(out, sc.name, ".json",
                                  lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))
-    except BaseException:
-        for tmp, _ in outputs.values():
-            tmp.unlink(missing_ok=True)
-        raise
-    for tmp, final in outputs.values():  # all written: now replace earlier files together
-        os.replace(tmp, final)
     if not quiet:
         print(metrics_mod.table(m, f"{sc.name}: {sc.n} x {sc.agents.info.path.stem}, {sc.controller}, "
                                    f"{sc.duration:g} s -> {out}/{sc.name}.*"))
@@ -200,6 +194,22 @@ def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool) -> int:
         _error(f"{sc.name}: the simulation diverged at t = {t:.4g} s ({reason}); partial outputs written")
         return EXIT_DIVERGED
     return EXIT_OK
+
+
+@contextlib.contextmanager
+def staged_outputs():
+    """A dict to collect ``_stage`` results in: when the block succeeds every staged file is
+    renamed to its final name (together, at the end), when it raises they are all removed, so
+    a failed run never replaces an earlier file."""
+    staged = {}
+    try:
+        yield staged
+    except BaseException:
+        for tmp, _ in staged.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    for tmp, final in staged.values():
+        os.replace(tmp, final)
 
 
 def _json_safe(value):

@@ -385,11 +385,10 @@ def write_outputs(out: Path, stem: str, source, runs: list[Run], *, rerun: bool 
     """Writes NAME.compare.{json,md,png[,rrd]} into ``out``, all or nothing; returns {kind: path}."""
     import os
 
-    from .cli import _stage
+    from .cli import _stage, staged_outputs
 
     title = f"{stem}: " + " vs ".join(r.variant.name for r in runs)
-    staged = {}
-    try:
+    with staged_outputs() as staged:
         staged["png"] = _stage(out, f"{stem}.compare", ".png", lambda p: plot_error_norms(p, runs, title))
         staged["md"] = _stage(out, f"{stem}.compare", ".md", lambda p: p.write_text(
             f"# {title}\n\n{markdown_table(runs)}\n"))
@@ -399,12 +398,6 @@ def write_outputs(out: Path, stem: str, source, runs: list[Run], *, rerun: bool 
         doc["outputs"] = {k: str(out / f"{stem}.compare.{k}") for k in list(staged) + ["json"]}
         staged["json"] = _stage(out, f"{stem}.compare", ".json",
                                 lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))
-    except BaseException:
-        for tmp, _ in staged.values():
-            tmp.unlink(missing_ok=True)
-        raise
-    for tmp, final in staged.values():
-        os.replace(tmp, final)
     return {k: final for k, (_, final) in staged.items()}
 
 

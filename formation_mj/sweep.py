@@ -572,7 +572,7 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
               keep_runs: bool = False, log=None) -> dict:
     """Builds, validates and runs every job, then writes the aggregated outputs; returns the document."""
     from . import __version__
-    from .cli import _json_safe, _stage
+    from .cli import _json_safe, _stage, staged_outputs
 
     keep_dir = out / f"{spec.name}.runs" if keep_runs else None
     job_list = jobs(spec, keep_dir=keep_dir)  # all validated before anything runs
@@ -593,8 +593,7 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
         f"processes:{workers}", "runs": rows, "percentiles": metric_percentiles(rows, grid_keys),
     }
     stem = f"{spec.name}.sweep"
-    staged = {}
-    try:
+    with staged_outputs() as staged:
         staged["csv"] = _stage(out, stem, ".csv", lambda p: p.write_text(csv_text(rows)))
         if band:
             arrays = {"t": band["t"], "percentiles": np.array(PERCENTILES, float)}
@@ -610,12 +609,6 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
         doc["outputs"] = {k: str(out / f"{stem}.{k}") for k in list(staged) + ["json"]}
         staged["json"] = _stage(out, stem, ".json", lambda p: p.write_text(
             json.dumps(_json_safe(doc), indent=2, allow_nan=False, default=float)))
-    except BaseException:
-        for tmp, _ in staged.values():
-            tmp.unlink(missing_ok=True)
-        raise
-    for tmp, final in staged.values():
-        os.replace(tmp, final)
     doc["_results"] = results
     return doc
 

@@ -360,12 +360,11 @@ def plot_convergence(path, res: dict) -> None:
 def write_outputs(res: dict, out: Path) -> dict:
     """NAME.tuned.toml (validated first), NAME.tune.json, NAME.tune.png; all or nothing."""
     from . import __version__
-    from .cli import _json_safe, _stage
+    from .cli import _json_safe, _stage, staged_outputs
     from .scenario import load_scenario
 
     name = res["name"]
-    staged = {}
-    try:
+    with staged_outputs() as staged:
         if res["best"] is not None:
             doc, text = tuned_document(res, out)
             import tomllib
@@ -385,12 +384,6 @@ def write_outputs(res: dict, out: Path) -> dict:
             "json": str(out / f"{name}.tune.json")}
         staged["json"] = _stage(out, f"{name}.tune", ".json", lambda p: p.write_text(
             json.dumps(_json_safe(body), indent=2, allow_nan=False, default=float)))
-    except BaseException:
-        for tmp, _ in staged.values():
-            tmp.unlink(missing_ok=True)
-        raise
-    for tmp, final in staged.values():
-        os.replace(tmp, final)
     return {k: final for k, (_, final) in staged.items()}
 
 

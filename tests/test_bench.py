@@ -49,8 +49,8 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
         assert isinstance(p["extrapolated"], bool) and 1 <= p["steps_timed"] <= p["steps"]
     assert _positive_finite(doc["memory"]["peak_rss_bytes"])
 
-    # The sweep figure is reported as not applicable, not faked.
-    assert doc["sweep"]["applicable"] is False and doc["sweep"]["speedup_2_workers"] is None
+    # The sweep figure is measured (a ratio of two real pool runs), not asserted.
+    assert doc["sweep"]["applicable"] is True and doc["sweep"]["speedup_2_workers"] > 0
     assert {r["key"] for r in doc["summary"]} == set(TARGETS)
     # Quick mode never judges the targets.
     assert all(r["met"] is None for r in doc["summary"])
