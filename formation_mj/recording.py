@@ -164,7 +164,8 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     d = mujoco.MjData(model)
     roots = np.array([b[0] for b in layout.body_ids], dtype=int)
     qd = _desired_q(scenario, plant, result, rows)
-    pos = _root_positions(model, d, roots, result.q[rows])
+    pos = np.empty((len(rows), len(roots), 3), dtype=np.float32)
+    poses = _body_poses(model, layout, d, result.q, rows, roots, pos)  # fills pos in the same pass
     pos_des = _root_positions(model, d, roots, qd)
 
     _, scale = _xyt_scale(pos, pos_des, float(t[-1] - t[0]) if len(t) > 1 else 0.0)
@@ -174,7 +175,7 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
     rec.log("/xyt", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
 
-    _log_bodies(rec, model, layout, d, result.q, rows, vns)
+    _log_bodies(rec, model, layout, poses, vns)
     _log_paths(rec, n, pos, pos_des, t[rows], vns, scale)
     _log_series(rec, result, n, m, names, ns)
 
@@ -273,13 +274,29 @@ def _geom_table(model, layout):
             for k, grp in groups.items() if grp["ids"]}
 
 
-def _log_bodies(rec, model, layout, d, q, rows, vns) -> None:
+def _body_poses(model, layout, d, q, rows, roots, root_pos):
+    """One kinematics pass over the visual frames: the drawn geoms' world poses (xpos (F, K, 3),
+    xmat (F, K, 3, 3)) in the order of ``_geom_table``, and the root bodies' positions written
+    into ``root_pos`` (F, n, 3)."""
     table = _geom_table(model, layout)
+    ids = np.concatenate([g["ids"] for g in table.values()]) if table else np.zeros(0, dtype=int)
+    F, K = len(rows), len(ids)
+    xpos = np.empty((F, K, 3))
+    xmat = np.empty((F, K, 9))
+    for f, k in enumerate(rows):
+        d.qpos[:] = q[k].ravel()
+        mujoco.mj_kinematics(model, d)
+        xpos[f] = d.geom_xpos[ids]
+        xmat[f] = d.geom_xmat[ids]
+        root_pos[f] = d.xpos[roots]
+    return table, xpos, xmat.reshape(F, K, 3, 3)
+
+
+def _log_bodies(rec, model, layout, poses, vns) -> None:
+    table, xpos_all, xmat_all = poses
     if not table:
         return
-    F = len(rows)
-    all_ids = np.concatenate([g["ids"] for g in table.values()])
-    K = len(all_ids)
+    F, K = xpos_all.shape[:2]
     block = max(1, _MAX_POSE_VALUES // max(K, 1))
     for kind, g in table.items():
         ent = BODY_ENTITIES[kind]
@@ -294,16 +311,9 @@ def _log_bodies(rec, model, layout, d, q, rows, vns) -> None:
         rec.log(ent, static, static=True, strict=True)
 
     for start in range(0, F, block):
-        sel = rows[start:start + block]
-        B = len(sel)
-        xpos = np.empty((B, K, 3))
-        xmat = np.empty((B, K, 9))
-        for f, k in enumerate(sel):
-            d.qpos[:] = q[k].ravel()
-            mujoco.mj_kinematics(model, d)
-            xpos[f] = d.geom_xpos[all_ids]
-            xmat[f] = d.geom_xmat[all_ids]
-        xmat = xmat.reshape(B, K, 3, 3)
+        xpos = xpos_all[start:start + block]
+        xmat = xmat_all[start:start + block]
+        B = len(xpos)
         index = [rr.TimeColumn(TIMELINE, duration=vns[start:start + B])]
         c0 = 0
         for kind, g in table.items():
