@@ -47,7 +47,7 @@ from .errors import ScenarioError
 
 VARIANT_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
 #: Scenario tables a [compare.NAME] table may replace.
-REPLACEABLE = ("sim", "agents", "average", "formation", "controller", "estimate", "output", "metrics")
+REPLACEABLE = ("sim", "agents", "average", "formation", "controller", "estimate", "output", "metrics", "sensing")
 VARIANT_KEYS = ("label", "set") + REPLACEABLE
 
 # The rows of the comparison table: (label, metrics key, format).

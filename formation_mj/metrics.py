@@ -78,6 +78,11 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         "diverged_reason": result.diverged[1] if result.diverged else None,
         "steps": int(len(t) - 1),
     }
+    if result.q_hat is not None:  # sensing: how good were the controller's estimates
+        out["estimation_rms_q"] = float(np.sqrt(np.mean((result.q_hat - result.q) ** 2)))
+        out["estimation_rms_qvel"] = float(np.sqrt(np.mean((result.qvel_hat - result.qvel) ** 2)))
+        out["estimation_rms_qvel_after"] = (float(np.sqrt(np.mean((result.qvel_hat[w] - result.qvel[w]) ** 2)))
+                                            if w.any() else None)
     disturbances = getattr(scenario, "disturbances", None)
     if disturbances:
         out["disturbance"] = disturbance_rejection(result, disturbances, threshold)

@@ -89,4 +89,6 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_
         log_every=scenario.output.log_every,
         disturbances=scenario.disturbances,
         disturbance_belief=scenario.estimate.disturbance,
+        sensing=scenario.sensing,
+        seed=scenario.seed,
     )

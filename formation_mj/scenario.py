@@ -38,6 +38,7 @@ SCHEMA = {
     "formation": {"initial", "transitions"},
     "controller": None,  # checked per controller kind
     "estimate": {"masses", "model", "disturbance"},
+    "sensing": None,  # checked by formation_mj.sensing
     "disturbances": None,  # an array of tables ([[disturbances]]), checked by formation_mj.disturbances
     "output": {"video", "fps", "width", "height", "rerun", "log_every"},
     "metrics": {"threshold", "after"},
@@ -119,6 +120,7 @@ class Scenario:
     resolved: dict
     obstacles: tuple = ()  # formation_mj.obstacles.Obstacle
     disturbances: object = None  # formation_mj.disturbances.Disturbances
+    sensing: object = None  # formation_mj.sensing.SensingConfig
 
     @property
     def n(self) -> int:
@@ -567,6 +569,12 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     estimate = EstimateConfig(masses=est_masses, model=est_model,
                               disturbance=dist_mod.parse_belief(et.get("disturbance"), ce))
     disturbances = dist_mod.parse(data, source, Checker, n, m, timestep, seed)
+    from . import sensing as sensing_mod
+
+    sensing = sensing_mod.parse(data, c, m, timestep)
+    if sensing is not None and control == "sampled" and abs(control_period - sensing.period) > 1e-12:
+        c.sub("sensing").fail("rate", "with sensing the law runs at the sensor rate; sim.control_period "
+                                      f"({_fmt(control_period)} s) must equal 1 / rate ({_fmt(sensing.period)} s)")
 
     # [output], [metrics]
     ot = c.table(data, "output")
@@ -598,6 +606,8 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
                          estimate, output, metrics)
     resolved["obstacles"] = [ob.resolved() for ob in obstacles]
     resolved["disturbances"] = [d.resolved() for d in disturbances.entries]
+    if sensing is not None:
+        resolved["sensing"] = sensing.resolved()
     if disturbances:
         resolved["estimate"]["disturbance"] = estimate.disturbance
     if force_limits is not None:
@@ -605,7 +615,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     return Scenario(name=name, description=description, duration=duration, seed=seed, sim=sim, agents=agents,
                     reference=reference, controller=ckind, controller_params=params, estimate=estimate,
                     output=output, metrics=metrics, source=Path(source) if source is not None else None,
-                    resolved=resolved, obstacles=obstacles, disturbances=disturbances)
+                    resolved=resolved, obstacles=obstacles, disturbances=disturbances, sensing=sensing)
 
 
 def _obstacles(data: dict, source) -> tuple:

@@ -58,6 +58,7 @@ class Result:
         V: (N,) the controller's Lyapunov function.
         F: the disturbance joint forces applied at the step boundaries (runs with disturbances
             only, else None).
+        q_hat, qvel_hat: the controller's estimates of q and qdot (runs with sensing only).
         diverged: None, or (time, reason) when the run stopped early (arrays are truncated to
             the last valid step).
         interrupted: None, or the time at which Ctrl-C stopped the run (``simulate`` with
@@ -78,11 +79,13 @@ class Result:
     T: np.ndarray
     V: np.ndarray
     F: np.ndarray | None = None
+    q_hat: np.ndarray | None = None
+    qvel_hat: np.ndarray | None = None
     diverged: tuple | None = None
     interrupted: float | None = None
     wall_time: float = 0.0
 
-    ARRAYS = ("t", "q", "qvel", "qa", "qa_des", "e", "edot", "s", "u", "ua", "T", "V", "F")
+    ARRAYS = ("t", "q", "qvel", "qa", "qa_des", "e", "edot", "s", "u", "ua", "T", "V", "F", "q_hat", "qvel_hat")
 
     def arrays(self) -> dict:
         """The arrays by name (``s`` only when present)."""
@@ -114,6 +117,7 @@ class _Recorder:
         if not sliding:
             self.s = None
         self.F = None
+        self.q_hat = self.qvel_hat = None
 
     def result(self, rows: int) -> Result:
         r = Result(**{k: getattr(self, k) for k in Result.ARRAYS})
@@ -125,7 +129,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
              estimate: ModelTerms | None, q0: np.ndarray, v0: np.ndarray, duration: float,
              control: str = "continuous", control_period: float | None = None,
              progress=None, catch_interrupt: bool = False, log_every: int = 1,
-             native: bool = True, disturbances=None, disturbance_belief: float = 0.0) -> Result:
+             native: bool = True, disturbances=None, disturbance_belief: float = 0.0, sensing=None,
+             seed: int = 0) -> Result:
     """Runs one closed-loop simulation.
 
     Args:
@@ -148,6 +153,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         disturbances: optional :class:`~formation_mj.disturbances.Disturbances`, applied at
             every stage through ``qfrc_applied``; the controller is told F^ =
             ``disturbance_belief`` * F.
+        sensing: optional :class:`~formation_mj.sensing.SensingConfig`: the law then runs at
+            the sensor rate on estimated states (see :mod:`formation_mj.sensing`); ``seed``
+            seeds the sensor noise.
         native: allow the compiled C callback (:mod:`formation_mj._native`) where it applies
             (exact model, constant inertia, a kernel law); the results are the same as the
             Python callback's, bit for bit.
@@ -158,7 +166,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     rerun_args = dict(controller=controller, params=params, reference=reference, estimate=estimate, q0=q0, v0=v0,
                       duration=duration, control=control, control_period=control_period, progress=progress,
                       catch_interrupt=catch_interrupt, log_every=log_every, disturbances=disturbances,
-                      disturbance_belief=disturbance_belief)
+                      disturbance_belief=disturbance_belief, sensing=sensing, seed=seed)
     n, m = layout.n, layout.m
     dt = model.opt.timestep
     nsteps = int(round(duration / dt))
@@ -167,6 +175,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         hold = max(1, int(round(control_period / dt)))
     elif control != "continuous":
         raise ValueError(f"unknown control mode {control!r}")
+    if sensing is not None:  # a digital controller: the law runs at every sensor sample
+        hold = max(1, int(round(sensing.period / dt)))
 
     d = mujoco.MjData(model)
     d.qpos[layout.qpos_adr.ravel()] = np.asarray(q0, dtype=float).ravel()
@@ -216,7 +226,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         return state["step"], False, -1
     qpos, qvel, act, ctrl = d.qpos, d.qvel, d.act, d.ctrl  # views into d: d_ in the callback is d
     q, qdot = qpos.reshape(n, m), qvel.reshape(n, m)
-    fast = _fast_law(controller, params)
+    fast = None if sensing is not None else _fast_law(controller, params)
 
     if fast is not None:
         _kernels.warm_up()  # one-time compilation is not part of the run's wall time
@@ -298,6 +308,28 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             callback = _native.control.ctypes
     else:
         Ta, T, qa, qa_dot = (np.zeros((n, m)) for _ in range(4))
+        if sensing is not None:
+            from . import sensing as sensing_mod
+
+            sensor = sensing_mod.Sensor(sensing, n, m, np.random.default_rng(np.random.SeedSequence([seed, 0x5E45])))
+            est = None if sensing.velocity == "exact" else sensing_mod.estimator(sensing, q)
+            sens_terms = estimate if estimate is not None else ModelTerms(model, layout)
+            held = {"accel": None}
+            rec.q_hat = np.zeros_like(rec.q)
+            rec.qvel_hat = np.zeros_like(rec.q)
+
+        def sense(t, Fh):
+            """Measures, estimates, and builds the controller's state and model from the estimates."""
+            if sensing.velocity == "exact":
+                q_hat, v_hat = q.copy(), qdot.copy()
+            else:
+                q_hat, v_hat = est.update(sensor.measure(q), held["accel"])
+            th = sens_terms.evaluate(q_hat.ravel(), v_hat.ravel())
+            Dh = Decomposition(th.M.copy(), None if th.Mdot is None else th.Mdot.copy())
+            qa_h = np.vstack([average_position(th.M, q_hat)[None], q_hat[:-1] - q_hat[1:]])
+            held.update(q_hat=q_hat, v_hat=v_hat, M=th.M.copy(), h=th.h.copy(), D=Dh)
+            return (State(q=q_hat, qdot=v_hat, qa=qa_h, qa_dot=Dh.S(v_hat)),
+                    GroupModel(Dh, held["h"], v_hat, F_hat=None if Fh is None else Fh.copy()), Dh)
         const_D = [None]
         act_idx = layout.act_adr.ravel()
         rows_ix = np.arange(n)[:, None]
@@ -328,19 +360,29 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             t = d_.time
             ref = refs.at(step, t)
             Fh = disturb(step, t) if dist is not None else None
-            x = State(q=q, qdot=qdot, qa=qa, qa_dot=qa_dot)
-            out = controller.compute(t, x, ref, GroupModel(D, terms.h, qdot, F_hat=Fh), params)
+            Dc = D
+            if sensing is None:
+                x = State(q=q, qdot=qdot, qa=qa, qa_dot=qa_dot)
+                out = controller.compute(t, x, ref, GroupModel(D, terms.h, qdot, F_hat=Fh), params)
+            elif apply:
+                x, gm, Dc = sense(t, Fh)
+                out = held["out"] = controller.compute(t, x, ref, gm, params)
+            else:
+                out, Dc = held["out"], held["D"]
             if apply:
                 if out.Ta is not None:
                     Ta[:] = out.Ta
-                    T[:] = D.S_T(out.Ta)
+                    T[:] = Dc.S_T(out.Ta)
                 else:  # a per-agent law: log its forces in decomposed coordinates too
                     if check_unactuated and np.any(out.T[unactuated] != 0):
                         raise ValueError(f"controller {controller.NAME}: joint forces on DOFs without an "
                                          "actuator (an under-actuated law must put them on actuated DOFs only)")
                     T[:] = out.T
-                    Ta[:] = D.S_inv_T(out.T)
+                    Ta[:] = Dc.S_inv_T(out.T)
                 ctrl[act_idx] = (T[rows_ix, layout.act_dof] / layout.ctrl_gain[rows_ix, layout.act_dof]).ravel()
+                if sensing is not None:  # the acceleration the controller expects, for the observer
+                    rhs = T - held["h"] + (0.0 if Fh is None else Fh)
+                    held["accel"] = np.linalg.solve(held["M"], rhs[..., None])[..., 0]
             if row >= 0:
                 rec.t[row] = t
                 rec.q[row] = q
@@ -355,6 +397,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                 rec.V[row] = out.V
                 if rec.s is not None:
                     rec.s[row] = out.s
+                if sensing is not None:
+                    rec.q_hat[row] = held["q_hat"]
+                    rec.qvel_hat[row] = held["v_hat"]
 
     if "before_step" not in locals():
         def before_step(k, row):
