@@ -99,7 +99,7 @@ class World:
 
 
 def build(agent_path: Path, count: int, *, masses=None, world: World = World(), underactuated: bool = False,
-          force_limits=None):
+          force_limits=None, base_positions=None):
     """Composes ``count`` copies of an agent file.
 
     Args:
@@ -160,6 +160,8 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
                 compiled_agent = compile_spec(parse_agent(agent_path))
             _scale_masses(child, compiled_agent, masses[i] / info.total_mass)
         frame = spec.worldbody.add_frame()
+        if base_positions is not None:  # where agent i's file is placed in the world
+            frame.pos = np.asarray(base_positions, dtype=float)[i]
         if force_limits is not None:
             _limit_forces(child, info, np.asarray(force_limits, dtype=float)[i])
         frame.attach_body(root_body(child, agent_path), agent_prefix(i), "")

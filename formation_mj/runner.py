@@ -45,7 +45,8 @@ def build_plant(scenario: Scenario) -> Plant:
     """Composes the scenario's agents into the plant model."""
     a = scenario.agents
     model, layout, info = build(a.model, a.count, masses=a.masses, world=world_of(scenario),
-                                underactuated=_underactuated(scenario), force_limits=a.force_limits)
+                                underactuated=_underactuated(scenario), force_limits=a.force_limits,
+                                base_positions=a.base_positions)
     return Plant(model=model, layout=layout, info=info)
 
 

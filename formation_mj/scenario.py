@@ -33,7 +33,8 @@ NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 SCHEMA = {
     "name": None, "description": None, "duration": None, "seed": None,
     "sim": {"timestep", "integrator", "control", "control_period", "gravity", "contacts", "floor"},
-    "agents": {"model", "count", "masses", "initial_positions", "initial_velocities", "force_limits"},
+    "agents": {"model", "count", "masses", "initial_positions", "initial_velocities", "force_limits",
+               "base_positions"},
     "average": {"kind", "coefficients", "offset", "amplitude", "omega", "phase"},
     "formation": {"initial", "transitions"},
     "controller": None,  # checked per controller kind
@@ -69,6 +70,7 @@ class AgentsConfig:
     initial_positions: np.ndarray
     initial_velocities: np.ndarray
     force_limits: np.ndarray | None = None  # (n, m) N (N m): |T| limit per DOF, as actuator ctrlrange
+    base_positions: np.ndarray | None = None  # (n, 3) m: where each agent's file is placed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -481,6 +483,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}")
     v0 = ca.array(at, "initial_velocities", (n, m), default=np.zeros((n, m)),
                   what=f"count rows x {m} DOFs of {model_path.name}")
+    base_positions = ca.array(at, "base_positions", (n, 3), what="one world x, y, z per agent")
     force_limits = None
     if "force_limits" in at:
         lim = _numeric_array(at["force_limits"])
@@ -601,7 +604,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     sim = SimConfig(timestep=timestep, integrator=integrator, control=control, control_period=control_period,
                     gravity=tuple(float(g) for g in gravity), contacts=contacts, floor=floor)
     agents = AgentsConfig(model=model_path, info=info, count=n, masses=masses, initial_positions=q0,
-                          initial_velocities=v0, force_limits=force_limits)
+                          initial_velocities=v0, force_limits=force_limits, base_positions=base_positions)
     resolved = _resolved(data, name, description, duration, seed, sim, agents, reference, ckind, ct_table,
                          estimate, output, metrics)
     resolved["obstacles"] = [ob.resolved() for ob in obstacles]
@@ -612,6 +615,8 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         resolved["estimate"]["disturbance"] = estimate.disturbance
     if force_limits is not None:
         resolved["agents"]["force_limits"] = force_limits.tolist()
+    if base_positions is not None:
+        resolved["agents"]["base_positions"] = base_positions.tolist()
     return Scenario(name=name, description=description, duration=duration, seed=seed, sim=sim, agents=agents,
                     reference=reference, controller=ckind, controller_params=params, estimate=estimate,
                     output=output, metrics=metrics, source=Path(source) if source is not None else None,
