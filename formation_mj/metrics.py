@@ -83,6 +83,12 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         out["estimation_rms_qvel"] = float(np.sqrt(np.mean((result.qvel_hat - result.qvel) ** 2)))
         out["estimation_rms_qvel_after"] = (float(np.sqrt(np.mean((result.qvel_hat[w] - result.qvel[w]) ** 2)))
                                             if w.any() else None)
+    if result.collisions is not None:
+        out["collisions"] = dict(result.collisions)
+    if scenario is not None and planar_positions(scenario):
+        dmin = min_agent_distance(result.q)
+        if np.isfinite(dmin).all():
+            out["min_agent_distance"] = float(dmin.min())
     disturbances = getattr(scenario, "disturbances", None)
     if disturbances:
         out["disturbance"] = disturbance_rejection(result, disturbances, threshold)
@@ -102,6 +108,28 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         if extra is not None:
             out.update(extra(result, scenario.controller_params))
     return out
+
+
+def planar_positions(scenario) -> bool:
+    """True when the agents' first two coordinates are world x and y (slide joints, all agents
+    at the origin), so that distances between them are distances between the agents."""
+    info = scenario.agents.info
+    return (len(info.joint_types) >= 2 and info.joint_types[:2] == ("slide", "slide")
+            and scenario.agents.base_positions is None)
+
+
+def min_agent_distance(q: np.ndarray, max_agents: int = 200) -> np.ndarray:
+    """(N,) the smallest distance between two agents' first two coordinates (the x-y position
+    of point masses, planar bodies and robots), per recorded row; NaN above ``max_agents``
+    (O(n^2) per row)."""
+    N, n = q.shape[:2]
+    if n > max_agents:
+        return np.full(N, np.nan)
+    p = q[:, :, :2]
+    diff = p[:, :, None, :] - p[:, None, :, :]
+    dist = np.sqrt((diff ** 2).sum(axis=-1))
+    iu = np.triu_indices(n, 1)
+    return dist[:, iu[0], iu[1]].min(axis=1)
 
 
 def disturbance_rejection(result: Result, disturbances, threshold: float) -> dict:

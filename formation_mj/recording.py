@@ -170,14 +170,27 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
 
     _, scale = _xyt_scale(pos, pos_des, float(t[-1] - t[0]) if len(t) > 1 else 0.0)
     if standalone:
-        rec.send_blueprint(_blueprint(result.s is not None, pos, pos_des, t, scale), make_active=True,
-                           make_default=True)
+        from .metrics import planar_positions
+
+        rec.send_blueprint(_blueprint(result.s is not None, pos, pos_des, t, scale,
+                                      distances=n > 1 and planar_positions(scenario)),
+                           make_active=True, make_default=True)
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
     rec.log("/xyt", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
 
     _log_bodies(rec, model, layout, poses, vns)
     _log_paths(rec, n, pos, pos_des, t[rows], vns, scale)
     _log_series(rec, result, n, m, names, ns)
+    from .metrics import min_agent_distance, planar_positions
+
+    if n > 1 and planar_positions(scenario):
+        dmin = min_agent_distance(result.q)
+        if np.isfinite(dmin).all():
+            path = entity_path("contacts", "min_distance")
+            rec.log(path, rr.SeriesLines(names=["min agent distance"], colors=[(200, 40, 40)], widths=[1.5]),
+                    static=True, strict=True)
+            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
+                             columns=rr.Scalars.columns(scalars=dmin), strict=True)
 
 
 # -- desired positions ------------------------------------------------------------------------
@@ -467,7 +480,7 @@ def _eye(center, extent, direction):
     return rrb.EyeControls3D(position=center + 1.6 * extent * direction, look_target=center, eye_up=(0, 0, 1))
 
 
-def _blueprint(sliding: bool, pos, pos_des, t, scale) -> rrb.Blueprint:
+def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False) -> rrb.Blueprint:
     n = pos.shape[1]
     pts = np.concatenate([pos.reshape(-1, 3), pos_des.reshape(-1, 3)]).astype(np.float64)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -490,6 +503,8 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/inputs/T", name="Inputs T_i", plot_legend=legend),
         rrb.TimeSeriesView(origin="/lyapunov", name="Lyapunov V"),
     ]
+    if distances:
+        series.append(rrb.TimeSeriesView(origin="/contacts", name="Min agent distance"))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(

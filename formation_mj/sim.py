@@ -59,6 +59,8 @@ class Result:
         F: the disturbance joint forces applied at the step boundaries (runs with disturbances
             only, else None).
         q_hat, qvel_hat: the controller's estimates of q and qdot (runs with sensing only).
+        collisions: with MuJoCo contacts on, {"steps": steps with a contact between two
+            agents, "pairs": [[i, j], ...] the agent pairs that touched, "first_time"}.
         diverged: None, or (time, reason) when the run stopped early (arrays are truncated to
             the last valid step).
         interrupted: None, or the time at which Ctrl-C stopped the run (``simulate`` with
@@ -84,6 +86,7 @@ class Result:
     diverged: tuple | None = None
     interrupted: float | None = None
     wall_time: float = 0.0
+    collisions: dict | None = None
 
     ARRAYS = ("t", "q", "qvel", "qa", "qa_des", "e", "edot", "s", "u", "ua", "T", "V", "F", "q_hat", "qvel_hat")
 
@@ -408,6 +411,13 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             state["row"] = row
         C = None
 
+    geom_agent = None
+    collided = {"steps": 0, "pairs": set(), "first_time": None}
+    if not model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT:
+        geom_agent = np.full(model.ngeom, -1)
+        for i, gids in enumerate(layout.geom_ids):
+            geom_agent[gids] = i
+
     previous = mujoco.get_mjcb_control()
     previous_warning = mujoco.get_mju_user_warning()
     warnings = []
@@ -438,6 +448,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                 break
             if warnings:
                 warnings.clear()  # a harmless warning (e.g. contact buffer full): keep going
+            if geom_agent is not None and d.ncon:
+                _count_collisions(d, geom_agent, collided, refs.times[k + 1])
             if progress is not None and k % 250 == 0:
                 progress(k, nsteps)
         else:
@@ -459,6 +471,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     result = rec.result(rows)
     if dist is not None:
         result.F = dist.sample(result.t)
+    if geom_agent is not None:
+        result.collisions = {"steps": collided["steps"], "pairs": sorted(map(list, collided["pairs"])),
+                             "first_time": collided["first_time"]}
     result.diverged = diverged
     result.interrupted = interrupted
     result.wall_time = _time.perf_counter() - start
@@ -519,6 +534,21 @@ class _ReferenceTable:
             if k + 1 < len(self.t0) and t == self.t0[k + 1]:
                 return self.r0[k + 1]
         return self.reference(t, out=self.buf)
+
+
+def _count_collisions(d: mujoco.MjData, geom_agent: np.ndarray, collided: dict, t: float) -> None:
+    """Counts a step whose contacts include two different agents' geoms (touching or closer)."""
+    hit = False
+    for c in range(d.ncon):
+        con = d.contact[c]
+        a, b = geom_agent[con.geom[0]], geom_agent[con.geom[1]]
+        if a >= 0 and b >= 0 and a != b and con.dist <= 0:
+            collided["pairs"].add((min(a, b), max(a, b)))
+            hit = True
+    if hit:
+        collided["steps"] += 1
+        if collided["first_time"] is None:
+            collided["first_time"] = float(t)
 
 
 class _Sampled:
