@@ -17,31 +17,17 @@ from hypothesis import strategies as st
 import formation_mj
 from formation_mj.cli import main
 from formation_mj.errors import ScenarioError
+from formation_mj.sweep import toml_value
 from conftest import ROOT, SEED, seed
 
 SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
 
 
 def _toml(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, list):
-        if value and all(isinstance(x, dict) for x in value):
-            raise TypeError("arrays of tables are written by dumps")
-        return "[" + ", ".join(_toml(x) for x in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
-    raise TypeError(type(value))
+    """One TOML value (the sweep's writer; arrays of tables are written by dumps)."""
+    if isinstance(value, list) and value and all(isinstance(x, dict) for x in value):
+        raise TypeError("arrays of tables are written by dumps")
+    return toml_value(value)
 
 
 def dumps(d: dict) -> str:
