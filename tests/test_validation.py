@@ -4,7 +4,6 @@ the key path and the problem), plus a property-based test over mutated scenarios
 from __future__ import annotations
 
 import copy
-import math
 import os
 import subprocess
 import sys
