@@ -68,6 +68,10 @@ def _parser() -> argparse.ArgumentParser:
 
     _sweep_arguments(sub.add_parser("sweep", help="Monte-Carlo / grid sweep of a scenario, in parallel"))
     _tune_arguments(sub.add_parser("tune", help="optimise controller gains on a metric objective (CMA-ES)"))
+
+    from .identify import add_arguments as _identify_arguments
+
+    _identify_arguments(sub.add_parser("identify", help="identify the agents' masses (mujoco.sysid) -> NAME.estimate.toml"))
     return p
 
 
@@ -76,7 +80,7 @@ def main(argv=None) -> int:
     try:
         return {"run": cmd_run, "validate": cmd_validate, "list": cmd_list, "info": cmd_info,
                 "view": cmd_view, "compare": cmd_compare, "sweep": cmd_sweep,
-                "tune": cmd_tune}[args.command](args)
+                "tune": cmd_tune, "identify": cmd_identify}[args.command](args)
     except FormationError as exc:
         _error(str(exc))
         return exc.exit_code
@@ -298,6 +302,12 @@ def cmd_sweep(args) -> int:
 
 def cmd_tune(args) -> int:
     from .tune import cmd
+
+    return cmd(args)
+
+
+def cmd_identify(args) -> int:
+    from .identify import cmd
 
     return cmd(args)
 

@@ -40,6 +40,7 @@ SCHEMA = {
     "controller": None,  # checked per controller kind
     "estimate": {"masses", "model", "disturbance"},
     "sensing": None,  # checked by formation_mj.sensing
+    "identify": None,  # the excitation experiment of `formation-mj identify`, checked by formation_mj.identify
     "disturbances": None,  # an array of tables ([[disturbances]]), checked by formation_mj.disturbances
     "output": {"video", "fps", "width", "height", "rerun", "log_every"},
     "metrics": {"threshold", "after"},
