@@ -327,7 +327,6 @@ def plot_error_norms(path, runs: list[Run], title: str = "") -> None:
 def write_recording(path, runs: list[Run], name: str) -> None:
     """One .rrd with every run under /VARIANT and the error-norm overlays under /compare."""
     import rerun as rr
-    import rerun.blueprint as rrb
 
     from .recording import APPLICATION_ID, PALETTE, TIMELINE, log_run, time_ns
 
@@ -383,7 +382,6 @@ def _blueprint(runs: list[Run]):
 
 def write_outputs(out: Path, stem: str, source, runs: list[Run], *, rerun: bool = True) -> dict:
     """Writes NAME.compare.{json,md,png[,rrd]} into ``out``, all or nothing; returns {kind: path}."""
-    import os
 
     from .cli import _stage, staged_outputs
 

@@ -39,9 +39,3 @@ class ScenarioError(FormationError):
             parts.append(key)
         parts.append(problem)
         super().__init__(": ".join(parts))
-
-
-class SimulationDiverged(FormationError):
-    """Raised inside the runner when the state stops being finite; caught by :func:`run`."""
-
-    exit_code = 3

@@ -174,18 +174,13 @@ def _agent_spec(scenario):
     spec.option.integrator = INTEGRATORS[s.integrator]
     spec.option.gravity = np.asarray(s.gravity, dtype=float)
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
-    for jn in scenario.agents.info.joint_names:
-        sp = spec.add_sensor()
-        sp.name = f"{jn}_pos"
-        sp.type = mujoco.mjtSensor.mjSENS_JOINTPOS
-        sp.objtype = mujoco.mjtObj.mjOBJ_JOINT
-        sp.objname = jn
-    for jn in scenario.agents.info.joint_names:
-        sv = spec.add_sensor()
-        sv.name = f"{jn}_vel"
-        sv.type = mujoco.mjtSensor.mjSENS_JOINTVEL
-        sv.objtype = mujoco.mjtObj.mjOBJ_JOINT
-        sv.objname = jn
+    for suffix, kind in (("pos", mujoco.mjtSensor.mjSENS_JOINTPOS), ("vel", mujoco.mjtSensor.mjSENS_JOINTVEL)):
+        for jn in scenario.agents.info.joint_names:  # all positions first, then all velocities
+            sensor = spec.add_sensor()
+            sensor.name = f"{jn}_{suffix}"
+            sensor.type = kind
+            sensor.objtype = mujoco.mjtObj.mjOBJ_JOINT
+            sensor.objname = jn
     return spec
 
 

@@ -29,7 +29,6 @@ from . import _kernels, _native
 from .builder import Layout
 from .controllers import GroupModel, State
 from .decomposition import Decomposition, average_position
-from .errors import SimulationDiverged
 from .terms import ModelTerms
 
 _BAD_WARNINGS = {

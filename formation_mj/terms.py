@@ -63,6 +63,11 @@ class ModelTerms:
         self._g = np.zeros(model.nv)
         self._w = np.zeros(model.nv)
         self._qvel = np.zeros(model.nv)
+        self._zero = np.zeros(model.nv)
+        self._v = np.zeros(model.nv)
+        self._c1 = np.zeros(model.nv)
+        self._c2 = np.zeros(model.nv)
+        self._C = np.zeros((layout.n, layout.m, layout.m))
         self._M_cached = False
 
     def evaluate(self, qpos: np.ndarray, qvel: np.ndarray, act: np.ndarray | None = None) -> Terms:
@@ -105,19 +110,20 @@ class ModelTerms:
         qv = self._qvel
         qv[:] = d.qvel
         scale = max(1.0, float(np.abs(qv).max()))
-        w = self._w
-        self._rne(d, np.zeros_like(qv), self._g)
+        w, v, c1, c2, C = self._w, self._v, self._c1, self._c2, self._C  # preallocated: this runs per stage
+        self._rne(d, self._zero, self._g)
         self._rne(d, qv, self._c0)
-        c1 = np.empty_like(qv)
-        c2 = np.empty_like(qv)
-        C = np.empty((lay.n, lay.m, lay.m))
         for k in range(lay.m):
             w[:] = 0.0
             w[lay.dof_adr[:, k]] = scale
-            self._rne(d, qv + w, c1)
+            np.add(qv, w, out=v)
+            self._rne(d, v, c1)
             self._rne(d, w, c2)
-            B = (c1 - self._c0 - c2 + self._g) / (2.0 * scale)
-            C[:, :, k] = B.reshape(lay.n, lay.m)
+            c1 -= self._c0
+            c1 -= c2
+            c1 += self._g
+            c1 /= 2.0 * scale
+            C[:, :, k] = c1.reshape(lay.n, lay.m)
         np.add(C, C.transpose(0, 2, 1), out=out)
         d.qvel[:] = qv
         mujoco.mj_comVel(self.model, d)
