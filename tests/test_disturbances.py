@@ -9,7 +9,7 @@ import pytest
 import formation_mj
 from formation_mj import metrics
 from formation_mj.errors import ScenarioError
-from conftest import seed
+from conftest import seed, assert_scenario_error
 
 MASSES = np.array([42.0, 20.0, 32.0, 12.0])
 CONST = {"kind": "constant", "force": [30.0, -12.0]}
@@ -32,11 +32,12 @@ def test_constant_unknown_force_gives_the_analytic_offset():
 def test_known_force_is_cancelled_and_a_wrong_estimate_halves_the_offset():
     _, _, clean = _run(seed(duration=10.0))
     _, _, known = _run(seed(duration=10.0, disturbances=[CONST], estimate={"disturbance": "known"}))
-    # F applied and F^ = F subtracted at the same stages: the same run up to round-off
-    np.testing.assert_allclose(known.e, clean.e, atol=1e-9)
+    # F applied and F^ = F subtracted at the same stages: the same run up to round-off (6e-17)
+    np.testing.assert_allclose(known.e, clean.e, rtol=0, atol=1e-12)
     _, _, unknown = _run(seed(duration=30.0, disturbances=[CONST]))
     _, _, half = _run(seed(duration=30.0, disturbances=[CONST], estimate={"disturbance": 0.5}))
-    np.testing.assert_allclose(half.e[-1], 0.5 * unknown.e[-1], rtol=1e-6, atol=1e-12)
+    # the offsets are linear in the believed fraction; the transient has decayed to ~1e-10 by 30 s
+    np.testing.assert_allclose(half.e[-1], 0.5 * unknown.e[-1], rtol=1e-8, atol=1e-12)
 
 
 def test_random_force_is_seeded_band_limited_and_has_the_stated_sigma():
@@ -112,9 +113,7 @@ def test_force_limits_clamp_the_actuators_and_are_reported():
     ({"kind": "gust", "force": [1.0, 2.0]}, "disturbances[0].kind", "is not one of"),
 ])
 def test_disturbance_validation(entry, key, fragment):
-    with pytest.raises(ScenarioError) as exc:
-        formation_mj.scenario_from_dict(seed(disturbances=[entry]), source="x.toml")
-    assert str(exc.value).startswith(f"x.toml: {key}: ") and fragment in str(exc.value)
+    assert_scenario_error(seed(disturbances=[entry]), key, fragment)
 
 
 def test_belief_and_limit_validation():
