@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -57,6 +59,26 @@ def analytic_error(kp: float, kv: float, t: np.ndarray, x0: np.ndarray) -> np.nd
     """exp(A t) x0 for each t (x0 = (e0, edot0)); returns (len(t), 2)."""
     A = np.array([[0.0, 1.0], [-kp, -kv]])
     return _expm2(A, np.asarray(t, dtype=float)) @ x0
+
+
+def cli(*args, env=None, timeout=300):
+    """``python -m formation_mj ARGS`` in a subprocess (exit codes, stderr, no tracebacks)."""
+    return subprocess.run([sys.executable, "-m", "formation_mj", *map(str, args)], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, timeout=timeout)
+
+
+def assert_scenario_error(data: dict, key: str, fragment: str, *, source="x.toml", base_dir=None) -> str:
+    """Validating ``data`` fails with one line ``SOURCE: KEY: ...`` containing ``fragment``."""
+    import formation_mj
+    from formation_mj.errors import ScenarioError
+
+    with pytest.raises(ScenarioError) as exc:
+        formation_mj.scenario_from_dict(data, source=source, base_dir=base_dir)
+    text = str(exc.value)
+    assert text.startswith(f"{source}: {key}:"), text
+    assert fragment in text, text
+    assert "\n" not in text
+    return text
 
 
 @pytest.fixture

@@ -10,10 +10,9 @@ import sys
 import time
 
 import numpy as np
-import pytest
 
 from formation_mj.cli import main
-from conftest import ROOT, seed
+from conftest import ROOT, seed, cli as _cli
 from test_validation import dumps
 
 SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
@@ -21,9 +20,6 @@ SMC_FILE = ROOT / "scenarios" / "seed_ch6_smc_sat.toml"
 CORE = ["t", "q", "qvel", "qa", "qa_des", "e", "edot", "u", "ua", "V"]
 
 
-def _cli(*args, env=None, timeout=300):
-    return subprocess.run([sys.executable, "-m", "formation_mj", *map(str, args)], capture_output=True, text=True,
-                          env={**os.environ, **(env or {})}, timeout=timeout)
 
 
 def test_run_writes_npz_json_and_rrd_with_the_core_arrays(tmp_path):

@@ -4,14 +4,13 @@ metrics as console/JSON/Markdown, the error-norm PNG, one-line errors."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, cli as _cli
 from formation_mj.cli import main
 
 COMPARE = ROOT / "scenarios" / "seed_ch6_compare.toml"
@@ -19,9 +18,6 @@ RERUN = Path(sys.executable).parent / "rerun"
 VARIANTS = ["ct", "smc_sign", "smc_sat", "ct_wrong_masses"]
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "formation_mj", *map(str, args)], capture_output=True, text=True,
-                          env=dict(os.environ), timeout=300)
 
 
 @pytest.fixture(scope="module")

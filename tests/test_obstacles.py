@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import formation_mj
-from conftest import ROOT, seed
+from conftest import ROOT, seed, assert_scenario_error
 from formation_mj.builder import World, build
 from formation_mj.errors import ScenarioError
 from formation_mj.obstacles import Obstacle, planar_clearance
@@ -227,8 +227,4 @@ def test_obstacles_reach_the_resolved_scenario_and_the_controller_context():
 def test_controller_validation_names_the_key(change, key, fragment):
     d = tomllib.loads(FILE.read_text())
     d["controller"].update(change)
-    with pytest.raises(ScenarioError) as exc:
-        formation_mj.scenario_from_dict(d, source="obs.toml", base_dir=FILE.parent)
-    text = str(exc.value)
-    assert text.startswith(f"obs.toml: {key}:"), text
-    assert fragment in text, text
+    assert_scenario_error(d, key, fragment, source="obs.toml", base_dir=FILE.parent)

@@ -23,8 +23,7 @@ import numpy as np
 import pytest
 
 import formation_mj
-from conftest import ROOT
-from formation_mj.errors import ScenarioError
+from conftest import ROOT, assert_scenario_error
 
 FILE = ROOT / "scenarios" / "potentials_tetrahedron.toml"
 
@@ -135,8 +134,4 @@ def test_validation_names_the_key(change, key, fragment):
 
     d = tomllib.loads(FILE.read_text())
     d["controller"].update(change)
-    with pytest.raises(ScenarioError) as exc:
-        formation_mj.scenario_from_dict(d, source="pot.toml", base_dir=FILE.parent)
-    text = str(exc.value)
-    assert text.startswith(f"pot.toml: {key}:"), text
-    assert fragment in text, text
+    assert_scenario_error(d, key, fragment, source="pot.toml", base_dir=FILE.parent)

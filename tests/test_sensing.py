@@ -7,9 +7,8 @@ import pytest
 
 import formation_mj
 from formation_mj import metrics
-from formation_mj.errors import ScenarioError
 from formation_mj.sensing import Sensor, SensingConfig, Differentiator, Kalman
-from conftest import seed
+from conftest import seed, assert_scenario_error
 
 
 def _cfg(**kw):
@@ -22,11 +21,11 @@ def _cfg(**kw):
 def test_noise_has_the_stated_sigma_and_is_seeded():
     cfg = _cfg(noise=np.array([0.01, 0.002]))
     q = np.zeros((4, 2))
-    a = np.array([Sensor(cfg, 4, 2, np.random.default_rng(1)).measure(q) for _ in range(1)])
+    first = Sensor(cfg, 4, 2, np.random.default_rng(1)).measure(q)
     s = Sensor(cfg, 4, 2, np.random.default_rng(1))
     y = np.array([s.measure(q) for _ in range(20000)])
     np.testing.assert_allclose(y.std(axis=(0, 1)), [0.01, 0.002], rtol=0.02)  # 80000 samples: ~0.5 %
-    np.testing.assert_array_equal(a[0], y[0])  # same seed, same first sample
+    np.testing.assert_array_equal(first, y[0])  # same seed, same first sample
 
 
 def test_quantisation_and_delay():
@@ -103,6 +102,4 @@ def test_exact_sensor_is_sampled_full_state_feedback():
     ({"rate": 100.0, "velocity": "magic"}, "sensing.velocity", "is not one of"),
 ])
 def test_sensing_validation(sensing, key, fragment):
-    with pytest.raises(ScenarioError) as exc:
-        formation_mj.scenario_from_dict(seed(sensing=sensing), source="x.toml")
-    assert str(exc.value).startswith(f"x.toml: {key}: ") and fragment in str(exc.value)
+    assert_scenario_error(seed(sensing=sensing), key, fragment)

@@ -5,14 +5,11 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, cli as _cli
 from formation_mj import sweep
 from formation_mj.errors import ScenarioError
 
@@ -20,9 +17,6 @@ SPEC = ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"
 BASE = ROOT / "scenarios" / "seed_ch6_smc_sat.toml"
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "formation_mj", *map(str, args)], capture_output=True, text=True,
-                          env=dict(os.environ), timeout=300)
 
 
 def _spec(tmp_path, text: str, name="s.toml"):

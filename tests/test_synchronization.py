@@ -19,8 +19,7 @@ import numpy as np
 import pytest
 
 import formation_mj
-from conftest import ROOT, analytic_error
-from formation_mj.errors import ScenarioError
+from conftest import ROOT, analytic_error, assert_scenario_error
 
 FILE = ROOT / "scenarios" / "sync_fig2_1.toml"
 SIGMA, OMEGA_D = 0.8, np.sqrt(2.0 - 0.64)
@@ -175,11 +174,7 @@ def test_three_agents_on_a_line_graph_synchronize():
 def test_validation_names_the_key(change, key, fragment):
     d = _doc()
     d["controller"].update(copy.deepcopy(change))
-    with pytest.raises(ScenarioError) as exc:
-        formation_mj.scenario_from_dict(d, source="sync.toml", base_dir=FILE.parent)
-    text = str(exc.value)
-    assert text.startswith(f"sync.toml: {key}:"), text
-    assert fragment in text, text
+    assert_scenario_error(d, key, fragment, source="sync.toml", base_dir=FILE.parent)
 
 
 def test_configuration_dependent_agents_lyapunov_2_14_decreases():

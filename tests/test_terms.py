@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-import pytest
 
 from formation_mj.agents import ASSETS_DIR
 from formation_mj.builder import World, build

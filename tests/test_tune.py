@@ -4,14 +4,11 @@ the starting gains, and a tuned scenario file that validates."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 import tomllib
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, cli as _cli
 from formation_mj import tune
 from formation_mj.errors import ScenarioError
 from formation_mj.scenario import load_scenario
@@ -21,9 +18,6 @@ ARGS = ["--params", "controller.kp,controller.kv", "--objective", "ise+0.001*eff
         "--seed", "4", "--set", "duration=4"]
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "formation_mj", *map(str, args)], capture_output=True, text=True,
-                          env=dict(os.environ), timeout=300)
 
 
 @pytest.fixture(scope="module")
