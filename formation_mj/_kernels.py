@@ -15,6 +15,7 @@ Conventions as in :mod:`formation_mj.decomposition`: per-agent and decomposed ar
 from __future__ import annotations
 
 import numpy as np
+from llvmlite import ir
 from numba import carray, cfunc, njit, types
 from numba.extending import intrinsic
 
@@ -515,3 +516,92 @@ def control(m_ptr, d_ptr):
                    carray(_ptr(C[31]), (2, C[12]), np.float64))
 
 
+
+
+# ---- the compiled step loop (see formation_mj._native) ------------------------------------------
+_STEP, _BOUNDARY, _ROW, _MISS = (SLOTS.index(k) for k in ("step", "boundary", "row", "miss"))
+
+
+@intrinsic
+def _call_mj(typingctx, fn, m_addr, d_addr):
+    """Calls the C function ``void fn(const mjModel*, mjData*)`` at address ``fn``."""
+    sig = types.void(types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        vp = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [vp, vp])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(args[1], vp), builder.inttoptr(args[2], vp)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit(cache=True)
+def step_loop(fn, m_addr, d_addr, C, k0, k1, log_every, qpos, qvel, act, limit, ints, warn_at, warn0, ncon_at):
+    """Steps k0 .. k1-1 of a run with the native control callback: for each, the bookkeeping
+    the callback reads (step index, boundary flag, record row) into the context ``C``, then
+    ``mj_step`` (``fn``, its address) on the model and data at ``m_addr``, ``d_addr``.
+
+    Stops early after a step with an event the Python loop handles: a state value non-finite
+    or above ``limit`` (:func:`unhealthy`), a change of the sum of the warning counters at
+    ``ints[warn_at]`` (``ints``: the mjData struct as int32 words; the caller passes the
+    instability warnings' counters and their sum ``warn0`` at the start), any contact
+    (``ints[ncon_at]`` > 0, when ``ncon_at`` >= 0), or a callback miss. Returns the step after
+    which it stopped, or k1 when every step ran without an event.
+    """
+    for k in range(k0, k1):
+        C[_STEP] = k
+        C[_BOUNDARY] = 1
+        C[_ROW] = k // log_every if k % log_every == 0 else -1
+        _call_mj(fn, m_addr, d_addr)
+        total = 0
+        for w in warn_at:
+            total += ints[w]
+        if total != warn0 or C[_MISS] != 0 or (ncon_at >= 0 and ints[ncon_at] > 0):
+            return k
+        if unhealthy(qpos, qvel, act, limit):
+            return k
+    return k1
+
+
+@njit(cache=True)
+def kinematics_frames(fn, m_addr, d_addr, qpos, q, rows, geom_xpos, geom_xmat, xpos, ids, roots, out_pos, out_mat,
+                      out_root):
+    """For each frame f: ``qpos = q[rows[f]]``, MuJoCo's ``mj_kinematics`` (``fn``, its
+    address), then the world positions (F, K, 3) and rotation matrices (F, K, 9) of the geoms
+    ``ids`` into ``out_pos`` / ``out_mat`` and the positions of the bodies ``roots`` into
+    ``out_root`` (F, R, 3). ``qpos``, ``geom_xpos``, ``geom_xmat`` and ``xpos`` are the data's
+    own arrays; ``q`` is (N, nq)."""
+    for f in range(rows.shape[0]):
+        qpos[:] = q[rows[f]]
+        _call_mj(fn, m_addr, d_addr)
+        for k in range(ids.shape[0]):
+            g = ids[k]
+            for c in range(3):
+                out_pos[f, k, c] = geom_xpos[g, c]
+            for c in range(9):
+                out_mat[f, k, c] = geom_xmat[g, c]
+        for r in range(roots.shape[0]):
+            b = roots[r]
+            for c in range(3):
+                out_root[f, r, c] = xpos[b, c]
+
+
+@njit(cache=True)
+def min_pair_distance(p):
+    """(N,) the smallest Euclidean distance between two of the n points of each row of p (N, n, k)."""
+    N, n, k = p.shape
+    out = np.empty(N)
+    for r in range(N):
+        best = np.inf
+        for i in range(n):
+            for j in range(i + 1, n):
+                acc = 0.0
+                for c in range(k):
+                    dd = p[r, i, c] - p[r, j, c]
+                    acc += dd * dd
+                if acc < best:
+                    best = acc
+        out[r] = np.sqrt(best)
+    return out

@@ -22,7 +22,10 @@ arrays the kernel reads and writes. A stage whose time is not in the reference t
 from __future__ import annotations
 
 import ctypes
+import functools
+from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from . import _kernels
@@ -66,6 +69,93 @@ def install_context(data, C: np.ndarray) -> None:
 
 
 def warm_up() -> None:
-    """Loads the compiled callback (numba's cache) so the first run is not charged with it."""
+    """Loads the compiled callback and step loop (numba's cache) so the first run is not
+    charged with them."""
     _kernels.warm_up()
     control.address  # noqa: B018 - forces compilation / cache load
+    z = np.zeros(1)
+    _kernels.step_loop(0, 0, 0, np.zeros(len(SLOTS), dtype=np.int64), 0, 0, 1, z, z, z, 1e8,
+                       np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.int64), 0, -1)
+
+
+# ---- the compiled step loop ------------------------------------------------------------------
+# ``_kernels.step_loop`` calls MuJoCo's C ``mj_step`` directly (no Python between steps). It
+# needs the address of ``mj_step`` in the very library the bindings use (the control callback
+# is a global of that library) and the int32 word offsets of the warning counters and ``ncon``
+# in mjData, both found and checked at run time below; anything unexpected disables the loop.
+_WARNINGS = int(mujoco.mjtWarning.mjNWARNING)
+
+
+_PROBE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)(lambda m, d: None)
+
+
+@functools.lru_cache(maxsize=1)
+def _library():
+    """MuJoCo's shared library as loaded by the bindings, or None. ``dlopen`` of the same file
+    returns the loaded copy; that it is that copy is checked: it must hold the callback global
+    that ``mujoco.set_mjcb_control`` sets."""
+    files = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))
+    if not files:
+        return None
+    try:
+        lib = ctypes.CDLL(str(files[0]))
+        slot = ctypes.c_void_p.in_dll(lib, "mjcb_control")
+    except (OSError, ValueError):
+        return None
+    previous = mujoco.get_mjcb_control()
+    try:
+        mujoco.set_mjcb_control(_PROBE)
+        same = slot.value == ctypes.cast(_PROBE, ctypes.c_void_p).value
+    finally:
+        mujoco.set_mjcb_control(previous)
+    return lib if same else None
+
+
+def _find(words: np.ndarray, setter, values) -> list[int] | None:
+    """The positions of ``values`` (written by ``setter``) in ``words``, each found once."""
+    setter(values)
+    found = []
+    for v in values:
+        hits = np.flatnonzero(words == v)
+        if len(hits) != 1:
+            return None
+        found.append(int(hits[0]))
+    return found
+
+
+def function_address(name: str) -> int | None:
+    """The address of the MuJoCo C function ``name`` in the library the bindings use, or None."""
+    lib = _library()
+    if lib is None or not hasattr(lib, name):
+        return None
+    return ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
+
+
+def loop_layout(data) -> dict | None:
+    """What :func:`formation_mj._kernels.step_loop` needs about ``data``, or None when the
+    compiled loop cannot be used with this MuJoCo: ``fn`` (the address of ``mj_step``),
+    ``ints`` (mjData as int32 words, up to ``time``), ``warning`` (the word of each warning
+    counter, by mjtWarning) and ``ncon`` (the word of the contact count)."""
+    fn = function_address("mj_step")
+    if fn is None:
+        return None
+    ints = np.ctypeslib.as_array((ctypes.c_int32 * (2 * WORD_TIME)).from_address(data._address))
+    saved_w = [data.warning[w].number for w in range(_WARNINGS)]
+    saved_ncon = data.ncon
+
+    def set_warnings(values):
+        for w, v in enumerate(values):
+            data.warning[w].number = int(v)
+
+    def set_ncon(values):
+        data.ncon = int(values[0])
+
+    try:
+        warning = _find(ints, set_warnings, [0x5EED0000 + 7919 * w for w in range(_WARNINGS)])
+        ncon = _find(ints, set_ncon, [0x5EED7777])
+    finally:
+        set_warnings(saved_w)
+        data.ncon = saved_ncon
+    if warning is None or ncon is None or np.any(np.diff(warning) != 2):  # mjWarningStat: 2 ints
+        return None
+    return {"fn": fn, "ints": ints, "warning": warning, "ncon": ncon[0]}

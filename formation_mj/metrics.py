@@ -125,11 +125,9 @@ def min_agent_distance(q: np.ndarray, max_agents: int = 200) -> np.ndarray:
     N, n = q.shape[:2]
     if n > max_agents:
         return np.full(N, np.nan)
-    p = q[:, :, :2]
-    diff = p[:, :, None, :] - p[:, None, :, :]
-    dist = np.sqrt((diff ** 2).sum(axis=-1))
-    iu = np.triu_indices(n, 1)
-    return dist[:, iu[0], iu[1]].min(axis=1)
+    from ._kernels import min_pair_distance  # one pass, no (N, n, n) temporaries
+
+    return min_pair_distance(np.ascontiguousarray(q[:, :, :2], dtype=np.float64))
 
 
 def disturbance_rejection(result: Result, disturbances, threshold: float) -> dict:

@@ -54,6 +54,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from . import _kernels, _native
 from .decomposition import Decomposition
 
 TIMELINE = "sim_time"
@@ -232,12 +233,31 @@ def _s_inv_frames(phi: np.ndarray, xa: np.ndarray) -> np.ndarray:
 
 def _root_positions(model, d, roots: np.ndarray, q: np.ndarray) -> np.ndarray:
     """World positions of the agents' root bodies at configurations q (F, n, m) -> (F, n, 3)."""
-    out = np.empty((q.shape[0], len(roots), 3), dtype=np.float32)
-    for f in range(q.shape[0]):
-        d.qpos[:] = q[f].ravel()
+    return _kinematics(model, d, q, np.arange(len(q)), np.zeros(0, dtype=np.int64), roots)[2].astype(np.float32)
+
+
+def _kinematics(model, d, q, rows, ids, roots):
+    """``mj_kinematics`` at the configurations ``q[rows]`` (q: (N, n, m)): the world positions
+    (F, K, 3) and rotation matrices (F, K, 9) of the geoms ``ids``, and the positions of the
+    bodies ``roots`` (F, R, 3). The loop runs in compiled code when MuJoCo's C function can be
+    called directly (:mod:`formation_mj._native`), else in Python; the values are the same."""
+    F, K, R = len(rows), len(ids), len(roots)
+    gpos, gmat, rpos = np.empty((F, K, 3)), np.empty((F, K, 9)), np.empty((F, R, 3))
+    qflat = np.ascontiguousarray(q.reshape(len(q), -1), dtype=np.float64)
+    ids = np.asarray(ids, dtype=np.int64)
+    roots = np.asarray(roots, dtype=np.int64)
+    fn = _native.function_address("mj_kinematics")
+    if fn is not None:
+        _kernels.kinematics_frames(fn, model._address, d._address, d.qpos, qflat, np.asarray(rows, dtype=np.int64),
+                                   d.geom_xpos, d.geom_xmat, d.xpos, ids, roots, gpos, gmat, rpos)
+        return gpos, gmat, rpos
+    for f, k in enumerate(rows):
+        d.qpos[:] = qflat[k]
         mujoco.mj_kinematics(model, d)
-        out[f] = d.xpos[roots]
-    return out
+        gpos[f] = d.geom_xpos[ids]
+        gmat[f] = d.geom_xmat[ids]
+        rpos[f] = d.xpos[roots]
+    return gpos, gmat, rpos
 
 
 # -- bodies -----------------------------------------------------------------------------------
@@ -293,16 +313,9 @@ def _body_poses(model, layout, d, q, rows, roots, root_pos):
     into ``root_pos`` (F, n, 3)."""
     table = _geom_table(model, layout)
     ids = np.concatenate([g["ids"] for g in table.values()]) if table else np.zeros(0, dtype=int)
-    F, K = len(rows), len(ids)
-    xpos = np.empty((F, K, 3))
-    xmat = np.empty((F, K, 9))
-    for f, k in enumerate(rows):
-        d.qpos[:] = q[k].ravel()
-        mujoco.mj_kinematics(model, d)
-        xpos[f] = d.geom_xpos[ids]
-        xmat[f] = d.geom_xmat[ids]
-        root_pos[f] = d.xpos[roots]
-    return table, xpos, xmat.reshape(F, K, 3, 3)
+    xpos, xmat, rpos = _kinematics(model, d, q, rows, ids, roots)
+    root_pos[:] = rpos
+    return table, xpos, xmat.reshape(len(rows), len(ids), 3, 3)
 
 
 def _log_bodies(rec, model, layout, poses, vns) -> None:

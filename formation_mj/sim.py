@@ -423,6 +423,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     diverged = None
     interrupted = None
     rows = nsteps // log_every + 1
+    loop = None
+    if C is not None:  # the native callback: the steps themselves run in compiled code too
+        loop = _native.loop_layout(d)
     start = _time.perf_counter()
     mujoco.set_mjcb_control(callback)
     # MuJoCo's own warnings (instability) are kept for the divergence reason instead of being
@@ -430,9 +433,32 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     mujoco.set_mju_user_warning(warnings.append)
     try:
         warn0 = {w: d.warning[w].number for w in _BAD_WARNINGS}
-        for k in range(nsteps):
-            before_step(k, k // log_every if k % log_every == 0 else -1)
-            mujoco.mj_step(model, d)
+        if loop is not None:
+            warn_at = np.array([loop["warning"][int(w)] for w in _BAD_WARNINGS], dtype=np.int64)
+            warn_sum = int(loop["ints"][warn_at].sum())
+            ncon_at = -1 if geom_agent is None else loop["ncon"]
+            m_addr, d_addr = model._address, d._address
+        k = 0
+        while k < nsteps:
+            if loop is not None:
+                # Steps run in compiled code up to the end of the reference chunk, or up to a
+                # step after which something needs Python (below); that step is then checked
+                # here exactly as in the per-step loop.
+                if k - C[slot["base"]] >= chunk:
+                    load(k)
+                end = min(nsteps, int(C[slot["base"]]) + chunk)
+                k = _kernels.step_loop(loop["fn"], m_addr, d_addr, C, k, end, log_every, qpos, qvel, act, 1e8,
+                                       loop["ints"], warn_at, warn_sum, ncon_at)
+                if C[slot["miss"]]:
+                    break
+                if k == end:  # no event
+                    warnings.clear()  # harmless ones only (the instability counters did not move)
+                    if progress is not None:
+                        progress(k, nsteps)
+                    continue
+            else:
+                before_step(k, k // log_every if k % log_every == 0 else -1)
+                mujoco.mj_step(model, d)
             # MuJoCo reports every warning through the handler above the first time it happens,
             # so the (slow) warning counters are read only when a message came in.
             if warnings or _kernels.unhealthy(qpos, qvel, act, 1e8):
@@ -449,8 +475,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                 warnings.clear()  # a harmless warning (e.g. contact buffer full): keep going
             if geom_agent is not None and d.ncon:
                 _count_collisions(d, geom_agent, collided, refs.times[k + 1])
-            if progress is not None and k % 250 == 0:
+            if progress is not None and k % 250 == 0 and loop is None:
                 progress(k, nsteps)
+            k += 1
         else:
             before_step(nsteps, nsteps // log_every)
             mujoco.mj_forward(model, d)

@@ -179,3 +179,116 @@ def test_diagonal_inertia_pass_equals_the_general_one():
                     np.empty((6, n, m)))
         outs.append(T.copy())
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-14, atol=1e-12)
+
+
+# ---- the compiled step loop and the other direct calls into MuJoCo's C API ---------------------
+def _sim_kwargs(sc):
+    from formation_mj import controllers
+
+    return dict(controller=controllers.get(sc.controller), params=sc.controller_params, reference=sc.reference,
+                estimate=None, q0=sc.agents.initial_positions, v0=sc.agents.initial_velocities,
+                duration=sc.duration, control=sc.sim.control, control_period=sc.sim.control_period,
+                log_every=sc.output.log_every)
+
+
+def test_compiled_step_loop_is_available_and_used(monkeypatch):
+    """The native path steps in compiled code (mj_step called directly): the layout probe finds
+    mj_step and the warning / contact counters in this MuJoCo, and a run goes through it."""
+    import mujoco
+
+    import formation_mj
+    from conftest import seed
+    from formation_mj import _native
+    from formation_mj.sim import simulate
+
+    sc = formation_mj.scenario_from_dict(seed(duration=1.0))
+    plant = formation_mj.build_plant(sc)
+    d = mujoco.MjData(plant.model)
+    lay = _native.loop_layout(d)
+    assert lay is not None
+    # the probed words are the live counters
+    d.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number = 41
+    d.ncon = 3
+    assert lay["ints"][lay["warning"][int(mujoco.mjtWarning.mjWARN_BADQACC)]] == 41
+    assert lay["ints"][lay["ncon"]] == 3
+    calls = []
+    real = K.step_loop
+
+    def spy(*a):
+        calls.append((a[4], a[5]))
+        return real(*a)
+
+    monkeypatch.setattr(K, "step_loop", spy)
+    r = simulate(plant.model, plant.layout, **_sim_kwargs(sc))
+    assert r.diverged is None and len(r.t) == 101
+    assert calls and calls[0][0] == 0 and calls[-1][1] == 100  # steps 0..99 in compiled chunks
+
+
+def test_compiled_loop_stops_on_divergence_like_the_python_loop():
+    """A run that blows up (huge gains for the timestep): same divergence time and reason, same
+    truncated arrays, with the compiled step loop and with the Python one."""
+    import formation_mj
+    from conftest import seed
+    from formation_mj.sim import simulate
+
+    sc = formation_mj.scenario_from_dict(seed(duration=5.0))
+    plant = formation_mj.build_plant(sc)
+    kw = _sim_kwargs(sc)
+    p = sc.controller_params
+    kw["params"] = type(p)(**{**p.__dict__, "kp": p.kp * 1e6, "kv": p.kv * 1e3})  # unstable at dt = 0.01
+    a = simulate(plant.model, plant.layout, native=True, **kw)
+    b = simulate(plant.model, plant.layout, native=False, **kw)
+    assert a.diverged is not None and a.diverged == b.diverged
+    assert len(a.t) < 501
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+
+
+def test_compiled_loop_counts_contacts_like_the_python_loop():
+    import formation_mj
+    from conftest import seed
+    from formation_mj.sim import simulate
+    from test_contacts import CROSS
+
+    d = seed(**{k: (dict(v) if isinstance(v, dict) else v) for k, v in CROSS.items()})
+    d["sim"]["contacts"] = True
+    sc = formation_mj.scenario_from_dict(d)
+    plant = formation_mj.build_plant(sc)
+    a = simulate(plant.model, plant.layout, native=True, **_sim_kwargs(sc))
+    b = simulate(plant.model, plant.layout, native=False, **_sim_kwargs(sc))
+    assert a.collisions["steps"] > 0 and a.collisions == b.collisions
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+
+
+def test_compiled_kinematics_pass_equals_mujoco_from_python():
+    """recording._kinematics (mj_kinematics called from compiled code) against the bindings."""
+    import mujoco
+
+    from formation_mj import recording
+    from formation_mj.agents import ASSETS_DIR
+    from formation_mj.builder import build
+
+    model, layout, _ = build(ASSETS_DIR / "planar_body_offset.xml", 3)
+    rng = np.random.default_rng(2)
+    q = rng.normal(size=(7, 3, 3))
+    rows = np.array([0, 3, 6])
+    ids = np.arange(model.ngeom)
+    roots = np.array([b[0] for b in layout.body_ids])
+    gpos, gmat, rpos = recording._kinematics(model, mujoco.MjData(model), q, rows, ids, roots)
+    d = mujoco.MjData(model)
+    for f, k in enumerate(rows):
+        d.qpos[:] = q[k].ravel()
+        mujoco.mj_kinematics(model, d)
+        np.testing.assert_array_equal(gpos[f], d.geom_xpos[ids])
+        np.testing.assert_array_equal(gmat[f], d.geom_xmat[ids])
+        np.testing.assert_array_equal(rpos[f], d.xpos[roots])
+
+
+def test_min_pair_distance_equals_brute_force():
+    rng = np.random.default_rng(4)
+    p = rng.normal(size=(30, 9, 2))
+    diff = p[:, :, None, :] - p[:, None, :, :]
+    dist = np.sqrt((diff ** 2).sum(axis=-1))
+    iu = np.triu_indices(9, 1)
+    np.testing.assert_allclose(K.min_pair_distance(p), dist[:, iu[0], iu[1]].min(axis=1), rtol=1e-15)
