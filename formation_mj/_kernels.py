@@ -255,36 +255,52 @@ def stage(law, switching, has_mdot, apply, need_ta, row, t, bl, q, qdot, act, d_
 
     h = h_or_bias - minus when ``minus`` is given (the plant's qfrc_bias and qfrc_passive), else
     h_or_bias. ``switching`` + 10 flags diagonal inertia blocks (a cheaper pass over phi and M). P = (p1, p2, p3, p4, ctrl_gain), IX = (act_adr, act_dof), JX = (ql_act,
-    ql_actuators), PH = (phi, phidot), OUT = (Ta, T, qa, qa_dot, s, work[6], h); REC is the
-    recorder's (K, N, n, m) block in the order of ``sim._Recorder.NAMES`` and RS its (t, V).
+    ql_actuators), PH = (phi, phidot), OUT = (Ta, T, qa, qa_dot, s, work[6], zeros, diag(phi), diag(M))
+    (the two diagonals are read by the diagonal-inertia path only).
+
+    Recording (``row`` >= 0): REC (K, N, n, m) receives q, qdot and T in slots 0-2, T_a in slot
+    3 when K leaves room for it (K = 4, or 5 with sliding mode: an inertia that changes along
+    the run, so that T_a cannot be recovered from T afterwards) and s in the last slot (sliding
+    mode); RS (2 + 2m, N) receives t, V, q_L (m rows) and qdot_L (m rows). Everything else a
+    run reports is a function of these (:class:`formation_mj.sim._Derivation`).
     """
     n, m = q.shape
     if minus is None:
         minus = OUT[11]  # zeros: h is given whole
     boundary = row >= 0
     ta = need_ta or boundary
-    diag = switching >= 10  # the caller's flag: every M block (and so phi) is diagonal
+    # the caller's flags: 1x: every M block (and so phi) is diagonal; 2x: also actuator k of
+    # agent i drives its DOF k with unit gain
+    diag = switching // 10
     sw = switching % 10
     V = law_stage(law, q, qdot, act, JX[0], h_or_bias, minus, M, PH[0], PH[1], Mdot, has_mdot, diag, ref, P[0],
                   P[1], P[2], P[3], sw, bl, IX[0], IX[1], P[4], JX[1], apply, ta, boundary, d_ctrl,
-                  OUT[0], OUT[1], OUT[2], OUT[3], OUT[4], OUT[5:11])
+                  OUT[0], OUT[1], OUT[2], OUT[3], OUT[4], OUT[5:14])
     if boundary:
         RS[0, row] = t
         RS[1, row] = V
-        qa, qa_dot = OUT[2], OUT[3]
+        for a in range(m):
+            RS[2 + a, row] = OUT[2, 0, a]
+            RS[2 + m + a, row] = OUT[3, 0, a]
+        K = REC.shape[0]
+        s_slot = K - 1 if law == SMC else -1
+        ua_slot = 3 if K - (1 if law == SMC else 0) == 4 else -1
         for i in range(n):
             for a in range(m):
                 REC[0, row, i, a] = q[i, a]
                 REC[1, row, i, a] = qdot[i, a]
-                REC[2, row, i, a] = qa[i, a]
-                REC[3, row, i, a] = ref[0, i, a]
-                REC[4, row, i, a] = qa[i, a] - ref[0, i, a]
-                REC[5, row, i, a] = qa_dot[i, a] - ref[1, i, a]
-                REC[6, row, i, a] = OUT[0, i, a]
-                REC[7, row, i, a] = OUT[1, i, a]
-                REC[8, row, i, a] = d_ctrl[IX[0, i, a]]
-                if law == SMC:
-                    REC[9, row, i, a] = OUT[4, i, a]
+                REC[2, row, i, a] = OUT[1, i, a]
+                if ua_slot >= 0:
+                    REC[ua_slot, row, i, a] = OUT[0, i, a]
+                if s_slot >= 0:
+                    REC[s_slot, row, i, a] = OUT[4, i, a]
+
+
+@njit(cache=True)
+def S_inv_T_rows(phi, T, out):
+    """out[r] = S^-T T[r] for every row r of T (N, n, m), one constant phi."""
+    for r in range(T.shape[0]):
+        S_inv_T_mul(phi, T[r], out[r])
 
 
 @njit(cache=True)
@@ -310,6 +326,9 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
     T and the ctrl (SMC adds one for S^T t_a): O(n m^2) with few sweeps over memory.
     """
     n, m = q.shape
+    if law == CT and diag and not has_mdot:
+        return _ct_diag(q, qdot, act, ql_act, h, minus, work[8], work[7], phi, ref, p1, p2, act_adr, act_dof,
+                        ctrl_gain, ql_actuators, apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, work, diag == 2)
     # pass 1: qdot_L = sum phi_i qdot_i and b = sum phidot_i qdot_i
     qLd = np.zeros(m)
     b = np.zeros(m)
@@ -408,6 +427,78 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
 
 
 @njit(cache=True)
+def _ct_diag(q, qdot, act, ql_act, h, minus, Md, phid, phi, ref, kp, kv, act_adr, act_dof, ctrl_gain, ql_actuators,
+             apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, work, identity):
+    """:func:`law_stage` for computed torque with diagonal, constant inertia blocks (point
+    masses): the same operations per coordinate, on the compact diagonals ``Md``, ``phid``
+    (n, m) of M and phi, in two passes over the agents plus the one for T (the backward one
+    forms w and S^-1's tail sums together). ``identity``: actuator k of agent i drives DOF k
+    with unit gain, so ctrl is T itself (T / 1 is T exactly); T is then stored only when it is
+    reported (``need_v``, ``need_ta``). Less memory per stage is what makes it faster: the
+    stage runs between MuJoCo's passes over a large model, with a cold cache."""
+    n, m = q.shape
+    qLd = np.zeros(m)
+    for i in range(n):
+        for a in range(m):
+            qLd[a] += phid[i, a] * qdot[i, a]
+    for a in range(m):
+        d_ctrl[ql_actuators[a]] = qLd[a]
+    V = 0.0
+    R = work[3]
+    corr = np.zeros(m)
+    w0 = np.empty(m)
+    for a in range(m):
+        R[n - 1, a] = 0.0
+    # backwards over the E rows: w_j, R_{j-1} = R_j + w_j
+    for j in range(n - 1, 0, -1):
+        for a in range(m):
+            x = q[j - 1, a] - q[j, a]
+            xd = qdot[j - 1, a] - qdot[j, a]
+            e = x - ref[0, j, a]
+            ed = xd - ref[1, j, a]
+            if need_v:
+                qa[j, a] = x
+                qa_dot[j, a] = xd
+                V += 0.5 * ed * ed + 0.5 * kp[j, a] * e * e
+            R[j - 1, a] = R[j, a] + (ref[2, j, a] - kv[j, a] * ed - kp[j, a] * e)
+    for a in range(m):
+        x = act[ql_act[a]]
+        xd = qLd[a]
+        e = x - ref[0, 0, a]
+        ed = xd - ref[1, 0, a]
+        if need_v:
+            qa[0, a] = x
+            qa_dot[0, a] = xd
+            V += 0.5 * ed * ed + 0.5 * kp[0, a] * e * e
+        w0[a] = ref[2, 0, a] - kv[0, a] * ed - kp[0, a] * e
+    if not apply:
+        return V
+    for i in range(n):
+        for a in range(m):
+            corr[a] += phid[i, a] * R[i, a]
+    if identity and not (need_v or need_ta):
+        for i in range(n):
+            for a in range(m):
+                d_ctrl[i * m + a] = h[i, a] - minus[i, a] + Md[i, a] * (R[i, a] + w0[a] - corr[a] - 0.0)
+    else:
+        for i in range(n):
+            for a in range(m):
+                T[i, a] = h[i, a] - minus[i, a] + Md[i, a] * (R[i, a] + w0[a] - corr[a] - 0.0)
+        if identity:
+            for i in range(n):
+                for a in range(m):
+                    d_ctrl[i * m + a] = T[i, a]
+    if not identity:
+        for i in range(n):
+            for k in range(m):
+                dd = act_dof[i, k]
+                d_ctrl[act_adr[i, k]] = T[i, dd] / ctrl_gain[i, dd]
+    if need_ta:
+        S_inv_T_mul(phi, T, Ta)
+    return V
+
+
+@njit(cache=True)
 def unhealthy(qpos, qvel, act, limit):
     """True when any state value is non-finite or larger in magnitude than ``limit``."""
     for x in (qpos, qvel, act):
@@ -440,9 +531,9 @@ def warm_up() -> float:
     IX = np.zeros((2, n, m), dtype=np.int64)
     JX = np.zeros((2, m), dtype=np.int64)
     PH = np.zeros((2, n, m, m))
-    OUT = np.zeros((12, n, m))
-    REC = np.zeros((10, 1, n, m))
-    RS = np.zeros((2, 1))
+    OUT = np.zeros((14, n, m))
+    REC = np.zeros((3, 1, n, m))
+    RS = np.zeros((2 + 2 * m, 1))
     ref = np.zeros((3, n, m))
     ctrl = np.zeros(4)
     for minus in (f2, None):
@@ -512,8 +603,8 @@ def control(m_ptr, d_ptr):
                    carray(_ptr(C[19]), (n, m, m), np.float64), carray(_ptr(C[20]), (1, 1, 1), np.float64),
                    ref, carray(_ptr(C[25]), (5, n, m), np.float64), carray(_ptr(C[26]), (2, n, m), np.int64),
                    carray(_ptr(C[27]), (2, m), np.int64), carray(_ptr(C[28]), (2, n, m, m), np.float64),
-                   carray(_ptr(C[29]), (12, n, m), np.float64), carray(_ptr(C[30]), (C[11], C[12], n, m), np.float64),
-                   carray(_ptr(C[31]), (2, C[12]), np.float64))
+                   carray(_ptr(C[29]), (14, n, m), np.float64), carray(_ptr(C[30]), (C[11], C[12], n, m), np.float64),
+                   carray(_ptr(C[31]), (2 + 2 * m, C[12]), np.float64))
 
 
 

@@ -312,6 +312,7 @@ def bench_scaling(cfg: Config) -> tuple[dict, dict]:
     # runs that the growth figure compares are close together in time.
     bare = {n: [] for n in cfg.sizes}
     struct = {n: [] for n in cfg.sizes}
+    derive = {n: [] for n in cfg.sizes}
     for _ in range(cfg.repeats):
         for n, sc, plant, nsteps in cases:
             bare[n].append(bare_steps(plant.model, plant.layout, sc.agents.initial_positions,
@@ -320,14 +321,18 @@ def bench_scaling(cfg: Config) -> tuple[dict, dict]:
             if res.diverged is not None:
                 raise RuntimeError(f"n = {n}: the structured run diverged: {res.diverged}")
             struct[n].append(ts)
+            # The arrays the run derives on first access (qa, e, edot, u, T_a), all of them.
+            derive[n].append(_timed(res.arrays)[0])
+            del res
     points = []
     for n, sc, plant, nsteps in cases:
         b, s = min(bare[n]), min(struct[n])
         points.append({
             "n": n, "m": plant.layout.m, "nv": plant.model.nv, "steps": nsteps,
             "bare_s": b, "structured_s": s, "ratio": s / b,
+            "derive_all_s": min(derive[n]), "ratio_with_derived": (s + min(derive[n])) / b,
             "us_per_step": s / nsteps * 1e6, "bare_us_per_step": b / nsteps * 1e6,
-            "samples": {"bare_s": bare[n], "structured_s": struct[n]},
+            "samples": {"bare_s": bare[n], "structured_s": struct[n], "derive_all_s": derive[n]},
         })
 
     # Dense runs, interleaved with their own bare baseline.
@@ -583,6 +588,8 @@ def render(doc: dict) -> str:
                      f"{d['us_per_step']:.0f}{mark}", f"{d['ratio']:.1f}", f"{d['ratio_to_structured']:.1f}"))
     lines += _table(("n", "bare us/step", "us/step", "/ bare", "dense us/step", "dense / bare",
                      "dense / structured"), rows)
+    lines.append("run / bare with every derived array (qa, qa_des, e, edot, u, T_a) computed afterwards: "
+                 + ", ".join(f"n = {p['n']}: {p['ratio_with_derived']:.2f}" for p in sc["points"]))
     g = sc["growth"]
     lines.append(f"growth t({g['to_n']})/t({g['from_n']}): structured {g['ratio']:.2f} (per repetition "
                  f"{', '.join(f'{x:.2f}' for x in g['per_repetition'])}), bare physics {g['bare_ratio']:.2f}")

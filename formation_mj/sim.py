@@ -39,9 +39,8 @@ _BAD_WARNINGS = {
 }
 
 
-@dataclasses.dataclass
 class Result:
-    """A run's arrays, N = steps + 1 rows, recorded at step boundaries only.
+    """A run's arrays, N = steps / log_every + 1 rows, recorded at step boundaries only.
 
     Per-agent and decomposed arrays are (N, n, m); decomposed ones have row 0 = L and rows
     1..n-1 = E (q_E_j = q_j - q_{j+1}).
@@ -65,46 +64,64 @@ class Result:
         interrupted: None, or the time at which Ctrl-C stopped the run (``simulate`` with
             ``catch_interrupt=True``; arrays are truncated to the completed steps).
         wall_time: seconds spent in the stepping loop.
+
+    Runs of the compiled laws record only the state, the inputs, q_L and qdot_L during the
+    run; ``qa``, ``qa_des``, ``e``, ``edot``, ``u`` and (for constant inertia) ``ua`` are
+    computed from them on first access, by the same floating-point operations the controller
+    used (the reference is re-sampled exactly as the run sampled it), so the values are the
+    ones the controller saw, bit for bit, and a run that nobody asks for errors does not pay
+    for storing them.
     """
 
-    t: np.ndarray
-    q: np.ndarray
-    qvel: np.ndarray
-    qa: np.ndarray
-    qa_des: np.ndarray
-    e: np.ndarray
-    edot: np.ndarray
-    s: np.ndarray | None
-    u: np.ndarray
-    ua: np.ndarray
-    T: np.ndarray
-    V: np.ndarray
-    F: np.ndarray | None = None
-    q_hat: np.ndarray | None = None
-    qvel_hat: np.ndarray | None = None
-    diverged: tuple | None = None
-    interrupted: float | None = None
-    wall_time: float = 0.0
-    collisions: dict | None = None
-
     ARRAYS = ("t", "q", "qvel", "qa", "qa_des", "e", "edot", "s", "u", "ua", "T", "V", "F", "q_hat", "qvel_hat")
+    DERIVED = ("qa", "qa_des", "e", "edot", "u", "ua")
+
+    def __init__(self, *, derive=None, diverged=None, interrupted=None, wall_time=0.0, collisions=None, **arrays):
+        unknown = set(arrays) - set(self.ARRAYS)
+        if unknown:
+            raise TypeError(f"unknown Result arrays: {sorted(unknown)}")
+        self._derive = derive
+        for k in self.ARRAYS:
+            v = arrays.get(k)
+            if v is None and derive is not None and k in derive.names:
+                continue  # computed on first access (__getattr__)
+            setattr(self, k, v)
+        self.diverged = diverged
+        self.interrupted = interrupted
+        self.wall_time = wall_time
+        self.collisions = collisions
+
+    def __getattr__(self, name):
+        # Only reached for attributes not set yet: the derived arrays.
+        derive = self.__dict__.get("_derive")
+        if derive is not None and name in derive.names:
+            value = derive(self, name)
+            setattr(self, name, value)
+            return value
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __repr__(self) -> str:
+        return (f"Result(rows={len(self.t)}, n={self.q.shape[1] if self.q.ndim > 1 else '?'}, "
+                f"diverged={self.diverged!r}, interrupted={self.interrupted!r})")
 
     def arrays(self) -> dict:
-        """The arrays by name (``s`` only when present)."""
+        """The arrays by name (``s`` only when present), derived ones computed."""
         return {k: getattr(self, k) for k in self.ARRAYS if getattr(self, k) is not None}
 
     def truncate(self, rows: int) -> None:
         for k in self.ARRAYS:
-            v = getattr(self, k)
+            v = self.__dict__.get(k)
             if v is not None:
                 setattr(self, k, v[:rows])
+        if self._derive is not None:
+            self._derive.truncate(rows)
 
 
 class _Recorder:
     """The run's arrays, preallocated: one (K, N, n, m) block (the compiled path writes a row
     of all of them in one call) and one (2, N) block for t and V."""
 
-    NAMES = ("q", "qvel", "qa", "qa_des", "e", "edot", "ua", "T", "u", "s")  # _kernels.stage order
+    NAMES = ("q", "qvel", "qa", "qa_des", "e", "edot", "ua", "T", "u", "s")
 
     def __init__(self, N: int, n: int, m: int, sliding: bool, n_act: int | None = None):
         names = self.NAMES if sliding else self.NAMES[:-1]
@@ -125,6 +142,87 @@ class _Recorder:
         r = Result(**{k: getattr(self, k) for k in Result.ARRAYS})
         r.truncate(rows)
         return r
+
+
+class _KernelRecorder:
+    """What the compiled laws record (see :func:`formation_mj._kernels.stage`): a (K, N, n, m)
+    block of q, qvel, T (+ T_a when the inertia changes, + s for sliding mode) and a
+    (2 + 2m, N) block of t, V, q_L, qdot_L. The rest is derived on access (:class:`_Derivation`)."""
+
+    def __init__(self, N: int, n: int, m: int, sliding: bool, eager_ua: bool):
+        names = ["q", "qvel", "T"] + (["ua"] if eager_ua else []) + (["s"] if sliding else [])
+        self.names = names
+        self.block = np.zeros((len(names), N, n, m))
+        self.scalars = np.zeros((2 + 2 * m, N))
+        self.m = m
+
+    def result(self, rows: int, derive: "_Derivation") -> Result:
+        arrays = {name: self.block[k] for k, name in enumerate(self.names)}
+        arrays["t"], arrays["V"] = self.scalars[0], self.scalars[1]
+        r = Result(derive=derive, **arrays)
+        r.truncate(rows)
+        return r
+
+
+class _Derivation:
+    """The arrays a compiled-law run does not store, computed from a :class:`Result`'s stored
+    ones with the operations the kernel used: qa = (q_L, q_j - q_{j+1}), e = qa - qa_des,
+    edot = (qdot_L, qdot_j - qdot_{j+1}) - qdot_a^d, u = T / gain on the actuated DOFs,
+    T_a = S^-T T (constant phi), and qa_des / qdot_a^d re-sampled chunk by chunk exactly as
+    the run's reference table sampled them (same calls on the same time arrays)."""
+
+    def __init__(self, *, reference, times: np.ndarray, chunk: int, log_every: int, scalars: np.ndarray, m: int,
+                 phi: np.ndarray | None, act_dof: np.ndarray, ctrl_gain: np.ndarray):
+        self.names = {"qa", "qa_des", "e", "edot", "u"} | ({"ua"} if phi is not None else set())
+        self.reference, self.times, self.chunk, self.log_every = reference, times, chunk, log_every
+        self.qL, self.qLd = scalars[2:2 + m].T, scalars[2 + m:2 + 2 * m].T
+        self.phi, self.act_dof, self.ctrl_gain = phi, act_dof, ctrl_gain
+        self._vel = None
+
+    def truncate(self, rows: int) -> None:
+        self.qL, self.qLd = self.qL[:rows], self.qLd[:rows]
+
+    def _decomposed(self, first_row, x):
+        out = np.empty_like(x)
+        out[:, 0] = first_row
+        np.subtract(x[:, :-1], x[:, 1:], out=out[:, 1:])
+        return out
+
+    def _sample(self, rows: int):
+        """q_a^d and qdot_a^d at the recorded rows, (rows, n, m) each."""
+        steps = np.arange(rows) * self.log_every
+        bases = (steps // self.chunk) * self.chunk
+        pos = vel = None
+        for base in np.unique(bases):
+            sel = np.flatnonzero(bases == base)
+            window = self.reference.sample(self.times[base:base + self.chunk + 1])
+            if pos is None:
+                pos = np.empty((rows,) + window.shape[2:])
+                vel = np.empty_like(pos)
+            pos[sel] = window[steps[sel] - base, 0]
+            vel[sel] = window[steps[sel] - base, 1]
+        return pos, vel
+
+    def __call__(self, r: Result, name: str) -> np.ndarray:
+        if name == "qa":
+            return self._decomposed(self.qL, r.q)
+        if name == "qa_des":
+            pos, self._vel = self._sample(len(r.t))
+            return pos
+        if name == "e":
+            return r.qa - r.qa_des
+        if name == "edot":
+            if self._vel is None or len(self._vel) != len(r.t):
+                self._vel = self._sample(len(r.t))[1]
+            return self._decomposed(self.qLd, r.qvel) - self._vel
+        if name == "u":
+            rows = np.arange(r.T.shape[1])[:, None]
+            return r.T[:, rows, self.act_dof] / self.ctrl_gain[rows, self.act_dof]
+        if name == "ua":
+            out = np.empty_like(r.T)
+            _kernels.S_inv_T_rows(self.phi, np.ascontiguousarray(r.T), out)
+            return out
+        raise KeyError(name)
 
 
 def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, reference,
@@ -198,7 +296,6 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     sliding = controller.NAME == "sliding_mode"
     if nsteps % log_every:
         raise ValueError(f"log_every ({log_every}) must divide the number of steps ({nsteps})")
-    rec = _Recorder(nsteps // log_every + 1, n, m, sliding, layout.n_act)
     refs = _ReferenceTable(reference, dt, nsteps, (3, n, m))
     dist = disturbances if disturbances else None
     if dist is not None:
@@ -228,7 +325,12 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         return state["step"], False, -1
     qpos, qvel, act, ctrl = d.qpos, d.qvel, d.act, d.ctrl  # views into d: d_ in the callback is d
     q, qdot = qpos.reshape(n, m), qvel.reshape(n, m)
-    fast = None if sensing is not None else _fast_law(controller, params)
+    fast = None if sensing is not None or layout.n_act not in (None, m) else _fast_law(controller, params)
+    N = nsteps // log_every + 1
+    if fast is not None:
+        rec = _KernelRecorder(N, n, m, sliding, eager_ua=not constant_M)
+    else:
+        rec = _Recorder(N, n, m, sliding, layout.n_act)
 
     if fast is not None:
         _kernels.warm_up()  # one-time compilation is not part of the run's wall time
@@ -241,7 +343,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         IX = np.stack([layout.act_adr, layout.act_dof])
         JX = np.stack([layout.ql_act, layout.ql_actuators])
         PH = np.zeros((2, n, m, m))
-        OUT = np.zeros((12, n, m))
+        OUT = np.zeros((14, n, m))
         Ta, T, qa, qa_dot, s_buf = OUT[0], OUT[1], OUT[2], OUT[3], OUT[4]
         if constant_M:
             _kernels.phi_of(terms0.M, PH[0], Ms_inv)
@@ -249,6 +351,13 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         offdiag = M_const * (1.0 - np.eye(m))
         if constant_M and not offdiag.any():
             switching += 10  # the kernels' flag for diagonal inertia blocks (point masses)
+            OUT[12] = np.diagonal(PH[0], axis1=1, axis2=2)
+            OUT[13] = np.diagonal(M_const, axis1=1, axis2=2)
+            identity = (np.array_equal(layout.act_adr, np.arange(n * m).reshape(n, m))
+                        and np.array_equal(layout.act_dof, np.broadcast_to(np.arange(m), (n, m)))
+                        and np.all(layout.ctrl_gain == 1.0))
+            if identity:
+                switching += 10  # and ctrl = T (actuator k of agent i on its DOF k, unit gain)
 
         def callback(m_, d_):
             if direct:
@@ -486,7 +595,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             raise
         step_now = state["step"] if C is None else int(C[_native.S["step"]])
         rows = max(1, (step_now - 1) // log_every + 1)  # rows of steps < step are complete
-        interrupted = float(rec.t[rows - 1])
+        interrupted = float(rec.scalars[0, rows - 1])
     finally:
         mujoco.set_mjcb_control(previous)
         mujoco.set_mju_user_warning(previous_warning)
@@ -494,7 +603,13 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         # A stage time outside the reference table (not seen with MuJoCo's integrators): the
         # native callback left the ctrl untouched there, so redo the run on the Python path.
         return simulate(model, layout, native=False, **rerun_args)
-    result = rec.result(rows)
+    if fast is not None:
+        derive = _Derivation(reference=reference, times=refs.times, chunk=refs.chunk, log_every=log_every,
+                             scalars=rec.scalars, m=m, phi=PH[0].copy() if constant_M else None,
+                             act_dof=layout.act_dof, ctrl_gain=layout.ctrl_gain)
+        result = rec.result(rows, derive)
+    else:
+        result = rec.result(rows)
     if dist is not None:
         result.F = dist.sample(result.t)
     if geom_agent is not None:
@@ -528,11 +643,22 @@ class _ReferenceTable:
     ``time + c h`` (c = 0, 1/2, 1); the table holds the step-start times and the half-steps and
     is looked up by step index, with an exact float comparison. Any other time (another
     integrator's stages) is evaluated directly, so the result never depends on the table.
+
+    A chunk is at most 256 steps and its samples (step starts and half steps) at most
+    :data:`TABLE_BYTES`: a large group samples a few steps at a time, so the table stays in
+    cache and is not fresh memory for every run.
     """
 
-    def __init__(self, reference, dt: float, nsteps: int, shape: tuple, chunk: int = 256):
+    TABLE_BYTES = 1 << 20
+
+    def __init__(self, reference, dt: float, nsteps: int, shape: tuple, chunk: int | None = None):
         self.reference = reference
         self.dt = dt
+        if chunk is None:
+            per_step = 2 * 8 * int(np.prod(shape))
+            chunk = 256
+            while chunk > 8 and chunk * per_step > self.TABLE_BYTES:
+                chunk //= 2
         self.chunk = chunk
         self.times = np.add.accumulate(np.concatenate([[0.0], np.full(nsteps + 1, dt)]))
         self.base = -1

@@ -169,16 +169,20 @@ def test_diagonal_inertia_pass_equals_the_general_one():
     kp, kv = rng.uniform(1, 20, size=(2, n, m))
     zero = np.zeros((n, m))
     outs = []
-    for diag in (False, True):
+    work = np.zeros((9, n, m))  # (scratch..., zeros, diag(phi), diag(M)) as sim packs it
+    work[7] = np.diagonal(phi, axis1=1, axis2=2)
+    work[8] = np.diagonal(M, axis1=1, axis2=2)
+    for diag in (False, True, 2):  # 2: also the identity actuator map (ctrl = T)
         ctrl = np.zeros(n * m + m)
         T = np.zeros((n, m))
         K.law_stage(K.CT, q, qdot, rng.normal(size=m) * 0 + 1.0, np.arange(m), h, zero, M, phi, np.zeros((n, m, m)),
                     np.zeros((1, 1, 1)), False, diag, ref, kp, kv, zero, zero, 0, 1.0, np.arange(n * m).reshape(n, m),
                     np.tile(np.arange(m), (n, 1)), np.ones((n, m)), np.arange(n * m, n * m + m), True, True, True,
-                    ctrl, np.zeros((n, m)), T, np.zeros((n, m)), np.zeros((n, m)), np.zeros((n, m)),
-                    np.empty((6, n, m)))
+                    ctrl, np.zeros((n, m)), T, np.zeros((n, m)), np.zeros((n, m)), np.zeros((n, m)), work)
         outs.append(T.copy())
+        np.testing.assert_array_equal(ctrl[:n * m], T.ravel())
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-14, atol=1e-12)
+    np.testing.assert_array_equal(outs[2], outs[1])
 
 
 # ---- the compiled step loop and the other direct calls into MuJoCo's C API ---------------------
