@@ -269,8 +269,8 @@ def stage(law, switching, has_mdot, apply, need_ta, row, t, bl, q, qdot, act, d_
         minus = OUT[11]  # zeros: h is given whole
     boundary = row >= 0
     ta = need_ta or boundary
-    # the caller's flags: 1x: every M block (and so phi) is diagonal; 2x: also actuator k of
-    # agent i drives its DOF k with unit gain
+    # the caller's flags (bits of switching // 10): 1 every M block (and so phi) is diagonal,
+    # 2 actuator k of agent i drives its DOF k with unit gain, 4 every E row has row 1's gains
     diag = switching // 10
     sw = switching % 10
     V = law_stage(law, q, qdot, act, JX[0], h_or_bias, minus, M, PH[0], PH[1], Mdot, has_mdot, diag, ref, P[0],
@@ -316,8 +316,11 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
     ``d_ctrl[act_adr[i, k]] = T[i, act_dof[i, k]] / ctrl_gain[i, act_dof[i, k]]``, and with
     ``need_ta`` also Ta = S^-T T. With ``need_v`` it also fills qa, qa_dot and returns the
     Lyapunov function V (else 0). p1..p4 are the law's (n, m) parameters: CT (kp, kv, -, -),
-    SMC (lambda, gamma, m1, m2). ``work`` is (6, n, m) scratch. ``diag``: every M_i (and so
-    phi_i) is diagonal, so only the diagonals are read.
+    SMC (lambda, gamma, m1, m2). ``work`` is (9, n, m): six scratch rows, zeros, and the
+    diagonals of phi and M (read by the diagonal path only). ``diag`` holds flag bits: 1 every
+    M_i (and so phi_i) is diagonal, so only the diagonals are read; 2 the actuator map is the
+    identity with unit gains; 4 every E row has row 1's gains (the last two are used by the
+    computed-torque diagonal path, :func:`_ct_diag`).
 
     T is formed without going through T_a: with T_a = M_a w + C_a qdot_a (+ SMC terms t_a),
     S^T T_a = M (S^-1 w - b) + h (+ S^T t_a), b = (Sdot qdot)_L, because S^T S^-T = I and
@@ -326,9 +329,12 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
     T and the ctrl (SMC adds one for S^T t_a): O(n m^2) with few sweeps over memory.
     """
     n, m = q.shape
+    flags = diag
+    diag = (flags & 1) == 1
     if law == CT and diag and not has_mdot:
         return _ct_diag(q, qdot, act, ql_act, h, minus, work[8], work[7], phi, ref, p1, p2, act_adr, act_dof,
-                        ctrl_gain, ql_actuators, apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, work, diag == 2)
+                        ctrl_gain, ql_actuators, apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, work,
+                        (flags & 2) == 2, (flags & 4) == 4)
     # pass 1: qdot_L = sum phi_i qdot_i and b = sum phidot_i qdot_i
     qLd = np.zeros(m)
     b = np.zeros(m)
@@ -428,29 +434,26 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
 
 @njit(cache=True)
 def _ct_diag(q, qdot, act, ql_act, h, minus, Md, phid, phi, ref, kp, kv, act_adr, act_dof, ctrl_gain, ql_actuators,
-             apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, work, identity):
+             apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, work, identity, uniform):
     """:func:`law_stage` for computed torque with diagonal, constant inertia blocks (point
-    masses): the same operations per coordinate, on the compact diagonals ``Md``, ``phid``
-    (n, m) of M and phi, in two passes over the agents plus the one for T (the backward one
-    forms w and S^-1's tail sums together). ``identity``: actuator k of agent i drives DOF k
-    with unit gain, so ctrl is T itself (T / 1 is T exactly); T is then stored only when it is
-    reported (``need_v``, ``need_ta``). Less memory per stage is what makes it faster: the
-    stage runs between MuJoCo's passes over a large model, with a cold cache."""
+    masses), on the compact diagonals ``Md``, ``phid`` (n, m) of M and phi, in two passes over
+    the agents: a backward one that forms qdot_L, every E row's w, S^-1's tail sums R and
+    their phi-weighted sum together, and a forward one for T. ``identity``: actuator k of
+    agent i drives DOF k with unit gain, so ctrl is T itself (T / 1 is T exactly); T is then
+    stored only when it is reported (``need_v``, ``need_ta``). ``uniform``: every E row has
+    the gains of row 1. Less memory per stage is what makes it faster: the stage runs between
+    MuJoCo's passes over a large model, with a cold cache."""
     n, m = q.shape
     qLd = np.zeros(m)
-    for i in range(n):
-        for a in range(m):
-            qLd[a] += phid[i, a] * qdot[i, a]
-    for a in range(m):
-        d_ctrl[ql_actuators[a]] = qLd[a]
-    V = 0.0
-    R = work[3]
     corr = np.zeros(m)
     w0 = np.empty(m)
+    R = work[3]
+    V = 0.0
     for a in range(m):
         R[n - 1, a] = 0.0
-    # backwards over the E rows: w_j, R_{j-1} = R_j + w_j
+        qLd[a] = phid[n - 1, a] * qdot[n - 1, a]
     for j in range(n - 1, 0, -1):
+        g = 1 if uniform else j
         for a in range(m):
             x = q[j - 1, a] - q[j, a]
             xd = qdot[j - 1, a] - qdot[j, a]
@@ -459,9 +462,14 @@ def _ct_diag(q, qdot, act, ql_act, h, minus, Md, phid, phi, ref, kp, kv, act_adr
             if need_v:
                 qa[j, a] = x
                 qa_dot[j, a] = xd
-                V += 0.5 * ed * ed + 0.5 * kp[j, a] * e * e
-            R[j - 1, a] = R[j, a] + (ref[2, j, a] - kv[j, a] * ed - kp[j, a] * e)
+                V += 0.5 * ed * ed + 0.5 * kp[g, a] * e * e
+            r = R[j, a] + (ref[2, j, a] - kv[g, a] * ed - kp[g, a] * e)
+            R[j - 1, a] = r
+            corr[a] += phid[j, a] * R[j, a]
+            qLd[a] += phid[j - 1, a] * qdot[j - 1, a]
     for a in range(m):
+        corr[a] += phid[0, a] * R[0, a]
+        d_ctrl[ql_actuators[a]] = qLd[a]
         x = act[ql_act[a]]
         xd = qLd[a]
         e = x - ref[0, 0, a]
@@ -473,26 +481,23 @@ def _ct_diag(q, qdot, act, ql_act, h, minus, Md, phid, phi, ref, kp, kv, act_adr
         w0[a] = ref[2, 0, a] - kv[0, a] * ed - kp[0, a] * e
     if not apply:
         return V
-    for i in range(n):
-        for a in range(m):
-            corr[a] += phid[i, a] * R[i, a]
     if identity and not (need_v or need_ta):
         for i in range(n):
             for a in range(m):
-                d_ctrl[i * m + a] = h[i, a] - minus[i, a] + Md[i, a] * (R[i, a] + w0[a] - corr[a] - 0.0)
+                d_ctrl[i * m + a] = h[i, a] - minus[i, a] + Md[i, a] * (R[i, a] + w0[a] - corr[a])
     else:
         for i in range(n):
             for a in range(m):
-                T[i, a] = h[i, a] - minus[i, a] + Md[i, a] * (R[i, a] + w0[a] - corr[a] - 0.0)
+                T[i, a] = h[i, a] - minus[i, a] + Md[i, a] * (R[i, a] + w0[a] - corr[a])
         if identity:
             for i in range(n):
                 for a in range(m):
                     d_ctrl[i * m + a] = T[i, a]
-    if not identity:
-        for i in range(n):
-            for k in range(m):
-                dd = act_dof[i, k]
-                d_ctrl[act_adr[i, k]] = T[i, dd] / ctrl_gain[i, dd]
+        else:
+            for i in range(n):
+                for k in range(m):
+                    dd = act_dof[i, k]
+                    d_ctrl[act_adr[i, k]] = T[i, dd] / ctrl_gain[i, dd]
     if need_ta:
         S_inv_T_mul(phi, T, Ta)
     return V

@@ -21,7 +21,8 @@ Sections (keys of the JSON document):
   time is extrapolated; the output says so.
 * ``memory``: peak RSS (VmHWM) of the n = 1000, 10 s run with the rrd recording written,
   measured inside a fresh subprocess so that this process's allocations do not count.
-* ``sweep``: the 2-worker speed-up of the bundled sweep spec over one worker.
+* ``sweep``: the 2-worker speed-up of a sweep (the bundled spec, 16 runs) over one worker,
+  through the same process pool; the pool's one-time fork-server start-up is reported apart.
 
 numpy's BLAS/LAPACK is limited to one thread by default (``--blas-threads``; the script restarts
 itself with ``OPENBLAS_NUM_THREADS`` etc. set, since the limit must precede numpy's import), so
@@ -447,25 +448,36 @@ def bench_memory(cfg: Config) -> dict:
 
 
 def bench_sweep(cfg: Config) -> dict:
-    """Wall time of the bundled sweep spec's runs through the process pool with 1 and with 2
-    workers (same pool machinery, so start-up is counted alike); speed-up = t1 / t2."""
+    """Wall time of a sweep's runs through the process pool with 1 and with 2 workers (same
+    pool machinery); speed-up = t1 / t2. The sweep is the bundled spec with 8 draws per grid
+    point (16 runs of 40 s; quick: 4 runs of 2 s). The pool's fork server, which imports the
+    package once per process (see :mod:`formation_mj.sweep`), is started first and its start-up
+    reported separately: a `formation-mj sweep` pays it once, whatever the worker count."""
     from . import sweep as sweep_mod
 
     spec_path = ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"
     quick = cfg.mode == "quick"
     overrides = ["duration=2"] if quick else ["duration=40"]
     spec = sweep_mod.load_spec(spec_path, overrides)
-    job_list = sweep_mod.jobs(spec)[: 4 if quick else 12]
-    times = {}
-    for workers in (1, 2):
-        start = time.perf_counter()
-        sweep_mod.run_pool(job_list, workers)
-        times[workers] = time.perf_counter() - start
+    spec = dataclasses.replace(spec, samples=2 if quick else 8)
+    job_list = sweep_mod.jobs(spec)
+    start = time.perf_counter()
+    sweep_mod.run_pool(job_list[:1], 1)
+    startup = time.perf_counter() - start
+    samples = {1: [], 2: []}
+    for _ in range(cfg.repeats):  # interleaved, best of each
+        for workers in (1, 2):
+            start = time.perf_counter()
+            sweep_mod.run_pool(job_list, workers)
+            samples[workers].append(time.perf_counter() - start)
+    times = {w: min(v) for w, v in samples.items()}
     return {
         "applicable": True, "speedup_2_workers": times[1] / times[2], "target": TARGETS["sweep_speedup_2"][1],
-        "runs": len(job_list), "serial_s": times[1], "two_workers_s": times[2],
-        "note": f"{len(job_list)} runs of {spec_path.name} ({overrides[0]}): 1 worker {times[1]:.1f} s, "
-                f"2 workers {times[2]:.1f} s (spawned worker processes, start-up included)",
+        "runs": len(job_list), "serial_s": times[1], "two_workers_s": times[2], "pool_startup_s": startup,
+        "samples": {"serial_s": samples[1], "two_workers_s": samples[2]},
+        "note": f"{len(job_list)} runs of {spec_path.name} ({overrides[0]}, {spec.samples} draws per grid point): "
+                f"1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s (fresh worker processes forked from the "
+                f"pool's fork server; its one-time start-up, {startup:.2f} s with one run, not in either)",
     }
 
 

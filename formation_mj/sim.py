@@ -357,7 +357,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                         and np.array_equal(layout.act_dof, np.broadcast_to(np.arange(m), (n, m)))
                         and np.all(layout.ctrl_gain == 1.0))
             if identity:
-                switching += 10  # and ctrl = T (actuator k of agent i on its DOF k, unit gain)
+                switching += 20  # and ctrl = T (actuator k of agent i on its DOF k, unit gain)
+            if n > 1 and law == _kernels.CT and (p1[1:] == p1[1]).all() and (p2[1:] == p2[1]).all():
+                switching += 40  # and every E row has row 1's gains
 
         def callback(m_, d_):
             if direct:
@@ -649,7 +651,7 @@ class _ReferenceTable:
     cache and is not fresh memory for every run.
     """
 
-    TABLE_BYTES = 1 << 20
+    TABLE_BYTES = 4 << 20
 
     def __init__(self, reference, dt: float, nsteps: int, shape: tuple, chunk: int | None = None):
         self.reference = reference

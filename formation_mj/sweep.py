@@ -369,15 +369,38 @@ def run_job(job: Job) -> dict:
 
 
 # ----------------------------------------------------------------------------- executors
+# Workers are forked from a fork server that has imported the package once (its imports take
+# about a second, as long as a whole run of the bundled sweep), instead of spawned fresh. The
+# parent itself is never forked: its MuJoCo callbacks, numba state and rerun threads are not
+# fork-safe; the server is a fresh interpreter that only imports. Where fork servers do not
+# exist (not POSIX), workers are spawned.
+_PRELOAD = ["formation_mj._gl", "formation_mj.runner", "formation_mj.metrics", "formation_mj.sweep"]
+
+
+def _pool_context():
+    import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(_PRELOAD)  # used when the server starts (once per process)
+    return ctx
+
+
+def _worker_init() -> None:
+    """Loads the compiled kernels from numba's cache before the first job."""
+    from . import _native
+
+    _native.warm_up()
+
+
 def run_pool(job_list: list[Job], workers: int, log=None) -> list[dict]:
     """Runs the jobs in local worker processes; results in job order."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    import multiprocessing
-
     results = [None] * len(job_list)
-    ctx = multiprocessing.get_context("spawn")  # MuJoCo/numba state is not fork-safe
-    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(job_list))), mp_context=ctx) as ex:
+    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(job_list))), mp_context=_pool_context(),
+                             initializer=_worker_init) as ex:
         futs = {ex.submit(run_job, j): k for k, j in enumerate(job_list)}
         for done, fut in enumerate(as_completed(futs), 1):
             results[futs[fut]] = fut.result()

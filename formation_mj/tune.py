@@ -215,10 +215,11 @@ def tune(scenario_path, params: str, objective: str, *, budget: int = 60, seed: 
     history: list[dict] = []
     pool = None
     if workers > 1:
-        import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        from .sweep import _pool_context, _worker_init
+
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(), initializer=_worker_init)
 
     def evaluate(Y) -> list[float]:
         entries, todo = [], []

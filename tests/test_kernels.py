@@ -158,7 +158,8 @@ def test_native_and_python_callbacks_give_bit_identical_runs(changes):
 
 
 def test_diagonal_inertia_pass_equals_the_general_one():
-    """The diag flag (point masses) reads only the blocks' diagonals: same T to round-off."""
+    """The diag flag (point masses) reads only the blocks' diagonals: same T to round-off; the
+    identity-map and uniform-gain flags change nothing but what is read and written."""
     rng = np.random.default_rng(5)
     n, m = 6, 2
     M = rng.uniform(1, 40, size=(n, 1, 1)) * np.eye(m)
@@ -167,12 +168,13 @@ def test_diagonal_inertia_pass_equals_the_general_one():
     q, qdot, h = rng.normal(size=(3, n, m))
     ref = rng.normal(size=(3, n, m))
     kp, kv = rng.uniform(1, 20, size=(2, n, m))
+    kp[2:], kv[2:] = kp[1], kv[1]  # E rows share gains (flag 4), L has its own
     zero = np.zeros((n, m))
     outs = []
     work = np.zeros((9, n, m))  # (scratch..., zeros, diag(phi), diag(M)) as sim packs it
     work[7] = np.diagonal(phi, axis1=1, axis2=2)
     work[8] = np.diagonal(M, axis1=1, axis2=2)
-    for diag in (False, True, 2):  # 2: also the identity actuator map (ctrl = T)
+    for diag in (0, 1, 3, 7):  # flag bits: 1 diagonal, 2 identity actuator map (ctrl = T), 4 uniform E gains
         ctrl = np.zeros(n * m + m)
         T = np.zeros((n, m))
         K.law_stage(K.CT, q, qdot, rng.normal(size=m) * 0 + 1.0, np.arange(m), h, zero, M, phi, np.zeros((n, m, m)),
@@ -183,6 +185,7 @@ def test_diagonal_inertia_pass_equals_the_general_one():
         np.testing.assert_array_equal(ctrl[:n * m], T.ravel())
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-14, atol=1e-12)
     np.testing.assert_array_equal(outs[2], outs[1])
+    np.testing.assert_array_equal(outs[3], outs[1])
 
 
 # ---- the compiled step loop and the other direct calls into MuJoCo's C API ---------------------
