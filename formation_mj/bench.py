@@ -255,6 +255,9 @@ def _nsteps(scenario) -> int:
     return int(round(scenario.duration / scenario.sim.timestep))
 
 
+SEED_REPEATS = 5
+
+
 def bench_seed(cfg: Config) -> dict:
     overrides = [] if cfg.seed_duration is None else [f"duration={cfg.seed_duration}"]
     sc = load_scenario(SEED_SCENARIO, overrides=overrides)
@@ -263,8 +266,13 @@ def bench_seed(cfg: Config) -> dict:
     probe = build_plant(sc)
     nsteps = _nsteps(sc)
     bare, full, sim, build, rec = [], [], [], [], []
+    # Repetition 0 is the process's first use of the plant builder, the simulation loop and
+    # rerun (one-time initialisation that a `formation-mj run` process pays once): reported as
+    # the cold figure; the figure is the best of the next SEED_REPEATS (at least cfg.repeats)
+    # warm ones, since a 4-agent run is short enough for the machine's noise to matter.
+    warm = max(cfg.repeats, SEED_REPEATS if cfg.mode == "full" else cfg.repeats)
     with tempfile.TemporaryDirectory(prefix="formation_mj_bench_") as tmp:
-        for r in range(cfg.repeats):
+        for r in range(warm + 1):
             bare.append(bare_steps(probe.model, probe.layout, sc.agents.initial_positions,
                                    sc.agents.initial_velocities, nsteps))
             path = Path(tmp) / f"seed_{r}.rrd"
@@ -285,6 +293,8 @@ def bench_seed(cfg: Config) -> dict:
             rrd_bytes = path.stat().st_size
             path.unlink()
     b = min(bare)
+    cold = full[0]
+    full, sim, build, rec = full[1:], sim[1:], build[1:], rec[1:]
     return {
         "scenario": str(SEED_SCENARIO.relative_to(ROOT)),
         "n": sc.n, "duration_s": sc.duration, "steps": nsteps,
@@ -292,9 +302,7 @@ def bench_seed(cfg: Config) -> dict:
         "bare_s": b, "full_s": min(full), "sim_s": min(sim),
         "build_s": min(build), "recording_s": min(rec), "rrd_bytes": rrd_bytes,
         "ratio_full": min(full) / b, "ratio_sim": min(sim) / b,
-        # The first repetition is the process's first use of the plant builder, the simulation
-        # loop and rerun (one-time initialisation that a `formation-mj run` process pays once).
-        "full_s_first": full[0], "ratio_full_first": full[0] / b,
+        "full_s_first": cold, "ratio_full_first": cold / b, "warm_repetitions": warm,
         "us_per_step_full": min(full) / nsteps * 1e6, "us_per_step_bare": b / nsteps * 1e6,
         "samples": {"bare_s": bare, "full_s": full, "sim_s": sim, "build_s": build, "recording_s": rec},
         "what": "full = build_plant + formation_mj.run + write_recording (rrd to a temp file); "
@@ -574,7 +582,8 @@ def render(doc: dict) -> str:
     lines += _table(("figure", "value", "target", "status"), rows)
 
     s = doc["seed"]
-    lines += ["", f"seed scenario {s['scenario']}: {s['steps']} steps, {s['integrator']}, {s['control']} control"]
+    lines += ["", f"seed scenario {s['scenario']}: {s['steps']} steps, {s['integrator']}, {s['control']} control "
+                  f"(best of {s['warm_repetitions']} after one cold repetition)"]
     lines += _table(("part", "wall s", "us/step", "/ bare"), [
         ("bare mj_step loop", f"{s['bare_s']:.4f}", f"{s['us_per_step_bare']:.1f}", "1"),
         ("full: build + run + rrd", f"{s['full_s']:.4f}", f"{s['us_per_step_full']:.1f}", f"{s['ratio_full']:.2f}"),
