@@ -13,7 +13,9 @@ Sections (keys of the JSON document):
   MjData, same initial state, no controller); the simulation-only ratio (``run`` with the plant
   already built) separately.
 * ``scaling``: point-mass groups at n = 10, 100, 1000 (computed torque, 10 s, dt 0.01, RK4,
-  continuous): ratio to bare physics, microseconds per step, and the growth t(1000)/t(100).
+  continuous): ratio to bare physics, microseconds per step, and the growth t(1000)/t(100);
+  also the ratio with every array the run derives on access (qa, qa_des, e, edot, u, T_a;
+  see :class:`formation_mj.sim.Result`) computed after it.
 * ``dense``: the same runs with :class:`DenseComputedTorque` and :class:`DenseModelTerms`, a
   deliberately dense reference implementation (mn x mn S, block-diagonal M, M_a = S^-T M S^-1
   by ``np.linalg.solve``, dense C_a q̇_a, inertia read through ``mujoco.mj_fullM``). Where a
