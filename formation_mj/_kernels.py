@@ -432,7 +432,7 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
     return V
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _ct_diag(q, qdot, act, ql_act, h, minus, Md, phid, phi, ref, kp, kv, act_adr, act_dof, ctrl_gain, ql_actuators,
              apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, work, identity, uniform):
     """:func:`law_stage` for computed torque with diagonal, constant inertia blocks (point
@@ -444,13 +444,12 @@ def _ct_diag(q, qdot, act, ql_act, h, minus, Md, phid, phi, ref, kp, kv, act_adr
     the gains of row 1. Less memory per stage is what makes it faster: the stage runs between
     MuJoCo's passes over a large model, with a cold cache."""
     n, m = q.shape
-    qLd = np.zeros(m)
-    corr = np.zeros(m)
-    w0 = np.empty(m)
+    qLd, corr, w0 = work[0][0], work[1][0], work[2][0]  # (m,) scratch: no allocation per stage
     R = work[3]
     V = 0.0
     for a in range(m):
         R[n - 1, a] = 0.0
+        corr[a] = 0.0
         qLd[a] = phid[n - 1, a] * qdot[n - 1, a]
     for j in range(n - 1, 0, -1):
         g = 1 if uniform else j
