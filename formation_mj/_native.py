@@ -131,6 +131,9 @@ def function_address(name: str) -> int | None:
     return ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
 
 
+_OFFSETS: dict = {}
+
+
 def loop_layout(data) -> dict | None:
     """What :func:`formation_mj._kernels.step_loop` needs about ``data``, or None when the
     compiled loop cannot be used with this MuJoCo: ``fn`` (the address of ``mj_step``),
@@ -140,6 +143,8 @@ def loop_layout(data) -> dict | None:
     if fn is None:
         return None
     ints = np.ctypeslib.as_array((ctypes.c_int32 * (2 * WORD_TIME)).from_address(data._address))
+    if _OFFSETS:  # struct offsets: the same for every mjData of this library, probed once
+        return {"fn": fn, "ints": ints, **_OFFSETS}
     saved_w = [data.warning[w].number for w in range(_WARNINGS)]
     saved_ncon = data.ncon
 
@@ -158,4 +163,5 @@ def loop_layout(data) -> dict | None:
         data.ncon = saved_ncon
     if warning is None or ncon is None or np.any(np.diff(warning) != 2):  # mjWarningStat: 2 ints
         return None
+    _OFFSETS.update(warning=warning, ncon=ncon[0])
     return {"fn": fn, "ints": ints, "warning": warning, "ncon": ncon[0]}

@@ -55,7 +55,7 @@ class ModelTerms:
     def __init__(self, model: mujoco.MjModel, layout: Layout):
         self.model = model
         self.layout = layout
-        self.data = mujoco.MjData(model)
+        self._data = None
         n, m = layout.n, layout.m
         self.terms = Terms(n, m, layout.constant_inertia)
         self._bias = np.zeros(model.nv)
@@ -69,6 +69,13 @@ class ModelTerms:
         self._c2 = np.zeros(model.nv)
         self._C = np.zeros((layout.n, layout.m, layout.m))
         self._M_cached = False
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """This model's own MjData (made on first use: ``read_from`` never needs it)."""
+        if self._data is None:
+            self._data = mujoco.MjData(self.model)
+        return self._data
 
     def evaluate(self, qpos: np.ndarray, qvel: np.ndarray, act: np.ndarray | None = None) -> Terms:
         """Terms at (qpos, qvel) (flat, the composed model's order). Returns internal buffers."""
