@@ -646,9 +646,10 @@ class _ReferenceTable:
     is looked up by step index, with an exact float comparison. Any other time (another
     integrator's stages) is evaluated directly, so the result never depends on the table.
 
-    A chunk is at most 256 steps and its samples (step starts and half steps) at most
-    :data:`TABLE_BYTES`: a large group samples a few steps at a time, so the table stays in
-    cache and is not fresh memory for every run.
+    A chunk is at most 4096 steps (no more than the run needs, rounded up to a power of two)
+    and its samples (step starts and half steps) at most :data:`TABLE_BYTES`: a small group
+    samples many steps per call (the call's fixed cost is most of it), a large group a few
+    steps at a time, so the table stays in cache and is not fresh memory for every run.
     """
 
     TABLE_BYTES = 4 << 20
@@ -658,7 +659,7 @@ class _ReferenceTable:
         self.dt = dt
         if chunk is None:
             per_step = 2 * 8 * int(np.prod(shape))
-            chunk = 256
+            chunk = min(4096, max(256, 1 << max(0, nsteps).bit_length()))
             while chunk > 8 and chunk * per_step > self.TABLE_BYTES:
                 chunk //= 2
         self.chunk = chunk
