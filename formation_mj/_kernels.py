@@ -573,7 +573,10 @@ def _ptr(typingctx, addr):
 def control(m_ptr, d_ptr):
     words = carray(d_ptr, (WORD_USERDATA + 1,), np.int64)
     t = carray(d_ptr, (WORD_TIME + 1,), np.float64)[WORD_TIME]
-    C = carray(_ptr(carray(_ptr(words[WORD_USERDATA]), (1,), np.int64)[0]), (len(SLOTS),), np.int64)
+    ctx = carray(_ptr(words[WORD_USERDATA]), (1,), np.int64)[0]
+    if ctx == 0:  # mj_resetData (MuJoCo's auto-reset after a bad state) zeroed userdata: no context
+        return
+    C = carray(_ptr(ctx), (len(SLOTS),), np.int64)
     n, m = C[0], C[1]
     nv = n * m
     chunk = C[9]

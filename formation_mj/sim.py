@@ -535,7 +535,12 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     interrupted = None
     rows = nsteps // log_every + 1
     loop = None
-    if C is not None:  # the native callback: the steps themselves run in compiled code too
+    # With the native callback the steps themselves run in compiled code too, where a MuJoCo
+    # error (arena or stack exhausted) is not turned into an exception but ends the process:
+    # so only for models whose memory use is the same at every step (no contacts, no limits,
+    # no equality constraints), after a first step through the bindings has shown it fits.
+    if C is not None and geom_agent is None and model.neq == 0 and not (
+            model.jnt_limited.any() or model.tendon_limited.any()):
         loop = _native.loop_layout(d)
     start = _time.perf_counter()
     mujoco.set_mjcb_control(callback)
@@ -551,7 +556,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             m_addr, d_addr = model._address, d._address
         k = 0
         while k < nsteps:
-            if loop is not None:
+            if loop is not None and k > 0:
                 # Steps run in compiled code up to the end of the reference chunk, or up to a
                 # step after which something needs Python (below); that step is then checked
                 # here exactly as in the per-step loop.
@@ -659,7 +664,7 @@ class _ReferenceTable:
         self.dt = dt
         if chunk is None:
             per_step = 2 * 8 * int(np.prod(shape))
-            chunk = min(4096, max(256, 1 << max(0, nsteps).bit_length()))
+            chunk = min(4096, max(256, 1 << max(0, nsteps - 1).bit_length()))
             while chunk > 8 and chunk * per_step > self.TABLE_BYTES:
                 chunk //= 2
         self.chunk = chunk

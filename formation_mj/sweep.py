@@ -372,9 +372,9 @@ def run_job(job: Job) -> dict:
 # Workers are forked from a fork server that has imported the package once (its imports take
 # about a second, as long as a whole run of the bundled sweep), instead of spawned fresh. The
 # parent itself is never forked: its MuJoCo callbacks, numba state and rerun threads are not
-# fork-safe; the server is a fresh interpreter that only imports. Where fork servers do not
-# exist (not POSIX), workers are spawned.
-_PRELOAD = ["formation_mj._gl", "formation_mj.runner", "formation_mj.metrics", "formation_mj.sweep"]
+# fork-safe; the server is a fresh interpreter that only imports (it keeps the environment of
+# the first pool this process starts). Where fork servers do not exist, workers are spawned.
+_PRELOAD = ["formation_mj._preload"]
 
 
 def _pool_context():
@@ -388,10 +388,9 @@ def _pool_context():
 
 
 def _worker_init() -> None:
-    """Loads the compiled kernels from numba's cache before the first job."""
-    from . import _native
-
-    _native.warm_up()
+    """Loads the compiled kernels before the first job (a no-op in workers forked from the
+    preloaded server, which has them already)."""
+    from . import _preload  # noqa: F401
 
 
 def run_pool(job_list: list[Job], workers: int, log=None) -> list[dict]:

@@ -228,7 +228,8 @@ def test_compiled_step_loop_is_available_and_used(monkeypatch):
     monkeypatch.setattr(K, "step_loop", spy)
     r = simulate(plant.model, plant.layout, **_sim_kwargs(sc))
     assert r.diverged is None and len(r.t) == 101
-    assert calls and calls[0][0] == 0 and calls[-1][1] == 100  # steps 0..99 in compiled chunks
+    calls = [c for c in calls if c[1] > c[0]]  # (the warm-up call steps nothing)
+    assert calls and calls[0][0] == 1 and calls[-1][1] == 100  # step 0 via the bindings, 1..99 compiled
 
 
 def test_compiled_loop_stops_on_divergence_like_the_python_loop():
@@ -299,3 +300,69 @@ def test_min_pair_distance_equals_brute_force():
     dist = np.sqrt((diff ** 2).sum(axis=-1))
     iu = np.triu_indices(9, 1)
     np.testing.assert_allclose(K.min_pair_distance(p), dist[:, iu[0], iu[1]].min(axis=1), rtol=1e-15)
+
+
+def _subprocess(code: str):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tests = Path(__file__).resolve().parent
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tests.parent,
+                          env={**__import__("os").environ, "PYTHONPATH": str(tests)}, timeout=300)
+
+
+def test_a_mujoco_error_in_the_native_path_raises_instead_of_ending_the_process():
+    """MuJoCo errors (here: the arena too small for the contacts) must come out as
+    mujoco.FatalError on every path; a direct C call of mj_step would end the process."""
+    code = """
+import mujoco, formation_mj, formation_mj.builder as B
+from conftest import seed
+from test_contacts import CROSS
+from test_kernels import _sim_kwargs
+from formation_mj.sim import simulate
+orig = B.compile_spec
+def small(spec):
+    spec.memory = 3000
+    return orig(spec)
+B.compile_spec = small
+d = seed(**{k: (dict(v) if isinstance(v, dict) else v) for k, v in CROSS.items()})
+d["sim"]["contacts"] = True
+sc = formation_mj.scenario_from_dict(d)
+plant = formation_mj.build_plant(sc)
+try:
+    simulate(plant.model, plant.layout, native=True, **_sim_kwargs(sc))
+    print("NO ERROR")
+except mujoco.FatalError as exc:
+    print("RAISED", exc)
+"""
+    p = _subprocess(code)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "RAISED" in p.stdout
+
+
+def test_mujoco_auto_reset_is_a_divergence_on_the_native_path_too():
+    """A bad qacc makes MuJoCo reset the data (userdata included, so the native callback's
+    context pointer is gone for the rest of that step): the run must stop as diverged, as on
+    the Python path (same time and kind; MuJoCo's message may name a different quantity, since
+    the native callback leaves ctrl alone once the context is gone), not crash."""
+    code = """
+import formation_mj
+from conftest import seed
+from test_kernels import _sim_kwargs
+from formation_mj.sim import simulate
+d = seed(duration=2.0)
+d["agents"]["masses"] = [1e-3] * 4
+sc = formation_mj.scenario_from_dict(d)
+plant = formation_mj.build_plant(sc)
+kw = _sim_kwargs(sc)
+p = sc.controller_params
+kw["params"] = type(p)(kp=p.kp * 1e10, kv=p.kv * 0)
+a = simulate(plant.model, plant.layout, native=True, **kw)
+b = simulate(plant.model, plant.layout, native=False, **kw)
+same = a.diverged[0] == b.diverged[0] and a.diverged[1].split(":")[0] == b.diverged[1].split(":")[0]
+print("DIVERGED", same, a.diverged is not None, len(a.t) == len(b.t))
+"""
+    p = _subprocess(code)
+    assert p.returncode == 0, (p.returncode, p.stderr[-2000:])
+    assert "DIVERGED True True True" in p.stdout, p.stdout
