@@ -543,6 +543,12 @@ def warm_up() -> float:
     for minus in (f2, None):
         stage(CT, SIGN, False, True, False, 0, 0.0, 1.0, f2, f2, np.zeros(1), ctrl, f2, minus, M, M, ref, P, IX,
               JX, PH, OUT, REC, RS)
+    # what the results, the metrics and the recording call afterwards (no frames: no C call)
+    S_inv_T_rows(phi, np.zeros((1, n, m)), np.zeros((1, n, m)))
+    min_pair_distance(np.zeros((1, 2, 2)))
+    none = np.zeros(0, dtype=np.int64)
+    kinematics_frames(0, 0, 0, np.zeros(2), np.zeros((1, 2)), none, np.zeros((1, 3)), np.zeros((1, 9)),
+                      np.zeros((1, 3)), none, none, np.zeros((0, 0, 3)), np.zeros((0, 0, 9)), np.zeros((0, 0, 3)))
     _WARM[0] = True
     return time.perf_counter() - start
 
