@@ -19,7 +19,6 @@ comes from one extra forward pass after the loop.
 
 from __future__ import annotations
 
-import dataclasses
 import time as _time
 
 import mujoco
@@ -154,7 +153,6 @@ class _KernelRecorder:
         self.names = names
         self.block = np.zeros((len(names), N, n, m))
         self.scalars = np.zeros((2 + 2 * m, N))
-        self.m = m
 
     def result(self, rows: int, derive: "_Derivation") -> Result:
         arrays = {name: self.block[k] for k, name in enumerate(self.names)}
