@@ -111,12 +111,15 @@ def S_mul(phi, v, out):
 
 
 @njit(cache=True)
-def tail_sums(phi, xa, R, diag=False):
+def tail_sums(phi, xa, R, diag=False, corr=None):
     """The two sums behind S^-1: R_i = sum_{j > i} x_E_j (rows of xa below i) into R, and
     returns corr = sum_i phi_i R_i, so that (S^-1 x_a)_i = R_i + x_L - corr (``diag``: phi_i
-    diagonal, only its diagonal is read)."""
+    diagonal, only its diagonal is read; ``corr``: an (m,) array to use, else one is made)."""
     n, m = xa.shape
-    corr = np.zeros(m)
+    if corr is None:
+        corr = np.zeros(m)
+    else:
+        corr[:] = 0.0
     for a in range(m):
         R[n - 1, a] = 0.0
     for i in range(n - 2, -1, -1):
@@ -336,8 +339,11 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
                         ctrl_gain, ql_actuators, apply, need_ta, need_v, d_ctrl, Ta, T, qa, qa_dot, work,
                         (flags & 2) == 2, (flags & 4) == 4)
     # pass 1: qdot_L = sum phi_i qdot_i and b = sum phidot_i qdot_i
-    qLd = np.zeros(m)
-    b = np.zeros(m)
+    # (m,) scratch in rows of ``work`` that are free until they are needed below (no allocation
+    # per stage): qdot_L in work[1], b (used up in pass 4) in work[5], corr (pass 3-4) in work[4]
+    qLd, b = work[1][0], work[5][0]
+    qLd[:] = 0.0
+    b[:] = 0.0
     for i in range(n):
         if diag:
             for a in range(m):
@@ -388,7 +394,7 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
         return V
     # pass 3 (backwards): the sums of S^-1 w
     R = work[3]
-    corr = tail_sums(phi, w, R, diag)
+    corr = tail_sums(phi, w, R, diag, work[4][0])
     # pass 4: T_i = M_i (y_i - b) + h_i with y_i = R_i + w_L - corr
     for i in range(n):
         for a in range(m):
