@@ -45,9 +45,11 @@ def test_derived_arrays_are_what_the_controller_saw():
     # the reference as the run sampled it (same function, same times; within 1 ulp of a fresh sample)
     np.testing.assert_allclose(r.qa_des, sc.reference.sample(r.t)[:, 0], rtol=1e-15, atol=1e-15)
     # T = S^T T_a; point masses with unit gear: u is T
+    # S^T S^-T = I in floating point: a few ulps of the largest force (measured 9e-13 N at 4.8e3 N)
     D = Decomposition(plant.layout.M_blocks(_data_at(plant, r.q[0])).copy())
-    for k in (0, len(r.t) // 2, -1):
-        np.testing.assert_allclose(D.S_T(r.ua[k]), r.T[k], rtol=1e-12, atol=1e-9)
+    atol = 1e-15 * float(np.abs(r.T).max())
+    for k in range(len(r.t)):
+        np.testing.assert_allclose(D.S_T(r.ua[k]), r.T[k], rtol=0, atol=atol)
     np.testing.assert_array_equal(r.u, r.T)
 
 
@@ -70,7 +72,8 @@ def _data_at(plant, q):
 def test_compiled_run_matches_the_numpy_law_run(module, changes):
     """Every array, derived or stored, against the run through the numpy law (eager
     recording). The two laws differ in the order of their floating-point operations only, so
-    the runs agree to round-off amplified by the closed loop over the run."""
+    the runs agree to round-off amplified by the closed loop over the run: measured at most
+    4e-15 of each array's largest value over these 4 s; the bound, 1e-12, leaves 250x."""
     sc = formation_mj.scenario_from_dict(seed(duration=4.0, **changes))
     plant = formation_mj.build_plant(sc)
     a = simulate(plant.model, plant.layout, **_kw(sc))
@@ -78,7 +81,7 @@ def test_compiled_run_matches_the_numpy_law_run(module, changes):
     assert set(a.arrays()) == set(b.arrays())
     for k, v in b.arrays().items():
         scale = max(1.0, float(np.abs(v).max()))
-        np.testing.assert_allclose(a.arrays()[k], v, rtol=0, atol=1e-9 * scale, err_msg=k)
+        np.testing.assert_allclose(a.arrays()[k], v, rtol=0, atol=1e-12 * scale, err_msg=k)
 
 
 def test_truncated_run_derives_truncated_arrays():
