@@ -567,7 +567,7 @@ WORD_USERDATA = 20101   # mjData.userdata (a pointer)
 
 SLOTS = ("n", "m", "law", "switching", "hold", "step", "boundary", "row", "base", "chunk", "miss",
          "K", "N", "qpos", "qvel", "act", "ctrl", "bias", "passive", "M", "nomdot", "T0", "TH", "R0", "RH",
-         "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F")
+         "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F", "efp", "efv", "em", "ed", "eqpos", "eqvel")
 
 
 @intrinsic
@@ -577,6 +577,21 @@ def _ptr(typingctx, addr):
 
     def codegen(context, builder, signature, args):
         return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
+
+    return sig, codegen
+
+
+@intrinsic
+def _call_mj(typingctx, fn, m_addr, d_addr):
+    """Calls the C function ``void fn(const mjModel*, mjData*)`` at address ``fn``."""
+    sig = types.void(types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        vp = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [vp, vp])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(f, [builder.inttoptr(args[1], vp), builder.inttoptr(args[2], vp)])
+        return context.get_dummy_value()
 
     return sig, codegen
 
@@ -614,6 +629,15 @@ def control(m_ptr, d_ptr):
     apply = hold == 0 or (boundary and step % hold == 0)  # hold 0: continuous control
     need_ta = apply and hold > 0
     F = carray(_ptr(C[32]), (1,), np.float64)
+    if C[36] != 0:  # an estimate model: its terms at this stage's state, as ModelTerms.evaluate
+        # (constant inertia, no contacts, limits or equality constraints: see sim.simulate)
+        src_q, src_v = carray(_ptr(C[13]), (nv,), np.float64), carray(_ptr(C[14]), (nv,), np.float64)
+        dst_q, dst_v = carray(_ptr(C[37]), (nv,), np.float64), carray(_ptr(C[38]), (nv,), np.float64)
+        for i in range(nv):
+            dst_q[i] = src_q[i]
+            dst_v[i] = src_v[i]
+        _call_mj(C[33], C[35], C[36])  # mj_fwdPosition(estimate model, estimate data)
+        _call_mj(C[34], C[35], C[36])  # mj_fwdVelocity: bias and passive (slots 17, 18) are its
     has_mdot = C[2] < 0  # never: a runtime value, so the kernel is the same specialisation as in Python
     stage(C[2], C[3], has_mdot, apply, need_ta, row, t, F[0],
                    carray(_ptr(C[13]), (n, m), np.float64), carray(_ptr(C[14]), (n, m), np.float64),
@@ -630,21 +654,6 @@ def control(m_ptr, d_ptr):
 
 # ---- the compiled step loop (see formation_mj._native) ------------------------------------------
 _STEP, _BOUNDARY, _ROW, _MISS = (SLOTS.index(k) for k in ("step", "boundary", "row", "miss"))
-
-
-@intrinsic
-def _call_mj(typingctx, fn, m_addr, d_addr):
-    """Calls the C function ``void fn(const mjModel*, mjData*)`` at address ``fn``."""
-    sig = types.void(types.int64, types.int64, types.int64)
-
-    def codegen(context, builder, signature, args):
-        vp = ir.IntType(8).as_pointer()
-        fnty = ir.FunctionType(ir.VoidType(), [vp, vp])
-        f = builder.inttoptr(args[0], fnty.as_pointer())
-        builder.call(f, [builder.inttoptr(args[1], vp), builder.inttoptr(args[2], vp)])
-        return context.get_dummy_value()
-
-    return sig, codegen
 
 
 @njit(cache=True)

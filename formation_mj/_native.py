@@ -7,9 +7,14 @@ the Python callback calls. The Python loop in :mod:`formation_mj.sim` still call
 ``mj_step`` once per step and keeps the per-step bookkeeping (step index, record row,
 reference chunks) in the context array, so a stage costs the kernel alone.
 
-It is used only where it is exactly equivalent to the Python path: the plant's own terms
-(exact model, constant inertia, read from the stage's ``qfrc_bias`` and ``qfrc_passive``) and
-the laws the kernels implement. The two word offsets below are the positions of
+It is used only where it is exactly equivalent to the Python path, for the laws the kernels
+implement and constant inertia: with the exact model it reads the plant's own terms (the
+stage's ``qfrc_bias`` and ``qfrc_passive``); with an estimate model it copies the stage's
+state into the estimate's data and calls that model's ``mj_fwdPosition`` and
+``mj_fwdVelocity`` (addresses from :func:`function_address`), the very calls
+``ModelTerms.evaluate`` makes, and reads the estimate's ``qfrc_bias`` and ``qfrc_passive``.
+That needs an estimate whose forward pass uses the same memory at every state (see
+``sim._constant_memory``): a MuJoCo error raised inside a direct C call would end the process. The two word offsets below are the positions of
 ``mjData.time`` and ``mjData.userdata`` in the mjData struct of mujoco 4.0.x; :func:`available`
 checks them against the live struct and the runner falls back to the Python callback when
 they do not match (another MuJoCo version), so a wrong offset is never used.

@@ -255,7 +255,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             the sensor rate on estimated states (see :mod:`formation_mj.sensing`); ``seed``
             seeds the sensor noise.
         native: allow the compiled C callback (:mod:`formation_mj._native`) where it applies
-            (exact model, constant inertia, a kernel law); the results are the same as the
+            (constant inertia, a kernel law, the exact model or an estimate whose forward pass
+            needs constant memory, no disturbances or sensing); the results are the same as the
             Python callback's, bit for bit.
 
     Returns:
@@ -383,17 +384,33 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             _kernels.stage(law, switching, Mdot is not no_mdot, apply, apply and hold > 0, row, t, bl, q, qdot,
                            act, ctrl, h_or_bias, minus, M, Mdot, refs.at(step, t), P, IX, JX, PH, OUT,
                            rec.block, rec.scalars)
-        if native and direct and dist is None and _native.available(model, d):
+        # The native callback evaluates an estimate model itself (mj_fwdPosition and
+        # mj_fwdVelocity called from compiled code, as ModelTerms.evaluate does through the
+        # bindings) where that model's inertia is constant and its memory use the same at every
+        # evaluation (no MuJoCo error can arise there; see the step loop below). The kernel's
+        # h = bias - passive is then computed from the estimate's own arrays.
+        est_fns = None
+        if (native and not direct and constant_M and estimate.model.nq == model.nq == n * m
+                and estimate.model.nv == model.nv and _constant_memory(estimate.model)):
+            est_fns = (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity"))
+            if None in est_fns:
+                est_fns = None
+        if native and (direct or est_fns) and dist is None and _native.available(model, d):
             _native.warm_up()
             chunk = refs.chunk
             T0, TH = np.full(chunk + 1, np.nan), np.full(chunk, np.nan)
             R0, RH = np.zeros((chunk + 1, 3, n, m)), np.zeros((chunk, 3, n, m))
             F = np.array([bl])
-            keep = dict(qpos=qpos, qvel=qvel, act=act, ctrl=ctrl, bias=d.qfrc_bias, passive=d.qfrc_passive,
-                        M=M_const, nomdot=no_mdot, T0=T0, TH=TH, R0=R0, RH=RH, P=P, IX=IX, JX=JX, PH=PH, OUT=OUT,
-                        REC=rec.block, RS=rec.scalars, F=F)
-            C = _native.context(keep, dict(n=n, m=m, law=law, switching=switching, hold=hold, base=-(chunk + 1),
-                                           chunk=chunk, K=rec.block.shape[0], N=rec.block.shape[1]))
+            terms_data = d if direct else estimate.data
+            keep = dict(qpos=qpos, qvel=qvel, act=act, ctrl=ctrl, bias=terms_data.qfrc_bias,
+                        passive=terms_data.qfrc_passive, M=M_const, nomdot=no_mdot, T0=T0, TH=TH, R0=R0, RH=RH, P=P,
+                        IX=IX, JX=JX, PH=PH, OUT=OUT, REC=rec.block, RS=rec.scalars, F=F)
+            scalars = dict(n=n, m=m, law=law, switching=switching, hold=hold, base=-(chunk + 1), chunk=chunk,
+                           K=rec.block.shape[0], N=rec.block.shape[1])
+            if not direct:
+                keep.update(eqpos=estimate.data.qpos, eqvel=estimate.data.qvel)
+                scalars.update(efp=est_fns[0], efv=est_fns[1], em=estimate.model._address, ed=estimate.data._address)
+            C = _native.context(keep, scalars)
             _native.install_context(d, C)
             slot = _native.S
 
@@ -537,8 +554,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     # error (arena or stack exhausted) is not turned into an exception but ends the process:
     # so only for models whose memory use is the same at every step (no contacts, no limits,
     # no equality constraints), after a first step through the bindings has shown it fits.
-    if C is not None and geom_agent is None and model.neq == 0 and not (
-            model.jnt_limited.any() or model.tendon_limited.any()):
+    if C is not None and _constant_memory(model):
         loop = _native.loop_layout(d)
     start = _time.perf_counter()
     mujoco.set_mjcb_control(callback)
@@ -718,6 +734,14 @@ class _Sampled:
     def __call__(self, t: float, out: np.ndarray) -> np.ndarray:
         out[...] = self.sample(np.array([t]))[0]
         return out
+
+
+def _constant_memory(model: mujoco.MjModel) -> bool:
+    """True when a forward pass of ``model`` uses the same memory at every state: contacts
+    disabled, no equality constraints, no joint or tendon limits (so no constraint rows, and
+    no arena or stack error can arise after a first pass has fitted)."""
+    return bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT) and model.neq == 0 and not (
+        model.jnt_limited.any() or model.tendon_limited.any())
 
 
 def _check(d: mujoco.MjData, warn0: dict) -> str | None:

@@ -189,10 +189,13 @@ def test_runs_are_bit_identical():
         np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
 
 
-@pytest.mark.parametrize("estimate", [None, {"masses": [40, 20, 30, 10]}], ids=["native", "python-callback"])
-def test_control_callback_is_restored_even_on_error(estimate):
-    """The exact model runs the native callback (the reference fails in the Python loop); an
-    estimate model runs the Python callback (the reference fails inside the callback)."""
+@pytest.mark.parametrize("extra", [{}, {"estimate": {"masses": [40, 20, 30, 10]}},
+                                   {"disturbances": [{"kind": "constant", "force": [3.0, -1.0]}]}],
+                         ids=["native", "native-estimate", "python-callback"])
+def test_control_callback_is_restored_even_on_error(extra):
+    """The exact model and a constant-inertia estimate run the native callback (the reference
+    fails in the Python loop, which samples it in chunks); a run with disturbances runs the
+    Python callback (the reference fails inside the callback)."""
     import mujoco
 
     def sentinel(m, d):
@@ -200,7 +203,6 @@ def test_control_callback_is_restored_even_on_error(estimate):
 
     mujoco.set_mjcb_control(sentinel)
     try:
-        extra = {"estimate": estimate} if estimate else {}
         sc = formation_mj.scenario_from_dict(seed(duration=0.5, **extra))
         bad = formation_mj.scenario_from_dict(seed(duration=0.5, **extra))
         formation_mj.run(sc)

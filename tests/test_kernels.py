@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -155,6 +157,78 @@ def test_native_and_python_callbacks_give_bit_identical_runs(changes):
     b = simulate(plant.model, plant.layout, native=False, **kw)
     for k, v in a.arrays().items():
         np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+
+
+SMC_SAT = {"kind": "sliding_mode", "lambda": 2.0, "gamma": 200.0, "m1": 120.0, "switching": "saturation",
+           "boundary_layer": 1.0, "_replace": True}
+
+
+@pytest.mark.parametrize("changes", [
+    {"estimate": {"masses": [37, 24, 35, 9]}},
+    {"estimate": {"masses": [37, 24, 35, 9]}, "controller": SMC_SAT},
+    {"estimate": {"masses": [37, 24, 35, 9]}, "sim": {"control": "sampled", "control_period": 0.05}},
+    {"agents": {"model": "damped_geared", "count": 4, "masses": [2.0, 1.0, 3.0, 0.5],
+                "initial_positions": [[0, 0], [-2, -1], [-3, 2], [-1, 3]], "_replace": True},
+     "estimate": {"masses": [2.5, 0.8, 3.3, 0.4]}, "controller": SMC_SAT},
+], ids=["ct", "smc-sat", "sampled", "damped-geared-smc"])
+def test_native_callback_evaluates_an_estimate_model_like_the_python_one(changes, monkeypatch):
+    """With a (constant-inertia) estimate model the native callback calls mj_fwdPosition and
+    mj_fwdVelocity of the estimate itself, as ModelTerms.evaluate does: the run goes through the
+    compiled step loop and is bit-identical to the Python callback's. damped_geared: the
+    estimate's passive forces (damping, springs) depend on the stage's state and its actuator
+    map is not the identity."""
+    import formation_mj
+    from conftest import seed
+    from formation_mj.runner import build_estimate
+    from formation_mj.sim import simulate
+
+    sc = formation_mj.scenario_from_dict(seed(duration=6.0, **copy.deepcopy(changes)))  # (seed pops "_replace")
+    plant = formation_mj.build_plant(sc)
+    kw = _sim_kwargs(sc)
+    calls = []
+    real = K.step_loop
+
+    def spy(*a):
+        calls.append(a[5] - a[4])
+        return real(*a)
+
+    monkeypatch.setattr(K, "step_loop", spy)
+    a = simulate(plant.model, plant.layout, native=True, **{**kw, "estimate": build_estimate(sc)})
+    assert sum(calls) == 599  # every step but the first ran compiled
+    calls.clear()
+    b = simulate(plant.model, plant.layout, native=False, **{**kw, "estimate": build_estimate(sc)})
+    assert sum(calls) == 0
+    assert a.diverged is None and np.abs(a.e).max() > 1e-3  # a wrong model: the error is not round-off
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+    # and the estimate is what the controller used: the exact model gives another run
+    c = simulate(plant.model, plant.layout, native=True, **kw)
+    assert not np.array_equal(c.T, a.T)
+
+
+def test_estimate_models_the_native_callback_cannot_evaluate_use_the_python_one(monkeypatch):
+    """An estimate whose forward pass may need varying memory (contacts enabled here) is
+    evaluated through the bindings, never from compiled code."""
+    import mujoco
+
+    import formation_mj
+    from conftest import seed
+    from formation_mj.runner import build_estimate
+    from formation_mj.sim import simulate
+
+    sc = formation_mj.scenario_from_dict(seed(duration=1.0, estimate={"masses": [37, 24, 35, 9]}))
+    plant = formation_mj.build_plant(sc)
+    est = build_estimate(sc)
+    est.model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    calls = []
+    loop = K.step_loop
+    monkeypatch.setattr(K, "step_loop", lambda *a: calls.append(a) or loop(*a))
+    evaluations = []
+    real = est.evaluate
+    monkeypatch.setattr(est, "evaluate", lambda *a: evaluations.append(1) or real(*a))
+    r = simulate(plant.model, plant.layout, native=True, **{**_sim_kwargs(sc), "estimate": est})
+    assert r.diverged is None and not calls
+    assert len(evaluations) == 1 + 4 * 100 + 1  # q_L(0), every RK4 stage, the last row's forward pass
 
 
 def test_diagonal_inertia_pass_equals_the_general_one():
