@@ -23,7 +23,7 @@ Sections (keys of the JSON document):
   time is extrapolated; the output says so.
 * ``memory``: peak RSS (VmHWM) of the n = 1000, 10 s run with the rrd recording written,
   measured inside a fresh subprocess so that this process's allocations do not count.
-* ``sweep``: the 2-worker speed-up of a sweep (the bundled spec, 16 runs) over one worker,
+* ``sweep``: the 2-worker speed-up of a sweep (the bundled spec, 32 runs) over one worker,
   through the same process pool; the pool's one-time fork-server start-up is reported apart.
 
 numpy's BLAS/LAPACK is limited to one thread by default (``--blas-threads``; the script restarts
@@ -459,17 +459,19 @@ def bench_memory(cfg: Config) -> dict:
 
 def bench_sweep(cfg: Config) -> dict:
     """Wall time of a sweep's runs through the process pool with 1 and with 2 workers (same
-    pool machinery); speed-up = t1 / t2. The sweep is the bundled spec with 8 draws per grid
-    point (16 runs of 40 s; quick: 4 runs of 2 s). The pool's fork server, which imports the
+    pool machinery); speed-up = t1 / t2. The sweep is the bundled spec over the base scenario's
+    whole 50 s with 16 draws per grid point (32 runs of about 0.1 s each, so that a pool's fixed
+    cost, some 20-60 ms to start its workers, is a small part of either time; quick: 4 runs of
+    2 s). The pool's fork server, which imports the
     package once per process (see :mod:`formation_mj.sweep`), is started first and its start-up
     reported separately: a `formation-mj sweep` pays it once, whatever the worker count."""
     from . import sweep as sweep_mod
 
     spec_path = ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"
     quick = cfg.mode == "quick"
-    overrides = ["duration=2"] if quick else ["duration=40"]
+    overrides = ["duration=2"] if quick else ["duration=50"]
     spec = sweep_mod.load_spec(spec_path, overrides)
-    spec = dataclasses.replace(spec, samples=2 if quick else 8)
+    spec = dataclasses.replace(spec, samples=2 if quick else 16)
     job_list = sweep_mod.jobs(spec)
     start = time.perf_counter()
     sweep_mod.run_pool(job_list[:1], 1)
