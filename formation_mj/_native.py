@@ -13,7 +13,7 @@ stage's ``qfrc_bias`` and ``qfrc_passive``); with an estimate model it copies th
 state into the estimate's data and calls that model's ``mj_fwdPosition`` and
 ``mj_fwdVelocity`` (addresses from :func:`function_address`), the very calls
 ``ModelTerms.evaluate`` makes, and reads the estimate's ``qfrc_bias`` and ``qfrc_passive``.
-That needs an estimate whose forward pass uses the same memory at every state (see
+That needs an estimate whose forward pass needs memory bounded by its structure (see
 ``sim._constant_memory``): a MuJoCo error raised inside a direct C call would end the process. The two word offsets below are the positions of
 ``mjData.time`` and ``mjData.userdata`` in the mjData struct of mujoco 4.0.x; :func:`available`
 checks them against the live struct and the runner falls back to the Python callback when

@@ -386,11 +386,13 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                            rec.block, rec.scalars)
         # The native callback evaluates an estimate model itself (mj_fwdPosition and
         # mj_fwdVelocity called from compiled code, as ModelTerms.evaluate does through the
-        # bindings) where that model's inertia is constant and its memory use the same at every
-        # evaluation (no MuJoCo error can arise there; see the step loop below). The kernel's
-        # h = bias - passive is then computed from the estimate's own arrays.
+        # bindings) where that model's inertia is constant and its memory use bounded by its
+        # structure (no MuJoCo error can arise there; see the step loop below), and where the
+        # estimate is a plain ModelTerms (a subclass or an instance may override evaluate).
+        # The kernel's h = bias - passive is then computed from the estimate's own arrays.
         est_fns = None
-        if (native and not direct and constant_M and estimate.model.nq == model.nq == n * m
+        if (native and not direct and constant_M and type(estimate).evaluate is ModelTerms.evaluate
+                and "evaluate" not in vars(estimate) and estimate.model.nq == model.nq == n * m
                 and estimate.model.nv == model.nv and _constant_memory(estimate.model)):
             est_fns = (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity"))
             if None in est_fns:
@@ -552,8 +554,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     loop = None
     # With the native callback the steps themselves run in compiled code too, where a MuJoCo
     # error (arena or stack exhausted) is not turned into an exception but ends the process:
-    # so only for models whose memory use is the same at every step (no contacts, no limits,
-    # no equality constraints), after a first step through the bindings has shown it fits.
+    # so only for models whose memory use is bounded by their structure (no contacts, no
+    # limits, no equality constraints: a fixed set of constraint rows at most, e.g. friction
+    # loss), after a first step through the bindings.
     if C is not None and _constant_memory(model):
         loop = _native.loop_layout(d)
     start = _time.perf_counter()
@@ -737,9 +740,12 @@ class _Sampled:
 
 
 def _constant_memory(model: mujoco.MjModel) -> bool:
-    """True when a forward pass of ``model`` uses the same memory at every state: contacts
-    disabled, no equality constraints, no joint or tendon limits (so no constraint rows, and
-    no arena or stack error can arise after a first pass has fitted)."""
+    """True when the memory a forward pass of ``model`` uses is bounded by the model's
+    structure, whatever the state: contacts disabled, no equality constraints, no joint or
+    tendon limits. The constraint rows are then a fixed set (friction loss, if any) and the
+    arena use varies only slightly with the state (measured for four agents with tendons and
+    friction loss: 2328 bytes at rest, at most 2424 over 2000 random states, in a 13.6 MB
+    arena), so no arena or stack error can arise."""
     return bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT) and model.neq == 0 and not (
         model.jnt_limited.any() or model.tendon_limited.any())
 

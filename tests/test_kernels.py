@@ -10,6 +10,7 @@ import pytest
 from formation_mj import _kernels as K
 from formation_mj.controllers import GroupModel, State, computed_torque, sliding_mode
 from formation_mj.decomposition import Decomposition
+from formation_mj.terms import ModelTerms
 
 
 def _problem(rng, n, m, mdot):
@@ -159,6 +160,30 @@ def test_native_and_python_callbacks_give_bit_identical_runs(changes):
         np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
 
 
+TENDON_AGENT = """<mujoco model="tendon_agent">
+  <worldbody>
+    <body name="body" pos="0 0 0.3" gravcomp="0.3">
+      <joint name="x" type="slide" axis="1 0 0" damping="{damping}" springref="0.4" stiffness="1.2"/>
+      <joint name="y" type="slide" axis="0 1 0" damping="0.2"/>
+      <geom name="shell" type="sphere" size="0.3" mass="1"/>
+      <site name="s1" pos="0 0 0"/>
+    </body>
+    <site name="anchor" pos="0.5 0.5 0.3"/>
+  </worldbody>
+  <tendon>
+    <fixed name="t" stiffness="{k_fixed}" damping="0.5" springlength="0.2">
+      <joint joint="x" coef="1"/><joint joint="y" coef="-0.5"/>
+    </fixed>
+    <spatial name="sp" stiffness="{k_spatial}" damping="0.3" springlength="0.1">
+      <site site="s1"/><site site="anchor"/>
+    </spatial>
+  </tendon>
+  <actuator>
+    <motor name="fx" joint="x"/>
+    <motor name="fy" joint="y"/>
+  </actuator>
+</mujoco>
+"""
 SMC_SAT = {"kind": "sliding_mode", "lambda": 2.0, "gamma": 200.0, "m1": 120.0, "switching": "saturation",
            "boundary_layer": 1.0, "_replace": True}
 
@@ -170,19 +195,31 @@ SMC_SAT = {"kind": "sliding_mode", "lambda": 2.0, "gamma": 200.0, "m1": 120.0, "
     {"agents": {"model": "damped_geared", "count": 4, "masses": [2.0, 1.0, 3.0, 0.5],
                 "initial_positions": [[0, 0], [-2, -1], [-3, 2], [-1, 3]], "_replace": True},
      "estimate": {"masses": [2.5, 0.8, 3.3, 0.4]}, "controller": SMC_SAT},
-], ids=["ct", "smc-sat", "sampled", "damped-geared-smc"])
-def test_native_callback_evaluates_an_estimate_model_like_the_python_one(changes, monkeypatch):
+    {"agents": {"model": "TMP/tendon_agent.xml", "count": 4, "masses": [2.0, 1.0, 3.0, 0.5],
+                "initial_positions": [[0, 0], [-2, -1], [-3, 2], [-1, 3]], "_replace": True},
+     "estimate": {"model": "TMP/tendon_agent_estimate.xml", "masses": [2.5, 0.8, 3.3, 0.4]}, "controller": SMC_SAT},
+], ids=["ct", "smc-sat", "sampled", "damped-geared-smc", "tendons-other-file"])
+def test_native_callback_evaluates_an_estimate_model_like_the_python_one(changes, monkeypatch, tmp_path):
     """With a (constant-inertia) estimate model the native callback calls mj_fwdPosition and
     mj_fwdVelocity of the estimate itself, as ModelTerms.evaluate does: the run goes through the
     compiled step loop and is bit-identical to the Python callback's. damped_geared: the
     estimate's passive forces (damping, springs) depend on the stage's state and its actuator
-    map is not the identity."""
+    map is not the identity. tendons: the estimate is another file whose spring forces need
+    the tendon lengths of mj_fwdPosition (a fixed and a spatial tendon) and gravity
+    compensation; a skipped or stale position pass changes the run."""
     import formation_mj
     from conftest import seed
     from formation_mj.runner import build_estimate
     from formation_mj.sim import simulate
 
-    sc = formation_mj.scenario_from_dict(seed(duration=6.0, **copy.deepcopy(changes)))  # (seed pops "_replace")
+    for name, k_fixed, k_spatial, damping in (("tendon_agent", 3.0, 0.8, 0.7), ("tendon_agent_estimate", 4.5, 1.3, 1.1)):
+        (tmp_path / f"{name}.xml").write_text(TENDON_AGENT.format(k_fixed=k_fixed, k_spatial=k_spatial, damping=damping))
+    changes = copy.deepcopy(changes)  # (seed pops "_replace")
+    for section in ("agents", "estimate"):
+        if "TMP/" in changes.get(section, {}).get("model", ""):
+            changes[section]["model"] = changes[section]["model"].replace("TMP", str(tmp_path))
+    changes.setdefault("sim", {})["gravity"] = [0.3, -0.2, -9.81]  # the estimate's bias is m^ g: not zero
+    sc = formation_mj.scenario_from_dict(seed(duration=6.0, **changes))
     plant = formation_mj.build_plant(sc)
     kw = _sim_kwargs(sc)
     calls = []
@@ -224,11 +261,43 @@ def test_estimate_models_the_native_callback_cannot_evaluate_use_the_python_one(
     loop = K.step_loop
     monkeypatch.setattr(K, "step_loop", lambda *a: calls.append(a) or loop(*a))
     evaluations = []
-    real = est.evaluate
-    monkeypatch.setattr(est, "evaluate", lambda *a: evaluations.append(1) or real(*a))
+    read = ModelTerms._read  # (evaluate itself is left alone: an overridden one disables the native path)
+    monkeypatch.setattr(ModelTerms, "_read", lambda self, *a, **k: evaluations.append(1) or read(self, *a, **k))
     r = simulate(plant.model, plant.layout, native=True, **{**_sim_kwargs(sc), "estimate": est})
     assert r.diverged is None and not calls
     assert len(evaluations) == 1 + 4 * 100 + 1  # q_L(0), every RK4 stage, the last row's forward pass
+
+
+def test_an_overridden_evaluate_is_always_called():
+    """A ModelTerms subclass (or instance) with its own evaluate is the controller's model as
+    written: the native callback, which would bypass it, is not used."""
+    import formation_mj
+    from conftest import seed
+    from formation_mj.runner import build_estimate
+    from formation_mj.sim import simulate
+
+    class Offset(ModelTerms):
+        calls = 0
+
+        def evaluate(self, qpos, qvel, act=None):
+            Offset.calls += 1
+            terms = super().evaluate(qpos, qvel, act)
+            terms.h += 5.0
+            return terms
+
+    sc = formation_mj.scenario_from_dict(seed(duration=1.0, estimate={"masses": [37, 24, 35, 9]}))
+    plant = formation_mj.build_plant(sc)
+    plain = build_estimate(sc)
+    runs = []
+    for native in (True, False):
+        Offset.calls = 0
+        est = Offset(plain.model, plain.layout)
+        runs.append(simulate(plant.model, plant.layout, native=native, **{**_sim_kwargs(sc), "estimate": est}))
+        assert Offset.calls == 1 + 4 * 100 + 1
+    for k, v in runs[0].arrays().items():
+        np.testing.assert_array_equal(v, runs[1].arrays()[k], err_msg=k)
+    exact = simulate(plant.model, plant.layout, **{**_sim_kwargs(sc), "estimate": plain})
+    assert np.abs(exact.T - runs[0].T).max() > 1.0  # the offset is in the controller's h
 
 
 def test_diagonal_inertia_pass_equals_the_general_one():
