@@ -61,6 +61,7 @@ class AgentInfo:
     total_mass: float
     constant_inertia: bool
     ctrlrange: np.ndarray | None
+    ignored_options: tuple[str, ...] = ()  # <option> settings of the file (the scenario's [sim] governs)
 
     @property
     def n_act(self) -> int:
@@ -87,6 +88,9 @@ class AgentInfo:
             f"  usable: under-actuated ({self.n_act} actuators, {self.dof} DOFs): only with controllers that "
             "handle it (lawton)",
         ]
+        if self.ignored_options:
+            lines.append(f"  <option> in the file: {', '.join(self.ignored_options)} (ignored: the scenario's [sim] "
+                         "sets the composed model's options)")
         return "\n".join(lines)
 
 
@@ -100,6 +104,17 @@ def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
     if not candidate.is_absolute() and base_dir is not None:
         candidate = Path(base_dir) / candidate
     return candidate
+
+
+def not_found_hint(model: str) -> str:
+    """What to append to "file not found" for the agent ``model`` as written: the bundled names,
+    with the closest one first when ``model`` is a bare name (or a file name) close to one."""
+    import difflib
+
+    names = bundled_agents()
+    close = difflib.get_close_matches(Path(model).stem, names, n=1) if Path(model).parent == Path() else []
+    listing = f"(bare names are looked up in assets/: {', '.join(names)})"
+    return f"; did you mean '{close[0]}'? {listing}" if close else f" {listing}"
 
 
 def bundled_agents() -> list[str]:
@@ -155,7 +170,15 @@ def inspect_agent(path: Path, *, underactuated: bool = False) -> AgentInfo:
         model = compile_spec(spec)
     except Exception as exc:
         raise ModelError(path, f"does not compile: {_first_line(exc)}") from None
-    return _check_model(model, path, underactuated)
+    return dataclasses.replace(_check_model(model, path, underactuated), ignored_options=option_settings(spec))
+
+
+def option_settings(spec: mujoco.MjSpec) -> tuple[str, ...]:
+    """The names of the ``<option>`` fields that ``spec`` sets to other than MuJoCo's defaults."""
+    default = mujoco.MjSpec().option
+    names = [k for k in dir(default) if not k.startswith("_") and not callable(getattr(default, k))]
+    return tuple(k for k in sorted(names)
+                 if not np.array_equal(np.asarray(getattr(spec.option, k)), np.asarray(getattr(default, k))))
 
 
 def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False) -> AgentInfo:

@@ -164,6 +164,10 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
             frame.pos = np.asarray(base_positions, dtype=float)[i]
         if force_limits is not None:
             _limit_forces(child, info, np.asarray(force_limits, dtype=float)[i])
+        # The scenario's [sim] sets the model's options; an agent file's own <option> would only
+        # make MuJoCo warn about the conflict at every attach (and write MUJOCO_LOG.TXT into the
+        # working directory). `formation-mj info` lists what the file sets.
+        child.option = spec.option
         frame.attach_body(root_body(child, agent_path), agent_prefix(i), "")
 
     first_joint = agent_prefix(0) + info.joint_names[0]

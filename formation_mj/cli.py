@@ -274,7 +274,7 @@ def cmd_list(args) -> int:
 def cmd_info(args) -> int:
     from .agents import inspect_agent, resolve_agent_path
 
-    from .agents import bundled_agents
+    from .agents import not_found_hint
     from .errors import ModelError
 
     path = resolve_agent_path(args.agent, Path.cwd())
@@ -282,7 +282,7 @@ def cmd_info(args) -> int:
         info = inspect_agent(path)
     except ModelError as exc:
         if not path.exists():
-            raise ModelError(path, f"file not found (bundled agents: {', '.join(bundled_agents())})") from None
+            raise ModelError(path, f"file not found{not_found_hint(args.agent)}") from None
         raise exc
     print(info.describe())
     return EXIT_OK

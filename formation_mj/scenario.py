@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import controllers
-from .agents import AgentInfo, inspect_agent, resolve_agent_path
+from .agents import AgentInfo, inspect_agent, not_found_hint, resolve_agent_path
 from .builder import INTEGRATORS
 from .errors import ModelError, ScenarioError
 from .obstacles import DEFAULT_RGBA, SIZE_LEN, SIZE_MEANING, Obstacle
@@ -475,6 +475,8 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
                 pass
             else:
                 ca.fail("model", f"{exc}; controller '{raw_kind}' does not handle under-actuated agents")
+        if not model_path.exists():
+            ca.fail("model", f"{exc}{not_found_hint(model_name)}")
         ca.fail("model", str(exc))
     n = ca.integer(at, "count", required=True, minimum=1, maximum=100000)
     m = info.dof
@@ -560,10 +562,13 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     est_masses = ce.array(et, "masses", (n,), what="one per agent", positive=True)
     est_model = None
     if "model" in et:
-        est_model = resolve_agent_path(ce.string(et, "model"), base_dir)
+        est_name = ce.string(et, "model")
+        est_model = resolve_agent_path(est_name, base_dir)
         try:
             est_info = inspect_agent(est_model, underactuated=underactuated)
         except ModelError as exc:
+            if not est_model.exists():
+                ce.fail("model", f"{exc}{not_found_hint(est_name)}")
             ce.fail("model", str(exc))
         if est_info.dof != m or est_info.joint_types != info.joint_types:
             ce.fail("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "

@@ -54,6 +54,30 @@ def test_world_options_are_applied():
     assert model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
 
 
+def test_an_agent_files_options_give_way_to_the_scenario_quietly(tmp_path, monkeypatch, capfd):
+    """<option> in an agent file: the composed model keeps the scenario's options, MuJoCo is not
+    left to warn about the conflict at each attach (which also wrote MUJOCO_LOG.TXT into the
+    working directory), and `info` names what the file sets."""
+    import warnings
+
+    agent = tmp_path / "opt.xml"
+    agent.write_text((ASSETS_DIR / "point_mass.xml").read_text().replace(
+        "<worldbody>", '<option timestep="0.001" gravity="0 0 -1" density="1.2"><flag energy="enable" '
+                       'contact="disable"/></option>\n  <worldbody>', 1))
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model, _, _ = build(agent, 3, world=World(timestep=0.01, gravity=(0, 0, 0)))
+    assert model.opt.timestep == 0.01 and not model.opt.gravity.any() and model.opt.density == 0
+    assert model.opt.enableflags == 0
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert "Attach conflict" not in capfd.readouterr().err
+    info = inspect_agent(agent)
+    assert info.ignored_options == ("density", "disableflags", "enableflags", "gravity", "timestep")
+    assert "<option> in the file: density, disableflags, enableflags, gravity, timestep (ignored" in info.describe()
+    assert inspect_agent(ASSETS_DIR / "point_mass.xml").ignored_options == ()
+
+
 def test_gear_map_follows_actuator_order():
     info = inspect_agent(ASSETS_DIR / "damped_geared.xml")
     assert info.actuator_names == ("fy", "fx")

@@ -201,7 +201,11 @@ def test_control_period_must_be_a_multiple_of_the_timestep(tmp_path, capsys):
 
 def test_model_file_problems(tmp_path, capsys):
     d = seed(agents={"model": "no_such_agent.xml"})
-    _expect(capsys, _write(tmp_path, d), "agents.model", "file not found")
+    _expect(capsys, _write(tmp_path, d), "agents.model", "file not found (bare names are looked up in assets/: ")
+    _expect(capsys, _write(tmp_path, seed(agents={"model": "point_mas"})), "agents.model",
+            "file not found; did you mean 'point_mass'? (bare names are looked up in assets/: arm_2link, ")
+    _expect(capsys, _write(tmp_path, seed(estimate={"model": "pointmass"})), "estimate.model",
+            "did you mean 'point_mass'?")
     (tmp_path / "text.xml").write_text("just text")
     _expect(capsys, _write(tmp_path, seed(agents={"model": "text.xml"})), "agents.model", "not an MJCF file")
     (tmp_path / "binary.xml").write_bytes(b"\xff\xfe\x00<mujoco>")
