@@ -218,6 +218,7 @@ def load_spec(path, overrides=()) -> Spec:
         if axes[-1].key in seen:
             Checker(path, f"axes[{i}]").fail("key", f"{axes[-1].key!r} is swept by an earlier axis")
         seen.add(axes[-1].key)
+    _check_base(c, base_data, base_path, base_rel, sets, overrides, seen)
     has_random = any(a.random for a in axes)
     samples = c.integer(doc, "samples", default=1, minimum=1, maximum=100000)
     if "samples" in doc and not has_random and samples != 1:
@@ -226,6 +227,24 @@ def load_spec(path, overrides=()) -> Spec:
         c.fail("samples", "missing: the number of random draws per grid point")
     return Spec(path=path, name=name, description=description, base_path=base_path, base_data=base_data,
                 seed=seed, samples=samples, overrides=sets, axes=tuple(axes))
+
+
+def _check_base(c: Checker, base_data: dict, base_path: Path, base_rel: str, sets, overrides, axis_keys) -> None:
+    """The base with its overrides must be a valid scenario on its own, except for what the
+    axes replace in every run: a mistake there (a misspelt override key, say) is reported as
+    the override's or the base's, not as a problem of the first run."""
+    try:
+        scenario_from_dict(base_data, source=str(base_path), base_dir=base_path.parent)
+    except ScenarioError as exc:
+        key = exc.key or ""
+        if any(key == k or key.startswith(k + ".") for k in axis_keys):
+            return  # every run replaces it: the runs are checked one by one (jobs)
+        cli = {item.split("=", 1)[0].strip() for item in overrides}
+        for item in sets:
+            k = item.split("=", 1)[0].strip()
+            if key == k or key.startswith(k + "."):
+                c.fail(f"--set {k}" if k in cli else f"set {k}", exc.problem)
+        c.fail("base", f"{base_rel}: {key + ': ' if key else ''}{exc.problem}")
 
 
 def _axis(c: Checker, at: dict, base_data: dict) -> Axis:

@@ -152,6 +152,39 @@ def test_spec_errors_are_one_line_with_file_and_key(tmp_path, text, key, problem
     assert str(path) in msg and key in msg and problem in msg, msg
 
 
+AXIS = '[[axes]]\nkey = "controller.gamma"\nvalues = [150.0]\n'
+
+
+@pytest.mark.parametrize("text, overrides, key, problem", [
+    (AXIS, ["duraton=5"], "--set duraton", "unknown key; did you mean 'duration'?"),
+    ('set = ["controller.lambda=-1"]\n' + AXIS, [], "set controller.lambda", "-1 must be positive"),
+    (AXIS, ["agents.count=1"], "--set agents.count", "a formation needs at least 2 agents"),
+])
+def test_a_bad_override_is_named_as_such_not_as_a_run(tmp_path, text, overrides, key, problem):
+    """A mistake in the base's overrides (the spec's ``set`` or ``--set``) is the override's,
+    reported when the spec is read, not as a problem of run 0 with its drawn values."""
+    with pytest.raises(ScenarioError) as exc:
+        sweep.load_spec(_spec(tmp_path, text), overrides)
+    msg = str(exc.value)
+    assert f": {key}: {problem}" in msg and "run 0" not in msg, msg
+
+
+def test_an_invalid_base_value_that_every_run_replaces_is_allowed(tmp_path):
+    """gamma = -5 in the base is no run's value: the axis replaces it in every run."""
+    spec = sweep.load_spec(_spec(tmp_path, AXIS), ["controller.gamma=-5"])
+    assert [j.data["controller"]["gamma"] for j in sweep.jobs(spec)] == [150.0]
+
+
+def test_an_invalid_base_is_named(tmp_path):
+    base = tmp_path / "base.toml"
+    base.write_text(BASE.read_text().replace("duration = 50.0", "duration = 50.0\nduraton = 1.0"))
+    spec = tmp_path / "s.toml"
+    spec.write_text('base = "base.toml"\n' + AXIS)
+    with pytest.raises(ScenarioError) as exc:
+        sweep.load_spec(spec)
+    assert ": base: base.toml: duraton: unknown key" in str(exc.value), str(exc.value)
+
+
 def test_cli_invalid_spec_exits_2_before_running(tmp_path):
     path = _spec(tmp_path, '[[axes]]\nkey = "controller.gamma"\nvalues = [100.0, -1.0]\n')
     p = _cli("sweep", path, "--out", tmp_path / "o")
