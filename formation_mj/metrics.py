@@ -175,6 +175,8 @@ ROWS = [
 def table(metrics: dict, title: str) -> str:
     """A compact console table."""
     lines = [title, "  (errors and s in m, or rad for hinge DOFs; effort in N^2 s)"]
+    if "hand_error_final" in metrics:  # lawton: its own coordinates are the hand points
+        lines.append("  (this law controls hand points, not q_L and q_E: read the hand-point rows)")
     for label, key, fmt in ROWS:
         if key not in metrics:
             continue

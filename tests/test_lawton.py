@@ -162,4 +162,7 @@ def test_metrics_report_the_hand_point_errors(run):
     m = metrics.compute(r, scenario=sc)
     assert m["hand_error_final"] < 1e-3 and m["hand_formation_error_final"] < 1e-3
     assert m["hand_error_max"] > 3.0
-    assert "hand-point |r~| final" in metrics.table(m, "x")
+    table = metrics.table(m, "x")
+    assert "hand-point |r~| final" in table
+    assert "read the hand-point rows" in table  # its e and settling time are of q_L, q_E it does not control
+    assert "hand-point" not in metrics.table({"max_abs_e_L": 1.0}, "x")
