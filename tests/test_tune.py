@@ -100,3 +100,14 @@ def test_cli_errors_are_one_line_exit_2(tmp_path, capsys, extra):
     assert code == 2, (extra, err)
     assert err.startswith("error: ") and err.count("\n") == 1, err
     assert not list(tmp_path.iterdir())
+
+
+def test_progress_counts_the_evaluations_that_will_run():
+    """CMA-ES runs whole generations (6 here, for two parameters): budget 12 is the start plus
+    one generation, and the progress lines count to 7, not to 12."""
+    lines = []
+    res = tune.tune(CT, "controller.kp,controller.kv", "ise", budget=12, seed=4, overrides=["duration=2"],
+                    log=lines.append)
+    progress = [ln for ln in lines if ln.lstrip().startswith("[")]
+    assert len(res["history"]) == 7 == len(progress)
+    assert progress[0].lstrip().startswith("[1/7]") and progress[-1].lstrip().startswith("[7/7]")
