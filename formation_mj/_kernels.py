@@ -567,7 +567,8 @@ WORD_USERDATA = 20101   # mjData.userdata (a pointer)
 
 SLOTS = ("n", "m", "law", "switching", "hold", "step", "boundary", "row", "base", "chunk", "miss",
          "K", "N", "qpos", "qvel", "act", "ctrl", "bias", "passive", "M", "nomdot", "T0", "TH", "R0", "RH",
-         "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F", "efp", "efv", "em", "ed", "eqpos", "eqvel")
+         "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F", "efp", "efv", "em", "ed", "eqpos", "eqvel",
+         "D0", "DH", "applied", "mbuf", "hbuf")
 
 
 @intrinsic
@@ -611,14 +612,18 @@ def control(m_ptr, d_ptr):
     T0 = carray(_ptr(C[21]), (chunk + 1,), np.float64)
     TH = carray(_ptr(C[22]), (chunk,), np.float64)
     if t == T0[k]:
-        ref = carray(_ptr(C[23]), (chunk + 1, 3, n, m), np.float64)[k]
+        half, j = False, k
     elif k < chunk and t == TH[k]:
-        ref = carray(_ptr(C[24]), (chunk, 3, n, m), np.float64)[k]
+        half, j = True, k
     elif t == T0[k + 1]:
-        ref = carray(_ptr(C[23]), (chunk + 1, 3, n, m), np.float64)[k + 1]
+        half, j = False, k + 1
     else:
         C[10] = 1
         return
+    if half:
+        ref = carray(_ptr(C[24]), (chunk, 3, n, m), np.float64)[j]
+    else:
+        ref = carray(_ptr(C[23]), (chunk + 1, 3, n, m), np.float64)[j]
     boundary = C[6] == 1
     row = -1
     if boundary:
@@ -628,7 +633,7 @@ def control(m_ptr, d_ptr):
     step = C[5]
     apply = hold == 0 or (boundary and step % hold == 0)  # hold 0: continuous control
     need_ta = apply and hold > 0
-    F = carray(_ptr(C[32]), (1,), np.float64)
+    F = carray(_ptr(C[32]), (2,), np.float64)  # (boundary layer, disturbance belief)
     if C[36] != 0:  # an estimate model: its terms at this stage's state, as ModelTerms.evaluate
         # (constant inertia, no contacts, limits or equality constraints: see sim.simulate)
         src_q, src_v = carray(_ptr(C[13]), (nv,), np.float64), carray(_ptr(C[14]), (nv,), np.float64)
@@ -638,11 +643,37 @@ def control(m_ptr, d_ptr):
             dst_v[i] = src_v[i]
         _call_mj(C[33], C[35], C[36])  # mj_fwdPosition(estimate model, estimate data)
         _call_mj(C[34], C[35], C[36])  # mj_fwdVelocity: bias and passive (slots 17, 18) are its
+    h_or_bias = carray(_ptr(C[17]), (n, m), np.float64)
+    minus = carray(_ptr(C[18]), (n, m), np.float64)
+    if C[41] != 0:  # disturbances: F(t) from the table into qfrc_applied, as sim's disturb()
+        if half:
+            Fd = carray(_ptr(C[40]), (chunk, n, m), np.float64)[j]
+        else:
+            Fd = carray(_ptr(C[39]), (chunk + 1, n, m), np.float64)[j]
+        applied = carray(_ptr(C[41]), (n, m), np.float64)
+        for i in range(n):
+            for a in range(m):
+                applied[i, a] = Fd[i, a]
+        belief = F[1]
+        if belief != 0.0:  # the law subtracts F^ = belief F: folded into "minus"
+            mbuf = carray(_ptr(C[42]), (n, m), np.float64)
+            if C[36] != 0:  # estimate: h = bias - passive whole (as ModelTerms), minus = F^
+                hbuf = carray(_ptr(C[43]), (n, m), np.float64)
+                for i in range(n):
+                    for a in range(m):
+                        hbuf[i, a] = h_or_bias[i, a] - minus[i, a]
+                        mbuf[i, a] = Fd[i, a] * belief
+                h_or_bias = hbuf
+            else:  # exact model: minus = passive + F^
+                for i in range(n):
+                    for a in range(m):
+                        mbuf[i, a] = minus[i, a] + Fd[i, a] * belief
+            minus = mbuf
     has_mdot = C[2] < 0  # never: a runtime value, so the kernel is the same specialisation as in Python
     stage(C[2], C[3], has_mdot, apply, need_ta, row, t, F[0],
                    carray(_ptr(C[13]), (n, m), np.float64), carray(_ptr(C[14]), (n, m), np.float64),
                    carray(_ptr(C[15]), (m,), np.float64), carray(_ptr(C[16]), (nv + m,), np.float64),
-                   carray(_ptr(C[17]), (n, m), np.float64), carray(_ptr(C[18]), (n, m), np.float64),
+                   h_or_bias, minus,
                    carray(_ptr(C[19]), (n, m, m), np.float64), carray(_ptr(C[20]), (1, 1, 1), np.float64),
                    ref, carray(_ptr(C[25]), (5, n, m), np.float64), carray(_ptr(C[26]), (2, n, m), np.int64),
                    carray(_ptr(C[27]), (2, m), np.int64), carray(_ptr(C[28]), (2, n, m, m), np.float64),

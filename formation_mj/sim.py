@@ -256,8 +256,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             seeds the sensor noise.
         native: allow the compiled C callback (:mod:`formation_mj._native`) where it applies
             (constant inertia, a kernel law, the exact model or an estimate whose forward pass
-            needs constant memory, no disturbances or sensing); the results are the same as the
-            Python callback's, bit for bit.
+            needs bounded memory, no sensing; disturbances are read from a table sampled in the
+            reference's chunks); the results are the same as the Python callback's, bit for bit.
 
     Returns:
         A :class:`Result`.
@@ -298,7 +298,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     refs = _ReferenceTable(reference, dt, nsteps, (3, n, m))
     dist = disturbances if disturbances else None
     if dist is not None:
-        dtab = _ReferenceTable(_Sampled(dist.sample), dt, nsteps, (n, m))
+        # (in the reference's chunks: the native callback samples both in the same calls)
+        dtab = _ReferenceTable(_Sampled(dist.sample), dt, nsteps, (n, m), chunk=refs.chunk)
         applied = d.qfrc_applied.reshape(n, m)
         F_hat = np.zeros((n, m))
         minus_buf = np.zeros((n, m))
@@ -397,12 +398,12 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             est_fns = (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity"))
             if None in est_fns:
                 est_fns = None
-        if native and (direct or est_fns) and dist is None and _native.available(model, d):
+        if native and (direct or est_fns) and _native.available(model, d):
             _native.warm_up()
             chunk = refs.chunk
             T0, TH = np.full(chunk + 1, np.nan), np.full(chunk, np.nan)
             R0, RH = np.zeros((chunk + 1, 3, n, m)), np.zeros((chunk, 3, n, m))
-            F = np.array([bl])
+            F = np.array([bl, disturbance_belief if dist is not None else 0.0])
             terms_data = d if direct else estimate.data
             keep = dict(qpos=qpos, qvel=qvel, act=act, ctrl=ctrl, bias=terms_data.qfrc_bias,
                         passive=terms_data.qfrc_passive, M=M_const, nomdot=no_mdot, T0=T0, TH=TH, R0=R0, RH=RH, P=P,
@@ -412,6 +413,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             if not direct:
                 keep.update(eqpos=estimate.data.qpos, eqvel=estimate.data.qvel)
                 scalars.update(efp=est_fns[0], efv=est_fns[1], em=estimate.model._address, ed=estimate.data._address)
+            if dist is not None:
+                D0, DH = np.zeros((chunk + 1, n, m)), np.zeros((chunk, n, m))
+                keep.update(D0=D0, DH=DH, applied=d.qfrc_applied, mbuf=np.zeros((n, m)), hbuf=np.zeros((n, m)))
             C = _native.context(keep, scalars)
             _native.install_context(d, C)
             slot = _native.S
@@ -426,6 +430,10 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                 reference.sample(T0[:L0], out=R0[:L0])
                 if L0 > 1:
                     reference.sample(TH[:L0 - 1], out=RH[:L0 - 1])
+                if dist is not None:  # the calls the Python path's table makes (same chunks)
+                    D0[:L0] = dist.sample(T0[:L0])
+                    if L0 > 1:
+                        DH[:L0 - 1] = dist.sample(TH[:L0 - 1])
                 C[slot["base"]] = step
 
             def before_step(k, row):

@@ -190,12 +190,13 @@ def test_runs_are_bit_identical():
 
 
 @pytest.mark.parametrize("extra", [{}, {"estimate": {"masses": [40, 20, 30, 10]}},
-                                   {"disturbances": [{"kind": "constant", "force": [3.0, -1.0]}]}],
-                         ids=["native", "native-estimate", "python-callback"])
+                                   {"disturbances": [{"kind": "constant", "force": [3.0, -1.0]}]},
+                                   {"sensing": {"rate": 100.0, "velocity": "exact"}}],
+                         ids=["native", "native-estimate", "native-disturbances", "python-callback"])
 def test_control_callback_is_restored_even_on_error(extra):
-    """The exact model and a constant-inertia estimate run the native callback (the reference
-    fails in the Python loop, which samples it in chunks); a run with disturbances runs the
-    Python callback (the reference fails inside the callback)."""
+    """The exact model, a constant-inertia estimate and disturbances run the native callback
+    (the reference fails in the Python loop, which samples it in chunks); a run with sensing
+    runs the Python callback (the reference fails inside the callback)."""
     import mujoco
 
     def sentinel(m, d):

@@ -243,6 +243,57 @@ def test_native_callback_evaluates_an_estimate_model_like_the_python_one(changes
     assert not np.array_equal(c.T, a.T)
 
 
+DISTURBANCES = [{"kind": "sinusoid", "agents": [2], "amplitude": [40.0, 25.0], "omega": [0.8, 1.3]},
+                {"kind": "random", "sigma": [8.0, 8.0], "bandwidth": 1.0},
+                {"kind": "kick", "agents": [0], "impulse": [60.0, -30.0], "time": 1.3},
+                {"kind": "constant", "agents": [1, 3], "force": [5.0, -2.0], "start": 2.0, "end": 4.0}]
+
+
+@pytest.mark.parametrize("belief", ["unknown", 0.5, "known"])
+@pytest.mark.parametrize("estimate", [None, {"masses": [37, 24, 35, 9]}], ids=["exact", "estimate"])
+@pytest.mark.parametrize("sim", [{}, {"control": "sampled", "control_period": 0.05}], ids=["continuous", "sampled"])
+def test_native_callback_applies_disturbances_like_the_python_one(belief, estimate, sim, monkeypatch):
+    """Disturbances on the native path: F(t) read from a table sampled in the reference's
+    chunks and written to qfrc_applied at every stage, F^ = belief F folded into the law's
+    terms exactly as the Python callback folds them (h - (passive + F^) for the exact model,
+    (bias^ - passive^) - F^ for an estimate): the runs are bit-identical, through the compiled
+    step loop, and a run with a 4-step reference chunk (a table reloaded 150 times) too."""
+    import formation_mj
+    from conftest import seed
+    from formation_mj import sim as sim_mod
+    from formation_mj.runner import build_estimate
+    from formation_mj.sim import simulate
+
+    extra = {"estimate": {**(estimate or {}), "disturbance": belief}}
+    sc = formation_mj.scenario_from_dict(seed(duration=6.0, disturbances=copy.deepcopy(DISTURBANCES),
+                                              sim=dict(sim), **copy.deepcopy(extra)))
+    plant = formation_mj.build_plant(sc)
+    kw = {**_sim_kwargs(sc), "disturbances": sc.disturbances, "disturbance_belief": sc.estimate.disturbance}
+    calls = []
+    real = K.step_loop
+    monkeypatch.setattr(K, "step_loop", lambda *a: calls.append(a[5] - a[4]) or real(*a))
+    runs = {}
+    for native in (True, False):
+        calls.clear()
+        runs[native] = simulate(plant.model, plant.layout, native=native, **{**kw, "estimate": build_estimate(sc)})
+        assert sum(calls) == (599 if native else 0)
+    a, b = runs[True], runs[False]
+    assert a.diverged is None
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+    undisturbed = simulate(plant.model, plant.layout, **{**kw, "disturbances": None, "estimate": build_estimate(sc)})
+    # the forces reached the plant (known to an exact model, they are cancelled: T changes, q not)
+    assert np.abs(undisturbed.q - a.q).max() > 1e-3 or np.abs(undisturbed.T - a.T).max() > 1.0
+    # chunk boundaries every 4 steps: the table is reloaded in mid-run on both paths
+    real_init = sim_mod._ReferenceTable.__init__
+    monkeypatch.setattr(sim_mod._ReferenceTable, "__init__",
+                        lambda self, *args, chunk=None: real_init(self, *args, chunk=4))
+    c = simulate(plant.model, plant.layout, native=True, **{**kw, "estimate": build_estimate(sc)})
+    d = simulate(plant.model, plant.layout, native=False, **{**kw, "estimate": build_estimate(sc)})
+    for k, v in c.arrays().items():
+        np.testing.assert_array_equal(v, d.arrays()[k], err_msg=k)
+
+
 def test_estimate_models_the_native_callback_cannot_evaluate_use_the_python_one(monkeypatch):
     """An estimate whose forward pass may need varying memory (contacts enabled here) is
     evaluated through the bindings, never from compiled code."""
