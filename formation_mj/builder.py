@@ -17,6 +17,7 @@ per-agent ``(n, m)`` blocks.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from pathlib import Path
 
 import mujoco
@@ -153,13 +154,22 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
     _add_obstacles(spec, world.obstacles)
 
     compiled_agent = None
+    # Attaching costs time in proportion to the parent's size (4 ms per agent into a spec that
+    # holds 1000 already), so large groups are attached GROUP agents at a time into a fresh
+    # spec, which is then attached whole (same names, same compiled model, bit for bit).
+    grouped = count > GROUP
+    group = None
     for i in range(count):
+        if grouped and i % GROUP == 0:
+            group = mujoco.MjSpec()
+            group.option = spec.option
+        parent = group.worldbody if grouped else spec.worldbody
         child = parse_agent(agent_path)
         if masses is not None:
             if compiled_agent is None:
                 compiled_agent = compile_spec(parse_agent(agent_path))
             _scale_masses(child, compiled_agent, masses[i] / info.total_mass)
-        frame = spec.worldbody.add_frame()
+        frame = parent.add_frame()
         if base_positions is not None:  # where agent i's file is placed in the world
             frame.pos = np.asarray(base_positions, dtype=float)[i]
         if force_limits is not None:
@@ -169,6 +179,8 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
         # working directory). `formation-mj info` lists what the file sets.
         child.option = spec.option
         frame.attach_body(root_body(child, agent_path), agent_prefix(i), "")
+        if grouped and (i % GROUP == GROUP - 1 or i == count - 1):
+            _attach_group(spec, group)
 
     first_joint = agent_prefix(0) + info.joint_names[0]
     for k in range(info.dof):
@@ -184,10 +196,33 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
         act.ctrllimited = 0
         act.actlimited = 0
     try:
-        model = compile_spec(spec)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=_EMPTY_PREFIX)  # the groups' (see _attach_group)
+            model = compile_spec(spec)
     except Exception as exc:
         raise ModelError(agent_path, f"the composed model does not compile: {str(exc).splitlines()[0]}") from None
     return model, _layout(model, info, count), info
+
+
+GROUP = 32
+_EMPTY_PREFIX = "Attaching a spec with an empty prefix"
+
+
+def _attach_group(spec: mujoco.MjSpec, group: mujoco.MjSpec) -> None:
+    """Attaches a group of already prefixed agents at the world origin with no prefix of its
+    own. MuJoCo warns that an empty prefix "may prevent the model from being saved" (as XML,
+    which formation_mj never does; the names are unique through the agents' prefixes): that
+    one message is dropped, any other is passed on as a Python warning."""
+    messages = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    try:
+        spec.attach(group, frame=spec.worldbody.add_frame(), prefix="")
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    for msg in messages:
+        if _EMPTY_PREFIX not in msg:
+            warnings.warn(msg.strip(), stacklevel=3)
 
 
 def _limit_forces(child: mujoco.MjSpec, info: AgentInfo, limits: np.ndarray) -> None:
@@ -223,6 +258,8 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int) -> Layout:
     ctrl_gain = np.zeros((n, m))
     body_ids = []
     geom_ids = []
+    body_root = model.body_rootid
+    geom_root = body_root[model.geom_bodyid]
     for i in range(n):
         p = agent_prefix(i)
         for k, jn in enumerate(info.joint_names):
@@ -230,9 +267,9 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int) -> Layout:
             qpos_adr[i, k] = model.jnt_qposadr[jid]
             dof_adr[i, k] = model.jnt_dofadr[jid]
         root = model.body_rootid[model.jnt_bodyid[model.joint(p + info.joint_names[0]).id]]
-        bodies = [b for b in range(1, model.nbody) if model.body_rootid[b] == root]
-        body_ids.append(bodies)
-        geom_ids.append(np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies], dtype=int))
+        bodies = np.flatnonzero(body_root == root)  # (root > 0: the world body is nobody's)
+        body_ids.append(bodies.tolist())
+        geom_ids.append(np.flatnonzero(geom_root == root).astype(int))
         for k in range(na):
             a = i * na + k
             dof = model.jnt_dofadr[model.actuator_trnid[a, 0]]

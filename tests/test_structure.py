@@ -78,6 +78,46 @@ def test_an_agent_files_options_give_way_to_the_scenario_quietly(tmp_path, monke
     assert inspect_agent(ASSETS_DIR / "point_mass.xml").ignored_options == ()
 
 
+@pytest.mark.parametrize("agent, n, extra", [
+    ("point_mass", 70, {"masses": np.linspace(1.0, 50.0, 70), "base_positions": np.arange(210.0).reshape(70, 3)}),
+    ("arm_2link", 33, {"force_limits": np.full((33, 2), 7.5)}),
+    ("planar_body_offset", 64, {"world": "obstacles"}),
+])
+def test_large_groups_attached_in_sub_specs_give_the_same_model_bit_for_bit(agent, n, extra, monkeypatch,
+                                                                           tmp_path):
+    """Groups of more than GROUP agents are attached GROUP at a time into a sub-spec (attach
+    time grows with the parent's size): the compiled model is byte for byte the one of
+    attaching every agent straight into the world (MJB files compared), the layout is the
+    same, and MuJoCo's warning about the sub-specs' empty prefix reaches neither the user nor
+    a MUJOCO_LOG.TXT in the working directory."""
+    import warnings
+
+    from formation_mj import builder
+    from formation_mj.obstacles import Obstacle
+
+    if extra.get("world") == "obstacles":
+        extra = {"world": World(contacts=True, floor=True, obstacles=(
+            Obstacle("box", (3.0, 0.0, 0.5), (0.5, 1.0, 0.5)), Obstacle("cylinder", (-3.0, 2.0, 0.5), (0.4, 0.5))))}
+
+    def mjb(model):
+        buf = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
+        mujoco.mj_saveModel(model, None, buf)
+        return buf
+
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        grouped, lay_g, _ = build(ASSETS_DIR / f"{agent}.xml", n, **extra)
+    monkeypatch.setattr(builder, "GROUP", 10**9)
+    direct, lay_d, _ = build(ASSETS_DIR / f"{agent}.xml", n, **extra)
+    assert np.array_equal(mjb(grouped), mjb(direct))
+    for field in ("qpos_adr", "dof_adr", "act_adr", "act_dof", "ctrl_gain"):
+        np.testing.assert_array_equal(getattr(lay_g, field), getattr(lay_d, field), err_msg=field)
+    np.testing.assert_array_equal(lay_g.body_ids, lay_d.body_ids)
+    assert all(np.array_equal(a, b) for a, b in zip(lay_g.geom_ids, lay_d.geom_ids))
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
 def test_gear_map_follows_actuator_order():
     info = inspect_agent(ASSETS_DIR / "damped_geared.xml")
     assert info.actuator_names == ("fy", "fx")
