@@ -493,11 +493,12 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             ctrl[layout.ql_actuators] = qa_dot[0]
             step, boundary, row = take_boundary()
             apply = hold == 0 or (boundary and step % hold == 0)
+            t = d_.time
+            # F(t) acts at every stage, whether or not the (held) control is recomputed here
+            Fh = disturb(step, t) if dist is not None else None
             if not (apply or row >= 0):
                 return
-            t = d_.time
             ref = refs.at(step, t)
-            Fh = disturb(step, t) if dist is not None else None
             Dc = D
             if sensing is None:
                 x = State(q=q, qdot=qdot, qa=qa, qa_dot=qa_dot)

@@ -121,3 +121,34 @@ def test_belief_and_limit_validation():
         formation_mj.scenario_from_dict(seed(estimate={"disturbance": "sometimes"}), source="x.toml")
     with pytest.raises(ScenarioError, match="agents.force_limits: limits must be positive"):
         formation_mj.scenario_from_dict(seed(agents={"force_limits": [0.0, 1.0]}), source="x.toml")
+
+
+@pytest.mark.parametrize("sim", [{"control": "sampled", "control_period": 0.05}, {}], ids=["sampled", "continuous"])
+def test_the_general_python_path_applies_disturbances_at_every_stage(sim):
+    """A law without a compiled kernel (here computed torque behind a wrapper, so the general
+    callback runs it) with held control: F(t) still acts at every RK4 stage, so the run is the
+    compiled law's to round-off and does not depend on how often rows are recorded (F used to
+    be updated only where the control was recomputed or a row recorded: 1.4e-3 m apart)."""
+    import types
+
+    from formation_mj import controllers
+    from formation_mj.controllers import computed_torque
+    from formation_mj.sim import simulate
+
+    wrapped = types.SimpleNamespace(NAME=computed_torque.NAME, compute=computed_torque.compute)
+    dist = {"kind": "sinusoid", "amplitude": [40.0, 25.0], "omega": [20 / 13, 1.3]}
+    runs = {}
+    for log_every in (1, 5):
+        sc = formation_mj.scenario_from_dict(seed(duration=3.0, disturbances=[dist], sim=dict(sim),
+                                                  output={"log_every": log_every}))
+        plant = formation_mj.build_plant(sc)
+        kw = dict(params=sc.controller_params, reference=sc.reference, estimate=None,
+                  q0=sc.agents.initial_positions, v0=sc.agents.initial_velocities, duration=sc.duration,
+                  control=sc.sim.control, control_period=sc.sim.control_period, log_every=log_every,
+                  disturbances=sc.disturbances)
+        runs[log_every] = (simulate(plant.model, plant.layout, controller=wrapped, **kw),
+                           simulate(plant.model, plant.layout, controller=controllers.get(sc.controller), **kw))
+    general, compiled = runs[1]
+    scale = np.abs(compiled.q).max()
+    np.testing.assert_allclose(general.q, compiled.q, rtol=0, atol=1e-13 * scale)  # round-off: measured ~1e-15 m
+    np.testing.assert_array_equal(runs[5][0].q, general.q[::5])  # recording every 5th row changes nothing
