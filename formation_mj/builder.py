@@ -17,6 +17,7 @@ per-agent ``(n, m)`` blocks.
 from __future__ import annotations
 
 import dataclasses
+import re
 import warnings
 from pathlib import Path
 
@@ -197,7 +198,8 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
         act.actlimited = 0
     try:
         with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=_EMPTY_PREFIX)  # the groups' (see _attach_group)
+            for notice in _GROUP_NOTICES:  # the groups' (see _attach_group)
+                warnings.filterwarnings("ignore", message=re.escape(notice))
             model = compile_spec(spec)
     except Exception as exc:
         raise ModelError(agent_path, f"the composed model does not compile: {str(exc).splitlines()[0]}") from None
@@ -206,13 +208,19 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
 
 GROUP = 32
 _EMPTY_PREFIX = "Attaching a spec with an empty prefix"
+# What MuJoCo says when a group is attached, and why it does not apply: the empty prefix
+# (names are unique through the agents' own prefixes), and keyframes of the agents that the
+# group still holds (they are namespaced agent{i}/KEY all the same: tests compare the models).
+_GROUP_NOTICES = (_EMPTY_PREFIX, "Child model has pending keyframes")
 
 
 def _attach_group(spec: mujoco.MjSpec, group: mujoco.MjSpec) -> None:
     """Attaches a group of already prefixed agents at the world origin with no prefix of its
     own. MuJoCo warns that an empty prefix "may prevent the model from being saved" (as XML,
-    which formation_mj never does; the names are unique through the agents' prefixes): that
-    one message is dropped, any other is passed on as a Python warning."""
+    which formation_mj never does; the names are unique through the agents' prefixes) and,
+    for agent files with keyframes, that they "will not be namespaced correctly" (they are:
+    agent{i}/KEY, as when attached directly): those messages are dropped, any other is passed
+    on as a Python warning."""
     messages = []
     previous = mujoco.get_mju_user_warning()
     mujoco.set_mju_user_warning(messages.append)
@@ -221,7 +229,7 @@ def _attach_group(spec: mujoco.MjSpec, group: mujoco.MjSpec) -> None:
     finally:
         mujoco.set_mju_user_warning(previous)
     for msg in messages:
-        if _EMPTY_PREFIX not in msg:
+        if not any(notice in msg for notice in _GROUP_NOTICES):
             warnings.warn(msg.strip(), stacklevel=3)
 
 

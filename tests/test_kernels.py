@@ -294,6 +294,41 @@ def test_native_callback_applies_disturbances_like_the_python_one(belief, estima
         np.testing.assert_array_equal(v, d.arrays()[k], err_msg=k)
 
 
+@pytest.mark.parametrize("changes", [{}, {"estimate": {"masses": [37, 24, 35, 9]},
+                                      "disturbances": [{"kind": "sinusoid", "amplitude": [4.0, 2.5],
+                                                        "omega": [0.8, 1.3]}]}], ids=["exact", "estimate-disturbed"])
+def test_a_stage_time_missing_from_the_native_tables_redoes_the_run_on_the_python_path(changes, monkeypatch):
+    """The native callback finds its reference (and disturbance) rows by the stage's exact
+    time; a time that is not in the tables (here one table time shifted by 1e-9 s) sets the
+    miss flag, and the run is redone on the Python path: the result is the Python run's."""
+    import formation_mj
+    from conftest import seed
+    from formation_mj import sim as sim_mod
+    from formation_mj.runner import build_estimate
+    from formation_mj.sim import simulate
+
+    sc = formation_mj.scenario_from_dict(seed(duration=2.0, **copy.deepcopy(changes)))
+    plant = formation_mj.build_plant(sc)
+    kw = {**_sim_kwargs(sc), "disturbances": sc.disturbances, "disturbance_belief": sc.estimate.disturbance}
+    plain = simulate(plant.model, plant.layout, native=False, **{**kw, "estimate": build_estimate(sc)})
+    made = []
+    real_init = sim_mod._ReferenceTable.__init__
+
+    def init(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        made.append(self)
+        if len(made) == 1:
+            self.times[57] += 1e-9  # the first run's reference table only
+    monkeypatch.setattr(sim_mod._ReferenceTable, "__init__", init)
+    natives = []
+    real_simulate = sim_mod.simulate
+    monkeypatch.setattr(sim_mod, "simulate", lambda *a, **k: natives.append(k["native"]) or real_simulate(*a, **k))
+    r = real_simulate(plant.model, plant.layout, native=True, **{**kw, "estimate": build_estimate(sc)})
+    assert natives == [False]  # redone once, on the Python path
+    for k, v in r.arrays().items():
+        np.testing.assert_array_equal(v, plain.arrays()[k], err_msg=k)
+
+
 def test_estimate_models_the_native_callback_cannot_evaluate_use_the_python_one(monkeypatch):
     """An estimate whose forward pass may need varying memory (contacts enabled here) is
     evaluated through the bindings, never from compiled code."""

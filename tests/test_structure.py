@@ -82,6 +82,7 @@ def test_an_agent_files_options_give_way_to_the_scenario_quietly(tmp_path, monke
     ("point_mass", 70, {"masses": np.linspace(1.0, 50.0, 70), "base_positions": np.arange(210.0).reshape(70, 3)}),
     ("arm_2link", 33, {"force_limits": np.full((33, 2), 7.5)}),
     ("planar_body_offset", 64, {"world": "obstacles"}),
+    ("keyframed", 33, {}),
 ])
 def test_large_groups_attached_in_sub_specs_give_the_same_model_bit_for_bit(agent, n, extra, monkeypatch,
                                                                            tmp_path):
@@ -95,6 +96,11 @@ def test_large_groups_attached_in_sub_specs_give_the_same_model_bit_for_bit(agen
     from formation_mj import builder
     from formation_mj.obstacles import Obstacle
 
+    path = ASSETS_DIR / f"{agent}.xml"
+    if agent == "keyframed":  # an agent file with a keyframe: MuJoCo notes it at each group attach
+        path = tmp_path / "keyframed.xml"
+        path.write_text((ASSETS_DIR / "point_mass.xml").read_text().replace(
+            "</mujoco>", '  <keyframe><key name="home" qpos="0.5 -0.5"/></keyframe>\n</mujoco>'))
     if extra.get("world") == "obstacles":
         extra = {"world": World(contacts=True, floor=True, obstacles=(
             Obstacle("box", (3.0, 0.0, 0.5), (0.5, 1.0, 0.5)), Obstacle("cylinder", (-3.0, 2.0, 0.5), (0.4, 0.5))))}
@@ -107,15 +113,17 @@ def test_large_groups_attached_in_sub_specs_give_the_same_model_bit_for_bit(agen
     monkeypatch.chdir(tmp_path)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        grouped, lay_g, _ = build(ASSETS_DIR / f"{agent}.xml", n, **extra)
+        grouped, lay_g, _ = build(path, n, **extra)
     monkeypatch.setattr(builder, "GROUP", 10**9)
-    direct, lay_d, _ = build(ASSETS_DIR / f"{agent}.xml", n, **extra)
+    direct, lay_d, _ = build(path, n, **extra)
     assert np.array_equal(mjb(grouped), mjb(direct))
     for field in ("qpos_adr", "dof_adr", "act_adr", "act_dof", "ctrl_gain"):
         np.testing.assert_array_equal(getattr(lay_g, field), getattr(lay_d, field), err_msg=field)
     np.testing.assert_array_equal(lay_g.body_ids, lay_d.body_ids)
     assert all(np.array_equal(a, b) for a, b in zip(lay_g.geom_ids, lay_d.geom_ids))
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    if agent == "keyframed":
+        assert grouped.nkey == n and grouped.key(n - 1).name == f"agent{n - 1}/home"
 
 
 def test_gear_map_follows_actuator_order():
