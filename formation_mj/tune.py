@@ -265,11 +265,11 @@ def tune(scenario_path, params: str, objective: str, *, budget: int = 60, seed: 
             for e in entries:
                 vals = ", ".join(f"{k}={_fmt(v)}" for k, v in e["values"].items())
                 obj = f"{e['objective']:.6g}" if e.get("objective") is not None else "-"
-                log(f"  [{e['eval'] + 1}/{planned[0]}] {vals}: J = {obj}"
+                log(f"  [{e['eval'] + 1}/{planned}] {vals}: J = {obj}"
                     f"{'' if e['feasible'] else '  (' + e['reason'] + ')'}")
         return [e["penalised"] for e in entries]
 
-    planned = [budget]  # CMA-ES runs whole generations: the count is known once its size is
+    planned = budget  # (read by evaluate) CMA-ES runs whole generations: known once their size is
     try:
         span = float(np.min(hi - lo))
         es = cma.CMAEvolutionStrategy(
@@ -277,7 +277,7 @@ def tune(scenario_path, params: str, objective: str, *, budget: int = 60, seed: 
             {"bounds": [lo.tolist(), hi.tolist()] if len(plist) > 1 else [[lo[0], -1.0], [hi[0], 1.0]],
              "seed": np.nan, "randn": lambda *shape: rng.standard_normal(shape), "verbose": -9,
              "verb_log": 0, "verb_disp": 0, "maxfevals": max(0, budget - 1), "tolfun": 1e-12, "tolx": 1e-8})
-        planned[0] = 1 + es.popsize * ((budget - 1) // es.popsize)  # (fewer if it converges first)
+        planned = 1 + es.popsize * ((budget - 1) // es.popsize)  # (fewer if it converges first)
         evaluate([y0])  # the starting gains: the reference point of the result
         while len(history) < budget and not es.stop():
             X = es.ask()
@@ -402,7 +402,8 @@ def add_arguments(p) -> None:
     p.add_argument("--max-force", type=float, default=None, metavar="F",
                    help="saturation limit: runs with max |T| > F (N or N m) are penalised")
     p.add_argument("--budget", type=int, default=60, metavar="N",
-                   help="maximum number of simulations, the starting gains included (default 60); CMA-ES runs whole generations, so up to one generation fewer may run")
+                   help="maximum number of simulations, the starting gains included (default 60); CMA-ES "
+                        "runs whole generations, so up to one generation fewer may run")
     p.add_argument("--seed", type=int, default=0, help="optimiser seed (default 0)")
     p.add_argument("--bounds", action="append", default=[], metavar="KEY=LOW:HIGH",
                    help="search interval of a parameter (default: a decade either side of the start); repeatable")
