@@ -14,7 +14,7 @@ state into the estimate's data and calls that model's ``mj_fwdPosition`` and
 ``mj_fwdVelocity`` (addresses from :func:`function_address`), the very calls
 ``ModelTerms.evaluate`` makes, and reads the estimate's ``qfrc_bias`` and ``qfrc_passive``.
 That needs an estimate whose forward pass needs memory bounded by its structure (see
-``sim._constant_memory``): a MuJoCo error raised inside a direct C call would end the process.
+``sim._bounded_memory``): a MuJoCo error raised inside a direct C call would end the process.
 Disturbances F(t) are read from tables sampled with the reference's (``D0``, ``DH``), written
 to ``qfrc_applied``, and the controller's belief F^ is folded into the law's terms in the
 order the Python callback uses. The two word offsets below are the positions of

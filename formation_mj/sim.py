@@ -298,7 +298,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     refs = _ReferenceTable(reference, dt, nsteps, (3, n, m))
     dist = disturbances if disturbances else None
     if dist is not None:
-        # (in the reference's chunks: the native callback samples both in the same calls)
+        # (in the reference's chunks: the native callback reads both tables at one index)
         dtab = _ReferenceTable(_Sampled(dist.sample), dt, nsteps, (n, m), chunk=refs.chunk)
         applied = d.qfrc_applied.reshape(n, m)
         F_hat = np.zeros((n, m))
@@ -394,46 +394,35 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
         est_fns = None
         if (native and not direct and constant_M and type(estimate).evaluate is ModelTerms.evaluate
                 and "evaluate" not in vars(estimate) and estimate.model.nq == model.nq == n * m
-                and estimate.model.nv == model.nv and _constant_memory(estimate.model)):
+                and estimate.model.nv == model.nv and _bounded_memory(estimate.model)):
             est_fns = (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity"))
             if None in est_fns:
                 est_fns = None
         if native and (direct or est_fns) and _native.available(model, d):
             _native.warm_up()
             chunk = refs.chunk
-            T0, TH = np.full(chunk + 1, np.nan), np.full(chunk, np.nan)
-            R0, RH = np.zeros((chunk + 1, 3, n, m)), np.zeros((chunk, 3, n, m))
             F = np.array([bl, disturbance_belief if dist is not None else 0.0])
             terms_data = d if direct else estimate.data
             keep = dict(qpos=qpos, qvel=qvel, act=act, ctrl=ctrl, bias=terms_data.qfrc_bias,
-                        passive=terms_data.qfrc_passive, M=M_const, nomdot=no_mdot, T0=T0, TH=TH, R0=R0, RH=RH, P=P,
-                        IX=IX, JX=JX, PH=PH, OUT=OUT, REC=rec.block, RS=rec.scalars, F=F)
+                        passive=terms_data.qfrc_passive, M=M_const, nomdot=no_mdot, T0=refs.T0, TH=refs.TH,
+                        R0=refs.R0, RH=refs.RH, P=P, IX=IX, JX=JX, PH=PH, OUT=OUT, REC=rec.block, RS=rec.scalars,
+                        F=F)
             scalars = dict(n=n, m=m, law=law, switching=switching, hold=hold, base=-(chunk + 1), chunk=chunk,
                            K=rec.block.shape[0], N=rec.block.shape[1])
             if not direct:
                 keep.update(eqpos=estimate.data.qpos, eqvel=estimate.data.qvel)
                 scalars.update(efp=est_fns[0], efv=est_fns[1], em=estimate.model._address, ed=estimate.data._address)
-            if dist is not None:
-                D0, DH = np.zeros((chunk + 1, n, m)), np.zeros((chunk, n, m))
-                keep.update(D0=D0, DH=DH, applied=d.qfrc_applied, mbuf=np.zeros((n, m)), hbuf=np.zeros((n, m)))
+            if dist is not None:  # dtab has the reference's chunks and times: one index for both
+                keep.update(D0=dtab.R0, DH=dtab.RH, applied=d.qfrc_applied, mbuf=np.zeros((n, m)),
+                            hbuf=np.zeros((n, m)))
             C = _native.context(keep, scalars)
             _native.install_context(d, C)
             slot = _native.S
 
             def load(step):
-                times = refs.times
-                L0 = min(chunk + 1, len(times) - step)
-                T0[:] = np.nan
-                TH[:] = np.nan
-                T0[:L0] = times[step:step + L0]
-                TH[:L0 - 1] = T0[:L0 - 1] + 0.5 * dt
-                reference.sample(T0[:L0], out=R0[:L0])
-                if L0 > 1:
-                    reference.sample(TH[:L0 - 1], out=RH[:L0 - 1])
-                if dist is not None:  # the calls the Python path's table makes (same chunks)
-                    D0[:L0] = dist.sample(T0[:L0])
-                    if L0 > 1:
-                        DH[:L0 - 1] = dist.sample(TH[:L0 - 1])
+                refs.load(step)
+                if dist is not None:
+                    dtab.load(step)
                 C[slot["base"]] = step
 
             def before_step(k, row):
@@ -566,7 +555,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     # so only for models whose memory use is bounded by their structure (no contacts, no
     # limits, no equality constraints: a fixed set of constraint rows at most, e.g. friction
     # loss), after a first step through the bindings.
-    if C is not None and _constant_memory(model):
+    if C is not None and _bounded_memory(model):
         loop = _native.loop_layout(d)
     start = _time.perf_counter()
     mujoco.set_mjcb_control(callback)
@@ -697,28 +686,38 @@ class _ReferenceTable:
         self.times = np.add.accumulate(np.concatenate([[0.0], np.full(nsteps + 1, dt)]))
         self.base = -1
         self.buf = np.empty(shape)
+        # The loaded chunk, in place: step-start times T0 and half steps TH (NaN past the run's
+        # end, so no time matches there) and the values R0, RH at them. The native callback
+        # reads these very arrays (formation_mj._native), refilled by load() at chunk ends.
+        self.T0, self.TH = np.full(chunk + 1, np.nan), np.full(chunk, np.nan)
+        self.R0, self.RH = np.zeros((chunk + 1,) + tuple(shape)), np.zeros((chunk,) + tuple(shape))
 
-    def _load(self, step: int) -> None:
+    def load(self, step: int) -> None:
+        """Samples the chunk that starts at ``step``."""
         self.base = step
-        t0 = self.times[step:step + self.chunk + 1]
-        self.t0 = t0
-        self.th = t0[:-1] + 0.5 * self.dt
-        self.r0 = self.reference.sample(t0)
-        self.rh = self.reference.sample(self.th) if len(self.th) else self.r0[:0]
+        L0 = min(self.chunk + 1, len(self.times) - step)
+        T0, TH = self.T0, self.TH
+        T0[:] = np.nan
+        TH[:] = np.nan
+        T0[:L0] = self.times[step:step + L0]
+        TH[:L0 - 1] = T0[:L0 - 1] + 0.5 * self.dt
+        self.reference.sample(T0[:L0], out=self.R0[:L0])
+        if L0 > 1:
+            self.reference.sample(TH[:L0 - 1], out=self.RH[:L0 - 1])
 
     def at(self, step: int, t: float) -> np.ndarray:
-        """q_a^d at time t during step ``step`` ((3, n, m), read-only use)."""
+        """q_a^d at time t during step ``step`` ((3, n, m), read-only use, valid until the
+        next chunk is loaded)."""
         k = step - self.base
         if k < 0 or k >= self.chunk or self.base < 0:
-            self._load(step)
+            self.load(step)
             k = 0
-        if k < len(self.t0):
-            if t == self.t0[k]:
-                return self.r0[k]
-            if k < len(self.th) and t == self.th[k]:
-                return self.rh[k]
-            if k + 1 < len(self.t0) and t == self.t0[k + 1]:
-                return self.r0[k + 1]
+        if t == self.T0[k]:
+            return self.R0[k]
+        if t == self.TH[k]:
+            return self.RH[k]
+        if t == self.T0[k + 1]:
+            return self.R0[k + 1]
         return self.reference(t, out=self.buf)
 
 
@@ -748,7 +747,7 @@ class _Sampled:
         return out
 
 
-def _constant_memory(model: mujoco.MjModel) -> bool:
+def _bounded_memory(model: mujoco.MjModel) -> bool:
     """True when the memory a forward pass of ``model`` uses is bounded by the model's
     structure, whatever the state: contacts disabled, no equality constraints, no joint or
     tendon limits. The constraint rows are then a fixed set (friction loss, if any) and the
