@@ -569,6 +569,10 @@ SLOTS = ("n", "m", "law", "switching", "hold", "step", "boundary", "row", "base"
          "K", "N", "qpos", "qvel", "act", "ctrl", "bias", "passive", "M", "nomdot", "T0", "TH", "R0", "RH",
          "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F", "efp", "efv", "em", "ed", "eqpos", "eqvel",
          "D0", "DH", "applied", "mbuf", "hbuf")
+# The slots' indices, as names (numba freezes these module constants into the compiled code).
+(_N, _M, _LAW, _SWITCHING, _HOLD, _STEP, _BOUNDARY, _ROW, _BASE, _CHUNK, _MISS, _K, _NROWS, _QPOS, _QVEL,
+ _ACT, _CTRL, _BIAS, _PASSIVE, _MM, _NOMDOT, _T0, _TH, _R0, _RH, _P, _IX, _JX, _PH, _OUT, _REC, _RS, _F,
+ _EFP, _EFV, _EM, _ED, _EQPOS, _EQVEL, _D0, _DH, _APPLIED, _MBUF, _HBUF) = range(len(SLOTS))
 
 
 @intrinsic
@@ -605,12 +609,12 @@ def control(m_ptr, d_ptr):
     if ctx == 0:  # mj_resetData (MuJoCo's auto-reset after a bad state) zeroed userdata: no context
         return
     C = carray(_ptr(ctx), (len(SLOTS),), np.int64)
-    n, m = C[0], C[1]
+    n, m = C[_N], C[_M]
     nv = n * m
-    chunk = C[9]
-    k = C[5] - C[8]
-    T0 = carray(_ptr(C[21]), (chunk + 1,), np.float64)
-    TH = carray(_ptr(C[22]), (chunk,), np.float64)
+    chunk = C[_CHUNK]
+    k = C[_STEP] - C[_BASE]
+    T0 = carray(_ptr(C[_T0]), (chunk + 1,), np.float64)
+    TH = carray(_ptr(C[_TH]), (chunk,), np.float64)
     if t == T0[k]:
         half, j = False, k
     elif k < chunk and t == TH[k]:
@@ -618,47 +622,47 @@ def control(m_ptr, d_ptr):
     elif t == T0[k + 1]:
         half, j = False, k + 1
     else:
-        C[10] = 1
+        C[_MISS] = 1
         return
     if half:
-        ref = carray(_ptr(C[24]), (chunk, 3, n, m), np.float64)[j]
+        ref = carray(_ptr(C[_RH]), (chunk, 3, n, m), np.float64)[j]
     else:
-        ref = carray(_ptr(C[23]), (chunk + 1, 3, n, m), np.float64)[j]
-    boundary = C[6] == 1
+        ref = carray(_ptr(C[_R0]), (chunk + 1, 3, n, m), np.float64)[j]
+    boundary = C[_BOUNDARY] == 1
     row = -1
     if boundary:
-        C[6] = 0
-        row = C[7]
-    hold = C[4]
-    step = C[5]
+        C[_BOUNDARY] = 0
+        row = C[_ROW]
+    hold = C[_HOLD]
+    step = C[_STEP]
     apply = hold == 0 or (boundary and step % hold == 0)  # hold 0: continuous control
     need_ta = apply and hold > 0
-    F = carray(_ptr(C[32]), (2,), np.float64)  # (boundary layer, disturbance belief)
-    if C[36] != 0:  # an estimate model: its terms at this stage's state, as ModelTerms.evaluate
+    F = carray(_ptr(C[_F]), (2,), np.float64)  # (boundary layer, disturbance belief)
+    if C[_ED] != 0:  # an estimate model: its terms at this stage's state, as ModelTerms.evaluate
         # (constant inertia, no contacts, limits or equality constraints: see sim.simulate)
-        src_q, src_v = carray(_ptr(C[13]), (nv,), np.float64), carray(_ptr(C[14]), (nv,), np.float64)
-        dst_q, dst_v = carray(_ptr(C[37]), (nv,), np.float64), carray(_ptr(C[38]), (nv,), np.float64)
+        src_q, src_v = carray(_ptr(C[_QPOS]), (nv,), np.float64), carray(_ptr(C[_QVEL]), (nv,), np.float64)
+        dst_q, dst_v = carray(_ptr(C[_EQPOS]), (nv,), np.float64), carray(_ptr(C[_EQVEL]), (nv,), np.float64)
         for i in range(nv):
             dst_q[i] = src_q[i]
             dst_v[i] = src_v[i]
-        _call_mj(C[33], C[35], C[36])  # mj_fwdPosition(estimate model, estimate data)
-        _call_mj(C[34], C[35], C[36])  # mj_fwdVelocity: bias and passive (slots 17, 18) are its
-    h_or_bias = carray(_ptr(C[17]), (n, m), np.float64)
-    minus = carray(_ptr(C[18]), (n, m), np.float64)
-    if C[41] != 0:  # disturbances: F(t) from the table into qfrc_applied, as sim's disturb()
+        _call_mj(C[_EFP], C[_EM], C[_ED])  # mj_fwdPosition(estimate model, estimate data)
+        _call_mj(C[_EFV], C[_EM], C[_ED])  # mj_fwdVelocity (C[_BIAS], C[_PASSIVE]: the estimate's)
+    h_or_bias = carray(_ptr(C[_BIAS]), (n, m), np.float64)
+    minus = carray(_ptr(C[_PASSIVE]), (n, m), np.float64)
+    if C[_APPLIED] != 0:  # disturbances: F(t) from the table into qfrc_applied, as sim's disturb()
         if half:
-            Fd = carray(_ptr(C[40]), (chunk, n, m), np.float64)[j]
+            Fd = carray(_ptr(C[_DH]), (chunk, n, m), np.float64)[j]
         else:
-            Fd = carray(_ptr(C[39]), (chunk + 1, n, m), np.float64)[j]
-        applied = carray(_ptr(C[41]), (n, m), np.float64)
+            Fd = carray(_ptr(C[_D0]), (chunk + 1, n, m), np.float64)[j]
+        applied = carray(_ptr(C[_APPLIED]), (n, m), np.float64)
         for i in range(n):
             for a in range(m):
                 applied[i, a] = Fd[i, a]
         belief = F[1]
         if belief != 0.0:  # the law subtracts F^ = belief F: folded into "minus"
-            mbuf = carray(_ptr(C[42]), (n, m), np.float64)
-            if C[36] != 0:  # estimate: h = bias - passive whole (as ModelTerms), minus = F^
-                hbuf = carray(_ptr(C[43]), (n, m), np.float64)
+            mbuf = carray(_ptr(C[_MBUF]), (n, m), np.float64)
+            if C[_ED] != 0:  # estimate: h = bias - passive whole (as ModelTerms), minus = F^
+                hbuf = carray(_ptr(C[_HBUF]), (n, m), np.float64)
                 for i in range(n):
                     for a in range(m):
                         hbuf[i, a] = h_or_bias[i, a] - minus[i, a]
@@ -669,24 +673,20 @@ def control(m_ptr, d_ptr):
                     for a in range(m):
                         mbuf[i, a] = minus[i, a] + Fd[i, a] * belief
             minus = mbuf
-    has_mdot = C[2] < 0  # never: a runtime value, so the kernel is the same specialisation as in Python
-    stage(C[2], C[3], has_mdot, apply, need_ta, row, t, F[0],
-                   carray(_ptr(C[13]), (n, m), np.float64), carray(_ptr(C[14]), (n, m), np.float64),
-                   carray(_ptr(C[15]), (m,), np.float64), carray(_ptr(C[16]), (nv + m,), np.float64),
-                   h_or_bias, minus,
-                   carray(_ptr(C[19]), (n, m, m), np.float64), carray(_ptr(C[20]), (1, 1, 1), np.float64),
-                   ref, carray(_ptr(C[25]), (5, n, m), np.float64), carray(_ptr(C[26]), (2, n, m), np.int64),
-                   carray(_ptr(C[27]), (2, m), np.int64), carray(_ptr(C[28]), (2, n, m, m), np.float64),
-                   carray(_ptr(C[29]), (14, n, m), np.float64), carray(_ptr(C[30]), (C[11], C[12], n, m), np.float64),
-                   carray(_ptr(C[31]), (2 + 2 * m, C[12]), np.float64))
-
-
+    has_mdot = C[_LAW] < 0  # never: a runtime value, so the kernel is the same specialisation as in Python
+    stage(C[_LAW], C[_SWITCHING], has_mdot, apply, need_ta, row, t, F[0],
+          carray(_ptr(C[_QPOS]), (n, m), np.float64), carray(_ptr(C[_QVEL]), (n, m), np.float64),
+          carray(_ptr(C[_ACT]), (m,), np.float64), carray(_ptr(C[_CTRL]), (nv + m,), np.float64),
+          h_or_bias, minus,
+          carray(_ptr(C[_MM]), (n, m, m), np.float64), carray(_ptr(C[_NOMDOT]), (1, 1, 1), np.float64),
+          ref, carray(_ptr(C[_P]), (5, n, m), np.float64), carray(_ptr(C[_IX]), (2, n, m), np.int64),
+          carray(_ptr(C[_JX]), (2, m), np.int64), carray(_ptr(C[_PH]), (2, n, m, m), np.float64),
+          carray(_ptr(C[_OUT]), (14, n, m), np.float64),
+          carray(_ptr(C[_REC]), (C[_K], C[_NROWS], n, m), np.float64),
+          carray(_ptr(C[_RS]), (2 + 2 * m, C[_NROWS]), np.float64))
 
 
 # ---- the compiled step loop (see formation_mj._native) ------------------------------------------
-_STEP, _BOUNDARY, _ROW, _MISS = (SLOTS.index(k) for k in ("step", "boundary", "row", "miss"))
-
-
 @njit(cache=True)
 def step_loop(fn, m_addr, d_addr, C, k0, k1, log_every, qpos, qvel, act, limit, ints, warn_at, warn0, ncon_at):
     """Steps k0 .. k1-1 of a run with the native control callback: for each, the bookkeeping

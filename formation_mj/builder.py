@@ -207,11 +207,10 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
 
 
 GROUP = 32
-_EMPTY_PREFIX = "Attaching a spec with an empty prefix"
 # What MuJoCo says when a group is attached, and why it does not apply: the empty prefix
 # (names are unique through the agents' own prefixes), and keyframes of the agents that the
 # group still holds (they are namespaced agent{i}/KEY all the same: tests compare the models).
-_GROUP_NOTICES = (_EMPTY_PREFIX, "Child model has pending keyframes")
+_GROUP_NOTICES = ("Attaching a spec with an empty prefix", "Child model has pending keyframes")
 
 
 def _attach_group(spec: mujoco.MjSpec, group: mujoco.MjSpec) -> None:
