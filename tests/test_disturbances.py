@@ -150,5 +150,7 @@ def test_the_general_python_path_applies_disturbances_at_every_stage(sim):
                            simulate(plant.model, plant.layout, controller=controllers.get(sc.controller), **kw))
     general, compiled = runs[1]
     scale = np.abs(compiled.q).max()
-    np.testing.assert_allclose(general.q, compiled.q, rtol=0, atol=1e-13 * scale)  # round-off: measured ~1e-15 m
+    # the two laws' different summation orders only: measured 1.8e-15 m (sampled) and 2.2e-16 m
+    # (continuous) at |q| up to 18.7 m, i.e. 1e-16 of the scale; bound at ten times that
+    np.testing.assert_allclose(general.q, compiled.q, rtol=0, atol=1e-15 * scale)
     np.testing.assert_array_equal(runs[5][0].q, general.q[::5])  # recording every 5th row changes nothing
