@@ -129,3 +129,70 @@ def test_an_impossible_size_is_refused_before_allocating_with_a_one_line_hint(sw
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1, err
     assert "20000 agents" in err and "GiB" in err and "output.log_every" in err and "Traceback" not in err
+
+
+def _crowd(n: int, memory, duration: float = 0.02) -> dict:
+    """n point masses packed 1 cm apart on a colliding floor: every sphere overlaps many others,
+    so the contacts at once far exceed the 4 per geom the builder sizes the arena for."""
+    data = grid_scenario(n, duration, name="crowd")
+    data["sim"].update(contacts=True, floor=True, gravity=[0.0, 0.0, -9.81])
+    if memory is not None:
+        data["sim"]["memory"] = memory
+    data["agents"]["initial_positions"] = [[0.01 * (i % 10), 0.01 * (i // 10)] for i in range(n)]
+    return data
+
+
+@pytest.mark.parametrize("value, nbytes", [("512M", 512 * MiB), ("2g", 2 * GiB), (" 3 K ", None),
+                                           (4 * MiB, 4 * MiB), ("1024K", MiB)])
+def test_sim_memory_takes_mjcf_sizes_and_bytes(value, nbytes):
+    """sim.memory in MJCF's <size memory> syntax (a number with K, M, G or T) or in bytes; under
+    1 MiB is refused (no model runs in less), the builder then uses it as MuJoCo's arena."""
+    data = _crowd(4, value)
+    if nbytes is None:
+        with pytest.raises(ScenarioError, match=r"sim\.memory: .* is less than 1M"):
+            scenario_from_dict(data)
+        return
+    sc = scenario_from_dict(data)
+    assert sc.sim.memory == nbytes and sc.resolved["sim"]["memory"] == nbytes
+    if nbytes <= 512 * MiB:
+        from formation_mj.simulation.runner import build_plant
+        assert build_plant(sc).model.narena == nbytes
+
+
+@pytest.mark.parametrize("value", ["lots", "1.5G", "-2M", True, 1.5, [1]])
+def test_a_bad_sim_memory_is_one_line_naming_the_key(value):
+    with pytest.raises(ScenarioError, match=r"^sim\.memory: .*(not a size|less than)"):
+        scenario_from_dict(_crowd(4, value))
+
+
+def test_sim_memory_is_in_the_resolved_scenario_only_when_set():
+    """Unset, the resolved scenario (and so every earlier run's resolved TOML) is unchanged."""
+    assert "memory" not in scenario_from_dict(_crowd(4, None)).resolved["sim"]
+
+
+def test_sim_memory_counts_in_the_memory_estimate():
+    plain, big = scenario_from_dict(_crowd(4, None)), scenario_from_dict(_crowd(4, "4G"))
+    assert memory_estimate(big) - memory_estimate(plain) == 4 * GiB
+    with pytest.raises(ScenarioError, match="lower sim.memory"):
+        check_memory(big, available=2 * GiB)
+
+
+def test_an_arena_too_small_for_a_crowded_scene_is_one_line_with_the_size_that_runs(tmp_path, capsys):
+    """200 spheres in a 10 cm square with a 1 MiB arena: MuJoCo's narrowphase runs out of the
+    arena (a mujoco.FatalError, formerly a traceback). The run stops with one line naming
+    sim.memory and a size; the run's outputs are not written; with that size the run completes."""
+    import re
+    import formation_mj
+
+    path = tmp_path / "crowd.toml"
+    path.write_text(dumps(_crowd(200, "1M")))
+    out = tmp_path / "runs"
+    code = main(["run", str(path), "--out", str(out), "--no-rerun", "--no-plot"])
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("error: ")]  # (after numba's note, if any)
+    assert code == 2 and len(errors) == 1 and "Traceback" not in err, err
+    assert "sim.memory" in errors[0] and "too small" in errors[0], err
+    assert not list(out.glob("crowd*")) if out.exists() else True
+    size = re.search(r'sim\.memory = "([0-9]+M)"', err).group(1)
+    result = formation_mj.run(scenario_from_dict(_crowd(200, size)))
+    assert result.diverged is None and result.collisions["steps"] > 0

@@ -108,6 +108,7 @@ class World:
     obstacles: tuple = ()  # formation_mj.maths.obstacles.Obstacle: static world geoms obstacle{k}
     fluid_density: float = 0.0  # kg/m^3, MuJoCo's option density (fluid forces, see README)
     fluid_viscosity: float = 0.0  # Pa s, MuJoCo's option viscosity
+    memory: int | None = None  # bytes of MuJoCo's arena (<size memory>); None: arena_bytes sizes it
 
 
 def build(agent_path: Path, count: int, *, masses=None, world: World = World(), underactuated: bool = False,
@@ -178,7 +179,8 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
     template.option = spec.option
     root = root_body(template, agent_path)
     compiled_agent = compile_spec(parse_agent(agent_path, adaptation))
-    arena = arena_bytes(compiled_agent, count, actuators=info.dof + states, world=world)
+    arena = world.memory if world.memory is not None else arena_bytes(compiled_agent, count,
+                                                                       actuators=info.dof + states, world=world)
     if arena is not None:
         spec.memory = arena
     if base_positions is not None:

@@ -36,7 +36,7 @@ NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")  # use fullmatch (see formation_mj.outp
 SCHEMA = {
     "name": None, "description": None, "duration": None, "seed": None,
     "sim": {"timestep", "integrator", "control", "control_period", "gravity", "contacts", "floor", "fluid_density",
-            "fluid_viscosity"},
+            "fluid_viscosity", "memory"},
     "agents": {"model", "count", "masses", "initial_positions", "initial_velocities", "force_limits",
                "base_positions", "actuators", "lock_joints", "base"},
     "average": {"kind", "coefficients", "offset", "amplitude", "omega", "phase"},
@@ -67,6 +67,7 @@ class SimConfig:
     floor: bool = False
     fluid_density: float = 0.0  # kg/m^3: MuJoCo's fluid forces (inertia-box model), 0 = off
     fluid_viscosity: float = 0.0  # Pa s
+    memory: int | None = None  # bytes of MuJoCo's arena (MJCF <size memory>); None: sized by the builder
 
 
 @dataclasses.dataclass(frozen=True)
@@ -517,6 +518,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         cs.fail("floor", "a colliding floor needs sim.contacts = true")
     fluid_density = cs.number(st, "fluid_density", default=0.0, nonneg=True)
     fluid_viscosity = cs.number(st, "fluid_viscosity", default=0.0, nonneg=True)
+    memory = _memory(cs, st)
     steps = duration / timestep
     if steps > 5e7:
         c.fail("duration", f"{_fmt(duration)} s at sim.timestep {_fmt(timestep)} is {steps:.3g} steps (more than 5e7)")
@@ -685,7 +687,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
 
     sim = SimConfig(timestep=timestep, integrator=integrator, control=control, control_period=control_period,
                     gravity=tuple(float(g) for g in gravity), contacts=contacts, floor=floor,
-                    fluid_density=fluid_density, fluid_viscosity=fluid_viscosity)
+                    fluid_density=fluid_density, fluid_viscosity=fluid_viscosity, memory=memory)
     agents = AgentsConfig(model=model_path, info=info, count=n, masses=masses, initial_positions=q0,
                           initial_velocities=v0, force_limits=force_limits, base_positions=base_positions,
                           adaptation=adaptation)
@@ -806,6 +808,29 @@ def _plain(v):
     return v
 
 
+_MEMORY_UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+#: The smallest arena sim.memory accepts; far above any model's fixed needs, far below what a
+#: crowded scene needs.
+MEMORY_MIN = 2**20
+
+
+def _memory(cs: Checker, table: dict) -> int | None:
+    """``sim.memory``: MuJoCo's arena in MJCF's ``<size memory>`` syntax ("512M", "2G", or an
+    integer number of bytes); None when absent (formation_mj sizes it, see builder.arena_bytes)."""
+    if "memory" not in table:
+        return None
+    v = table["memory"]
+    if isinstance(v, int) and not isinstance(v, bool):
+        nbytes = v
+    elif isinstance(v, str) and (m := re.fullmatch(r"\s*([0-9]{1,15})\s*([KMGT]?)\s*", v.upper())):
+        nbytes = int(m.group(1)) * _MEMORY_UNITS[m.group(2)]
+    else:
+        cs.fail("memory", f"{_short(v)} is not a size: a number of bytes or MJCF's form, e.g. \"512M\" or \"2G\"")
+    if nbytes < MEMORY_MIN:
+        cs.fail("memory", f"{_short(v)} is less than 1M")
+    return nbytes
+
+
 def _resolved(data, name, description, duration, seed, sim, agents, reference, ckind, ct_table, estimate,
               output, metrics) -> dict:
     avg = reference.average
@@ -817,7 +842,7 @@ def _resolved(data, name, description, duration, seed, sim, agents, reference, c
     out = {
         "name": name, "description": description, "duration": duration, "seed": seed,
         "sim": {k: _plain(v) for k, v in dataclasses.asdict(sim).items()
-                if not (k.startswith("fluid_") and v == 0.0)},  # (fluid keys only when used)
+                if not (k.startswith("fluid_") and v == 0.0) and not (k == "memory" and v is None)},  # (only when used)
         "agents": {"model": str(agents.model), "count": agents.count,
                    "masses": _plain(agents.masses) if agents.masses is not None
                    else [agents.info.total_mass] * agents.count,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import mujoco
 import numpy as np
@@ -67,7 +68,9 @@ def memory_estimate(scenario: Scenario) -> int:
     rows = steps // scenario.output.log_every + 1
     info = scenario.agents.info
     elements = len(info.body_names) + info.dof + len(info.actuator_names)
-    return 8 * rows * scenario.n * scenario.m * ARRAYS_AT_PEAK + BUILD_BYTES_PER_ELEMENT * elements * scenario.n
+    arenas = 0 if scenario.sim.memory is None else scenario.sim.memory * (1 + (not scenario.estimate.exact))
+    return (8 * rows * scenario.n * scenario.m * ARRAYS_AT_PEAK + BUILD_BYTES_PER_ELEMENT * elements * scenario.n
+            + arenas)
 
 
 def _gib(b: float) -> str:
@@ -90,6 +93,7 @@ def check_memory(scenario: Scenario, available: int | None = None, *, concurrent
                             f"and needs about {_gib(need)}, more than the {_gib(have)} available; raise "
                             f"output.log_every (now {scenario.output.log_every}, a divisor of the step count), "
                             "shorten the duration" + (", use fewer --workers" if concurrent > 1 else "")
+                            + (", lower sim.memory" if scenario.sim.memory is not None else "")
                             + " or use fewer agents")
 
 
@@ -97,7 +101,7 @@ def world_of(scenario: Scenario) -> World:
     s = scenario.sim
     return World(timestep=s.timestep, integrator=s.integrator, gravity=s.gravity, contacts=s.contacts,
                  floor=s.floor, obstacles=scenario.obstacles, fluid_density=s.fluid_density,
-                 fluid_viscosity=s.fluid_viscosity)
+                 fluid_viscosity=s.fluid_viscosity, memory=s.memory)
 
 
 def _underactuated(scenario: Scenario) -> bool:
@@ -144,6 +148,13 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_
         catch_interrupt: return the completed part of the run on Ctrl-C (the CLI does).
     """
     plant = plant or build_plant(scenario)
+    try:
+        return _simulate(scenario, plant, progress=progress, catch_interrupt=catch_interrupt)
+    except mujoco.FatalError as exc:
+        raise mujoco_stopped(scenario, plant.model, exc) from None
+
+
+def _simulate(scenario: Scenario, plant: Plant, *, progress, catch_interrupt: bool) -> Result:
     return simulate(
         plant.model, plant.layout,
         controller=controllers.get(scenario.controller),
@@ -164,3 +175,30 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_
         seed=scenario.seed,
         decomposition=scenario.decomposition,
     )
+
+
+def mujoco_stopped(scenario: Scenario, model: mujoco.MjModel, exc: Exception) -> Exception:
+    """The one-line error for a MuJoCo fatal error in a run. The one a scenario can cause is
+    an exhausted arena: a crowded contact scene needs more contacts and constraint rows than
+    builder.arena_bytes provides for (it sizes 4 contacts per geom), and MuJoCo names what
+    it requested; the error then says how large to make ``sim.memory``."""
+    from ..errors import ScenarioError
+
+    text = str(exc).strip()
+    first = text.splitlines()[0] if text else type(exc).__name__
+    if "out of memory" not in text and "stack overflow" not in text:
+        return ScenarioError(scenario.source, None, f"MuJoCo stopped the run: {first}")
+    requested = re.search(r"requested\s*=\s*([0-9]+)", text)
+    need = int(model.narena) + (int(requested.group(1)) if requested else int(model.narena))
+    suggest = 2 ** max(20, (2 * need - 1).bit_length())  # a power of two, at least twice the need
+    where = re.search(r"\bat (mj_[A-Za-z]+)", first)
+    return ScenarioError(scenario.source, "sim.memory",
+                         f"MuJoCo's arena ({_mib(model.narena)}) is too small for this run"
+                         + (f" ({where.group(1)} ran out" + (f", asking for {_mib(int(requested.group(1)))} more"
+                                                              if requested else "") + ")" if where else "")
+                         + f": set sim.memory = \"{suggest // 2**20}M\" or more (many contacts at once need "
+                           "more than the builder sizes for)")
+
+
+def _mib(nbytes: int) -> str:
+    return f"{nbytes / 2**20:.0f} MiB"
