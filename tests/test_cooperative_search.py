@@ -127,6 +127,9 @@ def test_run_detects_the_target_when_its_plan_says(run, record_property):
     assert np.abs(speed - p.speed).max() < 0.01 * p.speed
     table = metrics.table(m, "cs")
     assert "target detected [s]" in table and "planned sweep time" in table
+    # Its own error (the plan) is reported; the unused [average]'s are not.
+    assert "settling time [s]" in table and "p_i - p_i^d" in table
+    assert "max |e_L|" not in table and "max |e_q|" not in table and m["tracks_reference"] is False
 
 
 def test_detection_iff_within_the_sensor_distance(run):

@@ -152,7 +152,9 @@ def test_vessels_converge_to_their_slots(waits, record_property):
     assert np.all(np.diff(V) <= 1e-9 * V[:-1] + 1e-15), "V increased while undisturbed"
     m = metrics.compute(r, scenario=sc)
     assert m["slot_error_final"] == pytest.approx(slot[-1])
-    assert "slot/FRP rows" in metrics.table(m, "frp")
+    table = metrics.table(m, "frp")
+    assert "slot/FRP rows" in table
+    assert "max |e_L|" not in table and "settling time" not in table  # against the unused [average]/[formation]
 
 
 def test_frp_moves_along_the_path_at_the_assigned_speed(waits, record_property):

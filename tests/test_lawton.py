@@ -165,4 +165,5 @@ def test_metrics_report_the_hand_point_errors(run):
     table = metrics.table(m, "x")
     assert "hand-point |r~| final" in table
     assert "read the hand-point rows" in table  # its e and settling time are of q_L, q_E it does not control
+    assert "max |e_L|" not in table and "max |e_E|" not in table  # (REFERENCE = False: it follows no [average])
     assert "hand-point" not in metrics.table({"max_abs_e_L": 1.0}, "x")

@@ -111,7 +111,14 @@ def test_search_reaches_targets_avoids_threat_and_covers(run, record_property):
     peak = np.unravel_index(np.argmax(F[0]), F[0].shape)
     cell_centre = p.area[:2] + (np.array(peak[::-1]) + 0.5) * p.cell
     assert np.linalg.norm(p.targets - cell_centre, axis=1).min() < 1.5 * p.cell
-    assert "targets reached" in metrics.table(m, "ph")
+    table = metrics.table(m, "ph")
+    assert "targets reached" in table
+    # The law follows no [average]/[formation]: its errors against them (tens of metres, "never
+    # settles") are not what the run achieved, so the summary leaves them out and says so.
+    assert m["tracks_reference"] is False and m["max_abs_e_L"] > 1.0
+    assert "follows no [average]/[formation]" in table
+    for row in ("max |e_L|", "max |e_E|", "max |e_q|", "settling time", "steady-state band", "RMS e"):
+        assert row not in table, row
 
 
 def test_fields_in_the_recording_and_runs_are_deterministic(tmp_path):

@@ -36,6 +36,9 @@ A module may declare ``FORMATION = False``: its law has no formation (the scenar
 (N, ny, nx)}`` (grid images the recording shows over time, with ``FIELDS`` their names) and
 ``recorded_points(result, params) -> {name: (k, 3)}`` (world points it draws, static).
 
+A module may declare ``REFERENCE = False``: its law follows no [average]/[formation] trajectory
+(a task law: search, pheromones); the run's summary then leaves out the errors against them.
+
 A module may declare ``UNDERACTUATED = True``: it handles agents with fewer actuators than
 DOFs (its ``Output.T`` must vanish on the DOFs without an actuator; the runner checks). Every
 other controller gets fully actuated agents only.

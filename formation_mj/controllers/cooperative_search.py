@@ -59,6 +59,7 @@ NAME = "cooperative_search"
 KEYS = ("kind", "area", "sensor_radius", "speed", "min_speed", "max_speed", "turn_radius", "turn_margin", "target",
         "k_p", "k_d", "cell")
 FORMATION = False  # no [formation]: the line the UAVs start in is the search formation
+REFERENCE = False  # follows no [average]/[formation] trajectory: the run reports no errors against it
 FIELDS = ("searched",)
 LINE, ARC = 0, 1
 MAX_STRIPS = 10000

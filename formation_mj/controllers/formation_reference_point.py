@@ -56,6 +56,7 @@ import numpy as np
 from .base import GroupModel, Output, State
 
 NAME = "formation_reference_point"
+REFERENCE = False  # follows no [average]/[formation] trajectory: the run reports no errors against it
 STATES = 1  # s, the FRP's path variable (arc length, m)
 KEYS = ("kind", "path", "start", "heading", "center", "radius", "start_angle", "direction", "speed", "slots",
         "k1", "k2", "mu", "s0")

@@ -55,6 +55,7 @@ from .base import GroupModel, Output, State
 from ._common import check_oscillator
 
 NAME = "lawton"
+REFERENCE = False  # follows no [average]/[formation] trajectory: the run reports no errors against it
 UNDERACTUATED = True  # the robot has 6 DOFs and 2 wheel motors: see formation_mj.model.agents
 KEYS = ("kind", "goal", "goal_offsets", "k_F", "k_G", "d_F", "hand_distance", "wheel_radius", "half_track")
 DOFS = ("x", "y", "z", "yaw", "left", "right")

@@ -39,6 +39,7 @@ from .base import GroupModel, Output, State
 from ._common import feedback_linearize, planar_area
 
 NAME = "pheromones"
+REFERENCE = False  # follows no [average]/[formation] trajectory: the run reports no errors against it
 KEYS = ("kind", "area", "cell", "targets", "threats", "deposit_target", "deposit_threat", "deposit_visit",
         "evaporation", "diffusion", "threat_weight", "visit_weight", "speed", "k_v", "min_gradient", "headings",
         "reach_radius", "sensor_radius")

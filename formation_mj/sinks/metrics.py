@@ -119,9 +119,12 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     if scenario is not None:
         from .. import controllers
 
-        extra = getattr(controllers.get(scenario.controller), "extra_metrics", None)
+        module = controllers.get(scenario.controller)
+        extra = getattr(module, "extra_metrics", None)
         if extra is not None:
             out.update(extra(result, scenario.controller_params))
+        if not getattr(module, "REFERENCE", True):
+            out["tracks_reference"] = False
     return out
 
 
@@ -250,6 +253,13 @@ ROWS = [
     ("real-time factor", "real_time_factor", "{:.1f}"),
 ]
 
+#: The rows measured against [average]/[formation] (and the law's s): meaningless for a law that
+#: follows no such trajectory (a controller module's ``REFERENCE = False``).
+REFERENCE_KEYS = {"max_abs_e_L", "max_abs_e_E", "max_abs_e_L_after", "max_abs_e_E_after", "max_abs_s",
+                  "max_abs_s_after"}
+#: The rows of the law's error: its own one (``own_error``) when it has one, else e against the reference.
+SETTLING_KEYS = {"settling_time", "steady_state_band", "rms_e"}
+
 _WINDOW_RULES = {
     "metrics.after": "[metrics] after",
     "settling_time": "the settling time",
@@ -298,18 +308,24 @@ def table(metrics: dict, title: str) -> str:
     lines = [title, "  (errors and s in m, or rad for hinge DOFs; effort in N^2 s)"]
     if "hand_error_final" in metrics:  # lawton: its own coordinates are the hand points
         lines.append("  (this law controls hand points, not q_L and q_E: read the hand-point rows)")
-    if "settling_threshold" in metrics:
-        lines += window_text(metrics)
+    follows = metrics.get("tracks_reference", True)  # False: a task law (REFERENCE = False)
     err = metrics.get("error") or ""
-    tracks = not err or err.startswith(("e = ", "q_i - q_i^d"))  # the law tracks q^d = S_W^-1 q_a^d
-    if err:
+    tracks = follows and (not err or err.startswith(("e = ", "q_i - q_i^d")))  # the law tracks q^d = S_W^-1 q_a^d
+    own = bool(err) and not err.startswith(("e = ", "q_i - q_i^d"))  # the law's own error (its plan, hand points)
+    hidden = set() if follows else (REFERENCE_KEYS if own else REFERENCE_KEYS | SETTLING_KEYS)
+    if "settling_threshold" in metrics and "settling_time" not in hidden:
+        lines += window_text(metrics)
+    if err and "settling_time" not in hidden:
         lines.append(f"  (settling time, steady band and RMS e of the law's own error: {err})")
-    if not tracks:
+    if not follows:
+        lines.append("  (this law follows no [average]/[formation] trajectory: the errors against them are left "
+                     "out; " + ("its own error and figures follow)" if own else "its own figures follow)"))
+    elif not tracks:
         lines.append("  (this law does not track [average]/[formation]: e_q rows against them left out)")
     if "slot_error_final" in metrics:  # formation reference point: slots relative to the FRP
         lines.append("  (this law controls slots relative to a moving FRP, not q_L and q_E: read the slot/FRP rows)")
     for label, key, fmt in ROWS:
-        if key not in metrics or (not tracks and "e_q" in key):
+        if key not in metrics or (not tracks and "e_q" in key) or key in hidden:
             continue
         v = metrics[key]
         lines.append(f"  {label:<24} {'never' if v is None else fmt.format(v)}")
