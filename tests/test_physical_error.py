@@ -248,3 +248,24 @@ def test_constant_inertia_runs_do_not_depend_on_the_decomposition_option():
     for k in (0, len(a.t) // 2, len(a.t) - 1):
         np.testing.assert_allclose(average_position(M, a.q_des[k]), a.qa_des[k, 0], atol=1e-12)
         np.testing.assert_allclose(a.q_des[k, :-1] - a.q_des[k, 1:], a.qa_des[k, 1:], atol=1e-12)
+
+
+def test_qvel_des_reuses_the_reference_sample_and_equals_a_fresh_one():
+    """qvel_des takes the velocity half of the reference sample q_a^d already took (the compiled
+    path re-samples the reference once, not twice); the values are those of an independent
+    re-sample through S_W^-1, bit for bit, whichever array is asked for first."""
+    from conftest import seed
+    from formation_mj.maths.decomposition import desired_configuration
+    from formation_mj.simulation.recorder import Derivation, sample_rows
+
+    sc = scenario_from_dict(seed(duration=2.0), base_dir=ROOT / "scenarios")
+    plant = formation_mj.build_plant(sc)
+    for first in ("qvel_des", "qa_des"):
+        r = formation_mj.run(sc, plant=plant)
+        phys = r._derive
+        assert isinstance(phys.inner, Derivation), "the seed runs the compiled law"
+        getattr(r, first)
+        pos, vel = sample_rows(phys.reference, phys.times, phys.chunk, phys.log_every, len(r.t))
+        np.testing.assert_array_equal(r.qa_des, pos)
+        np.testing.assert_array_equal(r.qvel_des, desired_configuration(phys.phi, vel))
+        np.testing.assert_array_equal(r.edot_q, r.qvel - desired_configuration(phys.phi, vel))

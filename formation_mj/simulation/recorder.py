@@ -201,6 +201,12 @@ class Derivation:
         """q_a^d and qdot_a^d at the recorded rows, (rows, n, m) each."""
         return sample_rows(self.reference, self.times, self.chunk, self.log_every, rows)
 
+    def velocity(self, rows: int) -> np.ndarray:
+        """qdot_a^d at the recorded rows, (rows, n, m): the sample ``qa_des`` took, kept, or a new one."""
+        if self._vel is None or len(self._vel) != rows:
+            self._vel = self._sample(rows)[1]
+        return self._vel
+
     def __call__(self, r: Result, name: str) -> np.ndarray:
         if name == "qa":
             return self._decomposed(self.qL, r.q)
@@ -210,9 +216,7 @@ class Derivation:
         if name == "e":
             return r.qa - r.qa_des
         if name == "edot":
-            if self._vel is None or len(self._vel) != len(r.t):
-                self._vel = self._sample(len(r.t))[1]
-            return self._decomposed(self.qLd, r.qvel) - self._vel
+            return self._decomposed(self.qLd, r.qvel) - self.velocity(len(r.t))
         if name == "u":
             rows = np.arange(r.T.shape[1])[:, None]
             return r.T[:, rows, self.act_dof] / self.ctrl_gain[rows, self.act_dof]
@@ -262,7 +266,10 @@ class Physical:
         if name == "q_des":
             return desired_configuration(self.phi, r.qa_des)
         if name == "qvel_des":
-            vel = sample_rows(self.reference, self.times, self.chunk, self.log_every, len(r.t))[1]
+            if isinstance(self.inner, Derivation):  # the velocity half of the sample q_a^d came from
+                vel = self.inner.velocity(len(r.t))
+            else:
+                vel = sample_rows(self.reference, self.times, self.chunk, self.log_every, len(r.t))[1]
             return desired_configuration(self.phi, vel)
         if name == "e_q":
             return r.q - r.q_des
