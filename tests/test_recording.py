@@ -455,6 +455,47 @@ def test_log_errors_span_the_whole_range(runs, server, name):
     assert names == ["log10 max|e_L|", "log10 max|e_E|", f"settling threshold {sc.metrics.threshold:g}"]
 
 
+def test_row_max_and_bounds_equal_numpy_reductions():
+    """shape.row_max / shape.bounds (reductions over contiguous transposes) give numpy's own
+    axis reductions exactly, NaN and infinities included."""
+    from formation_mj.maths import shape
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(501, 4, 2))
+    a[7, 2, 1], a[9, 0, 0], a[11, 3, 1] = np.nan, np.inf, -np.inf
+    np.testing.assert_array_equal(shape.row_max(a), a.max(axis=(1, 2)))
+    np.testing.assert_array_equal(shape.row_max(a[:, 1:]), a[:, 1:].max(axis=(1, 2)))
+    np.testing.assert_array_equal(shape.row_max(a[:, 0]), a[:, 0].max(axis=1))
+    assert shape.row_max(np.zeros((0, 3, 2))).shape == (0,)
+    p = rng.normal(size=(300, 4, 3)).astype(np.float32)
+    lo, hi = shape.bounds(p)
+    np.testing.assert_array_equal(lo, p.reshape(-1, 3).min(axis=0))
+    np.testing.assert_array_equal(hi, p.reshape(-1, 3).max(axis=0))
+
+
+def test_series_styling_read_back(runs, server):
+    """The time series' static styling as read back: one colour per line (the palette in order,
+    the settling threshold black), widths 1.5 (threshold 1.0), a one-line series dark grey."""
+    def packed(rgb):
+        r, g, b = (int(c) for c in rgb)
+        return (r << 24) | (g << 16) | (b << 8) | 255
+
+    for path, k_lines, threshold in (("/errors/e_E", 6, False), ("/log_errors/e", 3, True),
+                                     ("/lyapunov/V", 1, False)):
+        table = _read(server, "ct", [path], index=None)
+        colors = table.column(f"{path}:SeriesLines:colors").to_pylist()[0]
+        widths = table.column(f"{path}:SeriesLines:widths").to_pylist()[0]
+        if k_lines == 1:
+            assert colors == [packed((20, 20, 20))] and widths == [1.5]
+            continue
+        expected = [packed(R.PALETTE[k % len(R.PALETTE)]) for k in range(k_lines)]
+        wexp = [1.5] * k_lines
+        if threshold:
+            expected[-1], wexp[-1] = packed((0, 0, 0)), 1.0
+        assert colors == expected, path
+        assert widths == wexp, path
+
+
 def test_log_error_lines_are_generic_over_error_series():
     from formation_mj.maths import shape
 

@@ -59,8 +59,24 @@ def chain_links(n: int) -> np.ndarray:
 
 def frame_extent(points: np.ndarray, minimum: float = 1e-3) -> float:
     """Half the largest x-y-z spread of points (..., 3) about their centre, at least ``minimum``."""
-    p = points.reshape(-1, 3)
-    return max(float(np.max(p.max(axis=0) - p.min(axis=0))) / 2, minimum)
+    lo, hi = bounds(points)
+    return max(float(np.max(hi - lo)) / 2, minimum)
+
+
+def bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) over points (..., k) per coordinate, each (k,): the values of
+    ``p.min(axis=0)``, ``p.max(axis=0)``, reduced along contiguous rows of the transpose
+    (numpy reduces an (M, 3) array's axis 0 three values at a time: ~20x slower)."""
+    p = np.ascontiguousarray(np.reshape(points, (-1, np.shape(points)[-1])).T)
+    return p.min(axis=1), p.max(axis=1)
+
+
+def row_max(x: np.ndarray) -> np.ndarray:
+    """max over every axis but the first of x (N, ...) -> (N,): the values of
+    ``x.max(axis=(1, ...))``, reduced over the contiguous columns of the transpose (numpy
+    reduces a few trailing values at a time, one row after another: ~20x slower for (5001, 8))."""
+    x = np.reshape(x, (x.shape[0], int(np.prod(x.shape[1:]))))
+    return np.ascontiguousarray(x.T).max(axis=0)
 
 
 # -- errors across their whole range --------------------------------------------------------------
@@ -90,17 +106,17 @@ def log_error_lines(name: str, err: np.ndarray, *, rows: str = "decomposed", per
     a = np.abs(np.asarray(err, dtype=np.float64))
     N, n = a.shape[:2]
     if rows == "agents":
-        cols, labels = [a.max(axis=(1, 2))], [f"log10 max|{name}|"]
+        cols, labels = [row_max(a)], [f"log10 max|{name}|"]
         if 1 < n <= per_row_limit:
-            cols.extend(a[:, i].max(axis=1) for i in range(n))
+            cols.extend(row_max(a[:, i]) for i in range(n))
             labels.extend(f"log10 max|{name}[{i}]|" for i in range(n))
         return log10_abs(np.stack(cols, axis=1)), labels
-    cols = [a[:, 0].max(axis=1)]
+    cols = [row_max(a[:, 0])]
     labels = [f"log10 max|{name}_L|"]
     if n > 1:
-        cols.append(a[:, 1:].max(axis=(1, 2)))
+        cols.append(row_max(a[:, 1:]))
         labels.append(f"log10 max|{name}_E|")
         if n <= per_row_limit and n > 2:
-            cols.extend(a[:, j].max(axis=1) for j in range(1, n))
+            cols.extend(row_max(a[:, j]) for j in range(1, n))
             labels.extend(f"log10 max|{name}_E[{j}]|" for j in range(1, n))
     return log10_abs(np.stack(cols, axis=1)), labels

@@ -492,14 +492,15 @@ def _log_error_layout(result, threshold: float):
 def _log_scalar_groups(rec, groups, ns) -> None:
     for path, values, labels in groups:
         K = len(labels)
-        colors = [PALETTE[k % len(PALETTE)] for k in range(K)] if K > 1 else [(20, 20, 20)]
-        widths = [1.5] * K
+        # (K, 3) uint8 and (K,) float32 arrays: rerun converts them in one piece (lists element by element)
+        colors = PALETTE[np.arange(K) % len(PALETTE)] if K > 1 else np.array([(20, 20, 20)], dtype=np.uint8)
+        widths = np.full(K, 1.5, dtype=np.float32)
         if labels[-1].startswith("settling threshold"):
             colors[-1], widths[-1] = (0, 0, 0), 1.0
         rec.log(path, rr.SeriesLines(names=labels, colors=colors, widths=widths), static=True, strict=True)
         rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
                          columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64).ravel())
-                         .partition([K] * values.shape[0]), strict=True)
+                         .partition(np.full(values.shape[0], K)), strict=True)
 
 
 # -- time series ------------------------------------------------------------------------------
@@ -687,9 +688,9 @@ def _panel(name, origin, contents, series):
 def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *, rel=None, rel_des=None,
                series=(), m: int = 2, states: bool = False, fields: tuple = ()) -> rrb.Blueprint:
     pts = np.concatenate([pos.reshape(-1, 3), pos_des.reshape(-1, 3)]).astype(np.float64)
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    lo, hi = shape.bounds(pts)
     centre = (lo + hi) / 2
-    ext = float(max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]), 2.0))
+    ext = float(max(hi[0] - lo[0], hi[1] - lo[1], 2.0))
     z_hi = float(t[-1] * scale) if len(t) else 1.0
     xyt_centre = np.array([centre[0], centre[1], z_hi / 2])
     xyt_ext = max(ext, z_hi)
@@ -706,7 +707,7 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *
                                eye_controls=_eye(xyt_centre, xyt_ext, (1.0, -1.4, 0.6)))]
     if rel is not None:
         fpts = np.concatenate([rel.reshape(-1, 3), rel_des.reshape(-1, 3)])
-        fc = (fpts.min(axis=0) + fpts.max(axis=0)) / 2
+        fc = sum(shape.bounds(fpts)) / 2
         fext = 1.25 * shape.frame_extent(fpts, 0.5)
         top = m <= 2  # planar coordinates: from straight above, +y up the screen
         formation = rrb.Spatial3DView(
