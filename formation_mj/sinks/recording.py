@@ -490,6 +490,7 @@ def _log_error_layout(result, threshold: float):
 
 
 def _log_scalar_groups(rec, groups, ns) -> None:
+    index = [rr.TimeColumn(TIMELINE, duration=ns)]  # one time column for every series (it is converted once)
     for path, values, labels in groups:
         K = len(labels)
         # (K, 3) uint8 and (K,) float32 arrays: rerun converts them in one piece (lists element by element)
@@ -498,9 +499,10 @@ def _log_scalar_groups(rec, groups, ns) -> None:
         if labels[-1].startswith("settling threshold"):
             colors[-1], widths[-1] = (0, 0, 0), 1.0
         rec.log(path, rr.SeriesLines(names=labels, colors=colors, widths=widths), static=True, strict=True)
-        rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
-                         columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64).ravel())
-                         .partition(np.full(values.shape[0], K)), strict=True)
+        # (N, K) values: rerun partitions a 2-D array into N rows of K by its shape
+        rec.send_columns(path, indexes=index, strict=True,
+                         columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)
+                                                    .reshape(values.shape[0], K)))
 
 
 # -- time series ------------------------------------------------------------------------------
