@@ -76,3 +76,19 @@ def test_no_merge_conflict_markers_are_committed():
             if line.startswith(("<<<<<<< ", ">>>>>>> ")) or line == "=======":
                 bad.append(f"{name}:{k}")
     assert not bad, bad
+
+
+def test_no_module_defines_a_top_level_name_twice():
+    """A second ``def f`` at module level silently replaces the first (a merge can leave one
+    behind: recording.py once held three ``_eye``s); only the last is ever called."""
+    import ast
+
+    twice = []
+    for path in sorted((ROOT / "formation_mj").rglob("*.py")):
+        seen = set()
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                if node.name in seen:
+                    twice.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}")
+                seen.add(node.name)
+    assert not twice, twice

@@ -597,12 +597,6 @@ def _log_fields(rec, scenario, result, rows, vns) -> tuple:
 
 
 # -- blueprint --------------------------------------------------------------------------------
-def _eye(center, extent, direction):
-    direction = np.asarray(direction, dtype=float)
-    direction = direction / np.linalg.norm(direction)
-    return rrb.EyeControls3D(position=center + 1.6 * extent * direction, look_target=center, eye_up=(0, 0, 1))
-
-
 #: Names of the PALETTE's colours, for legends written into panel titles.
 COLOR_NAMES = ("blue", "orange", "green", "red", "purple", "brown", "pink", "grey", "olive", "cyan")
 MAX_TITLE_LEGEND = 4  # up to this many lines, the title names them; above, hovering a line does
@@ -624,12 +618,6 @@ def title_legend(labels) -> str:
         colour = "black" if threshold else COLOR_NAMES[k % len(COLOR_NAMES)]
         names.append(f"{colour} {lab.removeprefix('log10 ').removeprefix('settling ')}")
     return ": " + ", ".join(names)
-
-
-def _eye(center, extent, direction):
-    direction = np.asarray(direction, dtype=float)
-    direction = direction / np.linalg.norm(direction)
-    return rrb.EyeControls3D(position=center + 1.6 * extent * direction, look_target=center, eye_up=(0, 0, 1))
 
 
 def legend_corner(values: np.ndarray, box: float = 0.4, samples: int = 400):
