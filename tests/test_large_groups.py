@@ -193,6 +193,6 @@ def test_an_arena_too_small_for_a_crowded_scene_is_one_line_with_the_size_that_r
     assert code == 2 and len(errors) == 1 and "Traceback" not in err, err
     assert "sim.memory" in errors[0] and "too small" in errors[0], err
     assert not list(out.glob("crowd*")) if out.exists() else True
-    size = re.search(r'sim\.memory = "([0-9]+M)"', err).group(1)
-    result = formation_mj.run(scenario_from_dict(_crowd(200, size)))
-    assert result.diverged is None and result.collisions["steps"] > 0
+    size = re.search(r'sim\.memory = "([0-9]+)M"', err).group(1)
+    result = formation_mj.run(scenario_from_dict(_crowd(200, f"{size}M")))
+    assert int(size) >= 4 and result.diverged is None and result.collisions["steps"] > 0

@@ -190,7 +190,9 @@ def mujoco_stopped(scenario: Scenario, model: mujoco.MjModel, exc: Exception) ->
         return ScenarioError(scenario.source, None, f"MuJoCo stopped the run: {first}")
     requested = re.search(r"requested\s*=\s*([0-9]+)", text)
     need = int(model.narena) + (int(requested.group(1)) if requested else int(model.narena))
-    suggest = 2 ** max(20, (2 * need - 1).bit_length())  # a power of two, at least twice the need
+    # A power of two, at least 4 times what it had and asked for: the contacts grow in the
+    # steps after the one that ran out (measured on mujoco 4.0: twice was not enough).
+    suggest = 2 ** max(20, (4 * need - 1).bit_length())
     where = re.search(r"\bat (mj_[A-Za-z]+)", first)
     return ScenarioError(scenario.source, "sim.memory",
                          f"MuJoCo's arena ({_mib(model.narena)}) is too small for this run"
