@@ -22,9 +22,11 @@ def series_color(k: int) -> str:
     return COLORS[k % len(COLORS)]
 
 
-def new_figure(width: float, height: float, nrows: int = 1, ncols: int = 1, **kwargs):
-    """A figure on its own Agg canvas and its axes (``Figure.subplots`` semantics)."""
-    fig = Figure(figsize=(width, height), layout="constrained")
+def new_figure(width: float, height: float, nrows: int = 1, ncols: int = 1, *, layout: str | None = "constrained",
+               **kwargs):
+    """A figure on its own Agg canvas and its axes (``Figure.subplots`` semantics). ``layout``
+    None: fixed margins set by the caller (the constrained layout draws the figure twice)."""
+    fig = Figure(figsize=(width, height), layout=layout)
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, **kwargs)
     return fig, axes

@@ -52,9 +52,12 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     rel, rel_des = shape.group_frame(result, qd, snaps)
     drawn = np.unique(np.linspace(0, n - 1, min(n, MAX_DRAWN_AGENTS)).astype(int))
 
-    fig = new_figure(15, 8.6)[0]
+    # Fixed margins rather than the constrained layout, which measures every tick label in a
+    # first full draw (2.7 s of this figure's 4.2 s, measured under load): the page is always
+    # these six panels at this size.
+    fig = new_figure(15, 8.6, layout=None)[0]
     fig.clear()
-    grid = fig.add_gridspec(2, 3)
+    grid = fig.add_gridspec(2, 3, left=0.045, right=0.985, bottom=0.06, top=0.9, wspace=0.2, hspace=0.3)
     fig.suptitle(f"{scenario.name}: {n} x {scenario.agents.info.path.stem}, {scenario.controller}", fontsize=11)
     _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, names)
     _group_frame(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, names)
