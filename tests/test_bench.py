@@ -58,6 +58,11 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
 
     # The sweep figure is measured (a ratio of two real pool runs), not asserted.
     assert doc["sweep"]["applicable"] is True and doc["sweep"]["speedup_2_workers"] > 0
+    # The per-job overhead: a share of each job's worker time, every job of the 1-worker runs timed.
+    o = doc["sweep"]["job_overhead"]
+    assert o["jobs"] == doc["sweep"]["runs"] * doc["repeats"]
+    assert 0 < o["median_share"] < 1 and 0 < o["mean_share"] < 1 and 0 < o["driver_share"] < 1
+    assert 0 < o["median_sim_s"] < o["median_job_s"]
     assert {r["key"] for r in doc["summary"]} == set(TARGETS)
     # Quick mode never judges the targets.
     assert all(r["met"] is None for r in doc["summary"])
@@ -67,6 +72,18 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
     # a silent fall-back to the Python callback (3-5x slower) must show here.
     for r in doc["summary"]:
         assert r["control_path"] == "compiled", (r["figure"], r["control_path"])
+
+
+def test_only_runs_one_section(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "formation_mj.commands.bench", "--quick", "--only", "sweep",
+                           "--json", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["only"] == "sweep" and "sweep" in doc
+    assert not {"seed", "scaling", "dense", "memory", "arms", "large"} & set(doc)
+    assert {r["key"] for r in doc["summary"]} == {"sweep_speedup_2", "sweep_job_overhead"}
+    assert "per-job overhead" in proc.stdout
 
 
 @pytest.mark.parametrize("model", ["point_mass", "planar_body_offset"])

@@ -32,6 +32,11 @@ Sections (keys of the JSON document):
   ``--large`` also builds 20 000 point masses and runs them for 3 steps (``large.check``).
 * ``sweep``: the 2-worker speed-up of a sweep (the bundled spec, 32 runs) over one worker,
   through the same process pool; the pool's one-time fork-server start-up is reported apart.
+  And the per-job overhead: per job, in its worker, the share of the job's wall time (from
+  taking the job to its pickled result) that is not its simulation (``Result.wall_time``, the
+  step loop), the median over the jobs of the 1-worker runs (see :func:`job_overhead`).
+
+``--only SECTION`` runs one section (its figures and targets alone).
 
 numpy's BLAS/LAPACK is limited to one thread by default (``--blas-threads``; the script restarts
 itself with ``OPENBLAS_NUM_THREADS`` etc. set, since the limit must precede numpy's import), so
@@ -39,6 +44,7 @@ the dense path uses the same single core as the structured path and the physics.
 
 Targets (printed next to each figure; judged in the full mode only): seed <= 2x bare (its
 simulation alone <= 1.2x), n = 1000 <= 1.2x bare, t(1000)/t(100) <= 12, peak RSS <= 1 GB, 2-worker sweep >= 1.8x,
+sweep per-job overhead <= 10 % of a job,
 3 x arm_6dof <= 2x bare, 3 x arm_2link <= 1.5x bare.
 n = 10 000 point masses: build <= 10 s, run <= 1.3x bare, peak RSS <= 4 GB.
 ``--quick`` is a smoke mode with tiny sizes (the test suite runs it); its figures are not
@@ -81,6 +87,7 @@ TARGETS = {
     "growth_1000_100": ("<=", 12.0),
     "peak_rss_bytes": ("<=", 1e9),
     "sweep_speedup_2": (">=", 1.8),
+    "sweep_job_overhead": ("<=", 0.10),
     "arm_6dof_ratio": ("<=", 2.0),
     "arm_2link_ratio": ("<=", 1.5),
     "large_build_s": ("<=", 10.0),
@@ -600,24 +607,50 @@ def bench_sweep(cfg: Config) -> dict:
     startup = time.perf_counter() - start
     samples = {1: [], 2: []}
     paths = set()
+    timed = []  # every job of the 1-worker runs: {"job_s", "sim_s"} in its worker
     for _ in range(cfg.repeats):  # interleaved, best of each
         for workers in (1, 2):
+            timings = []
             start = time.perf_counter()
-            rows, _ = sweep_mod.run_pool(job_list, workers)
+            rows, _ = sweep_mod.run_pool(job_list, workers, timings=timings)
             samples[workers].append(time.perf_counter() - start)
+            if workers == 1:
+                timed += timings
             paths.update(r["metrics"]["control_path"] + (f" ({r['metrics']['control_path_reason']})"
                                                          if r["metrics"]["control_path_reason"] else "")
                          for r in rows)
     times = {w: min(v) for w, v in samples.items()}
+    overhead = job_overhead(timed, serial_walls=samples[1], runs=len(job_list))
     return {
         "applicable": True, "speedup_2_workers": times[1] / times[2], "target": TARGETS["sweep_speedup_2"][1],
         "runs": len(job_list), "serial_s": times[1], "two_workers_s": times[2], "pool_startup_s": startup,
         "samples": {"serial_s": samples[1], "two_workers_s": samples[2]},
-        "control_path": ", ".join(sorted(paths)),
+        "control_path": ", ".join(sorted(paths)), "job_overhead": overhead,
         "note": f"{len(job_list)} runs of {spec_path.name} ({overrides[0]}, {spec.samples} draws per grid point): "
                 f"1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s (fresh worker processes forked from the "
                 f"pool's fork server; its one-time start-up, {startup:.2f} s with one run, not in either)",
     }
+
+
+def job_overhead(timed: list, *, serial_walls: list, runs: int) -> dict:
+    """The per-job overhead of a sweep: per job, in its worker, the share of the job's wall time
+    (taking the job to its result serialised: scenario, plant and estimate-model build, the
+    run's set-up, metrics, result pickling) that is not the simulation (``Result.wall_time``:
+    the step loop to the assembled Result). Summarised as the median over the jobs of every
+    1-worker run (the mean too). ``driver_share``: the same from the driver's side, 1 - (the
+    simulations' total) / (the 1-worker pool's wall time), per run, the smallest; it adds the
+    pool's worker start, the transfer of jobs and results and their unpickling."""
+    ok = [x for x in timed if x["sim_s"] is not None and x["job_s"] > 0]
+    shares = [1.0 - x["sim_s"] / x["job_s"] for x in ok]
+    sims = [x["sim_s"] for x in ok]
+    driver = [1.0 - sum(sims[i * runs:(i + 1) * runs]) / wall for i, wall in enumerate(serial_walls)
+              if len(sims) >= (i + 1) * runs]
+    return {"median_share": float(np.median(shares)) if shares else None,
+            "mean_share": float(np.mean(shares)) if shares else None,
+            "median_job_s": float(np.median([x["job_s"] for x in ok])) if ok else None,
+            "median_sim_s": float(np.median(sims)) if sims else None,
+            "jobs": len(ok), "target": TARGETS["sweep_job_overhead"][1],
+            "driver_share": min(driver) if driver else None}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -668,34 +701,11 @@ def _judge(key: str, value, quick: bool):
 
 
 def summary(doc: dict) -> list[dict]:
+    """The figures against their targets (those of the sections the document has: ``--only``)."""
     quick = doc["mode"] == "quick"
-    seed, scaling, memory, sweep = doc["seed"], doc["scaling"], doc["memory"], doc["sweep"]
-    big = scaling["points"][-1]
-    g = scaling["growth"]
-    mid = scaling["points"][-2]
-    growth_path = big["control_path"] if big["control_path"] == mid["control_path"] else (
-        f"{mid['control_path']} / {big['control_path']}")
-    rows = [
-        ("seed_ratio", f"seed ({seed['n']} agents, {seed['duration_s']:g} s): full run / bare", seed["ratio_full"], "x",
-         seed["control_path"]),
-        ("seed_sim_ratio", "seed: simulation alone / bare", seed["ratio_sim"], "x", seed["control_path"]),
-        ("n1000_ratio", f"n = {big['n']}: run / bare", big["ratio"], "x", big["control_path"]),
-        ("growth_1000_100", f"growth t({g['to_n']}) / t({g['from_n']})", g["ratio"], "", growth_path),
-        ("peak_rss_bytes", f"peak RSS, n = {memory['n']} x {memory['duration_s']:g} s, recording on",
-         memory["peak_rss_bytes"], "B", memory["control_path"]),
-        ("sweep_speedup_2", "2-worker sweep speed-up over serial", sweep["speedup_2_workers"], "x",
-         sweep["control_path"]),
-    ] + [(f"{agent}_ratio", f"3 x {agent}, computed torque, {a['steps']} steps: run / bare", a["ratio"], "x",
-          a["control_path"]) for agent, a in doc["arms"].items()]
-    large = doc["large"]
-    rows += [
-        ("large_build_s", f"n = {large['n']} point masses: build", large["build_s"], " s",
-         large["control_path"]),
-        ("large_ratio", f"n = {large['n']} point masses ({large['duration_s']:g} s): run / bare", large["ratio"], "x",
-         large["control_path"]),
-        ("large_peak_rss_bytes", f"n = {large['n']} point masses: peak RSS (build + run)", large["peak_rss_bytes"], "B",
-         large["control_path"]),
-    ]
+    rows = [row for name, part in (("seed", _seed_rows), ("scaling", _scaling_rows), ("memory", _memory_rows),
+                                   ("sweep", _sweep_rows), ("arms", _arm_rows), ("large", _large_rows))
+            if name in doc for row in part(doc)]
     out = []
     for key, label, value, unit, path in rows:
         op, target = TARGETS[key]
@@ -704,11 +714,68 @@ def summary(doc: dict) -> list[dict]:
     return out
 
 
+def _seed_rows(doc: dict) -> list:
+    seed = doc["seed"]
+    return [
+        ("seed_ratio", f"seed ({seed['n']} agents, {seed['duration_s']:g} s): full run / bare", seed["ratio_full"], "x",
+         seed["control_path"]),
+        ("seed_sim_ratio", "seed: simulation alone / bare", seed["ratio_sim"], "x", seed["control_path"]),
+    ]
+
+
+def _scaling_rows(doc: dict) -> list:
+    scaling = doc["scaling"]
+    big = scaling["points"][-1]
+    g = scaling["growth"]
+    mid = scaling["points"][-2]
+    growth_path = big["control_path"] if big["control_path"] == mid["control_path"] else (
+        f"{mid['control_path']} / {big['control_path']}")
+    return [
+        ("n1000_ratio", f"n = {big['n']}: run / bare", big["ratio"], "x", big["control_path"]),
+        ("growth_1000_100", f"growth t({g['to_n']}) / t({g['from_n']})", g["ratio"], "", growth_path),
+    ]
+
+
+def _memory_rows(doc: dict) -> list:
+    memory = doc["memory"]
+    return [("peak_rss_bytes", f"peak RSS, n = {memory['n']} x {memory['duration_s']:g} s, recording on",
+             memory["peak_rss_bytes"], "B", memory["control_path"])]
+
+
+def _sweep_rows(doc: dict) -> list:
+    sweep = doc["sweep"]
+    return [
+        ("sweep_speedup_2", "2-worker sweep speed-up over serial", sweep["speedup_2_workers"], "x",
+         sweep["control_path"]),
+        ("sweep_job_overhead", "sweep: per-job overhead (median share of a job's time not simulating)",
+         sweep["job_overhead"]["median_share"], "%", sweep["control_path"]),
+    ]
+
+
+def _arm_rows(doc: dict) -> list:
+    return [(f"{agent}_ratio", f"3 x {agent}, computed torque, {a['steps']} steps: run / bare", a["ratio"], "x",
+             a["control_path"]) for agent, a in doc["arms"].items()]
+
+
+def _large_rows(doc: dict) -> list:
+    large = doc["large"]
+    return [
+        ("large_build_s", f"n = {large['n']} point masses: build", large["build_s"], " s",
+         large["control_path"]),
+        ("large_ratio", f"n = {large['n']} point masses ({large['duration_s']:g} s): run / bare", large["ratio"], "x",
+         large["control_path"]),
+        ("large_peak_rss_bytes", f"n = {large['n']} point masses: peak RSS (build + run)", large["peak_rss_bytes"], "B",
+         large["control_path"]),
+    ]
+
+
 def _fmt(value, unit: str) -> str:
     if value is None:
         return "n/a"
     if unit == "B":
         return f"{value / 2**20:.0f} MiB"
+    if unit == "%":
+        return f"{100 * value:.1f} %"
     return f"{value:.3g}{unit}"
 
 
@@ -734,10 +801,21 @@ def render(doc: dict) -> str:
         lines.append("QUICK SMOKE MODE: tiny sizes and durations; figures are not comparable with the targets")
     lines.append("")
     rows = [(r["figure"], _fmt(r["value"], r["unit"]), r["target"],
-             _status(r["met"], quick, r["key"] != "sweep_speedup_2" or doc["sweep"]["applicable"]), r["control_path"])
+             _status(r["met"], quick, not r["key"].startswith("sweep_") or doc["sweep"]["applicable"]), r["control_path"])
             for r in doc["summary"]]
     lines += _table(("figure", "value", "target", "status", "control path"), rows)
 
+    for name, part in (("seed", _render_seed), ("scaling", _render_scaling), ("memory", _render_memory),
+                       ("arms", _render_arms), ("large", _render_large), ("sweep", _render_sweep)):
+        if name in doc:  # (--only: one section)
+            lines += part(doc)
+    lines += ["", f"benchmark runtime: {doc['runtime_s']:.1f} s"]
+    return "\n".join(lines)
+
+
+def _render_seed(doc: dict) -> list[str]:
+    """The seed section's lines."""
+    lines = []
     s = doc["seed"]
     lines += ["", f"seed scenario {s['scenario']}: {s['steps']} steps, {s['integrator']}, {s['control']} control "
                   f"(best of {s['warm_repetitions']} after one cold repetition)"]
@@ -750,7 +828,12 @@ def render(doc: dict) -> str:
         ("  build_plant", f"{s['build_s']:.4f}", "", f"{s['build_s'] / s['bare_s']:.2f}"),
         ("  write_recording", f"{s['recording_s']:.4f}", "", f"{s['recording_s'] / s['bare_s']:.2f}"),
     ])
+    return lines
 
+
+def _render_scaling(doc: dict) -> list[str]:
+    """The scaling (and dense) section's lines."""
+    lines = []
     sc, dn = doc["scaling"], doc["dense"]
     lines += ["", f"scaling: point masses, computed torque, {sc['duration_s']:g} s, dt {sc['timestep']}, "
                   f"{sc['integrator']}, {sc['control']} (structured = this package, dense = mn x mn reference)"]
@@ -774,16 +857,33 @@ def render(doc: dict) -> str:
     lines += notes
     bt = dn["blas_threads"]
     lines.append(f"(numpy BLAS/LAPACK threads for the dense path: {bt if bt else 'library default'})")
+    return lines
 
+
+def _render_memory(doc: dict) -> list[str]:
+    """The memory section's lines."""
+    lines = []
     m = doc["memory"]
     lines += ["", f"memory: n = {m['n']}, {m['duration_s']:g} s, rrd written ({m['rrd_bytes'] / 2**20:.1f} MiB): "
                   f"peak RSS {m['peak_rss_mib']:.0f} MiB (after imports {m['rss_after_imports_mib']:.0f} MiB), "
                   f"fresh subprocess, {m['wall_s']:.1f} s"]
+    return lines
+
+
+def _render_arms(doc: dict) -> list[str]:
+    """The arms section's lines."""
+    lines = []
     lines += ["", "arms (configuration-dependent M(q), exact model, computed torque, "
                   f"{doc['repeats']} repetitions interleaved with bare physics)"]
     lines += _table(("agents", "steps", "bare us/step", "us/step", "/ bare", "decomposition"), [
         (f"{a['n']} x {agent} (m = {a['m']})", str(a["steps"]), f"{a['bare_us_per_step']:.1f}",
          f"{a['us_per_step']:.1f}", f"{a['ratio']:.2f}", a["decomposition"]) for agent, a in doc["arms"].items()])
+    return lines
+
+
+def _render_large(doc: dict) -> list[str]:
+    """The large section's lines."""
+    lines = []
     lg = doc["large"]
     lines += ["", f"large: n = {lg['n']} point masses, {lg['steps']} steps: build {lg['build_s']:.1f} s, "
                   f"bare {lg['bare_best_s']:.3f} s, run {lg['run_best_s']:.3f} s ({lg['ratio']:.2f}x), arena "
@@ -794,9 +894,20 @@ def render(doc: dict) -> str:
         lines.append(f"--large: n = {c['n']} point masses {'built and ran' if c['ran'] else 'built, run DIVERGED'} "
                      f"{c['steps']} steps: build {c['build_s']:.1f} s, run {c['run_s']:.1f} s, arena "
                      f"{c['narena_bytes'] / 2**20:.0f} MiB, peak RSS {c['peak_rss_bytes'] / 2**20:.0f} MiB")
+    return lines
+
+
+def _render_sweep(doc: dict) -> list[str]:
+    """The sweep section's lines."""
+    lines = []
     lines += ["", f"sweep: {doc['sweep']['note']}"]
-    lines += ["", f"benchmark runtime: {doc['runtime_s']:.1f} s"]
-    return "\n".join(lines)
+    o = doc["sweep"]["job_overhead"]
+    if o["median_share"] is not None:
+        lines.append(f"sweep per-job overhead, in the worker, over the {o['jobs']} jobs of the 1-worker runs: median "
+                     f"{100 * o['median_share']:.1f} %, mean {100 * o['mean_share']:.1f} % of a job (median job "
+                     f"{1e3 * o['median_job_s']:.0f} ms, its simulation {1e3 * o['median_sim_s']:.0f} ms); from the "
+                     f"driver, with the pool's start and the transfers: {100 * o['driver_share']:.1f} %")
+    return lines
 
 
 def _table(header, rows) -> list[str]:
@@ -807,24 +918,36 @@ def _table(header, rows) -> list[str]:
     return [fmt(header), "  ".join("-" * w for w in widths)] + [fmt(r) for r in rows]
 
 
-def benchmark(cfg: Config, *, log=None) -> dict:
-    """Runs every section and returns the JSON document."""
+#: The sections ``--only`` can pick (scaling includes dense).
+SECTION_NAMES = ("seed", "scaling", "memory", "arms", "large", "sweep")
+
+
+def benchmark(cfg: Config, *, log=None, only: str | None = None) -> dict:
+    """Runs every section (``only``: that one) and returns the JSON document."""
     log = log or (lambda msg: None)
     t0 = time.perf_counter()
     doc = {"formation_mj_bench": 1, "mode": cfg.mode, "repeats": cfg.repeats,
            "config": dataclasses.asdict(cfg), "machine": machine_info(), "versions": versions(),
-           "blas_threads": blas_threads()}
-    log("seed scenario ...")
-    doc["seed"] = bench_seed(cfg)
-    log(f"scaling n = {', '.join(map(str, cfg.sizes))} (structured and dense) ...")
-    doc["scaling"], doc["dense"] = bench_scaling(cfg)
-    log(f"memory (subprocess, n = {cfg.memory_n}) ...")
-    doc["memory"] = bench_memory(cfg)
-    log("arms (3 x arm_6dof, 3 x arm_2link) ...")
-    doc["arms"] = bench_arms(cfg)
-    log(f"large group (subprocess, n = {cfg.large_n}{f', then {cfg.check_n}' if cfg.check_n else ''}) ...")
-    doc["large"] = bench_large(cfg)
-    doc["sweep"] = bench_sweep(cfg)
+           "blas_threads": blas_threads(), "only": only}
+    want = (lambda name: only is None or only == name)
+    if want("seed"):
+        log("seed scenario ...")
+        doc["seed"] = bench_seed(cfg)
+    if want("scaling"):
+        log(f"scaling n = {', '.join(map(str, cfg.sizes))} (structured and dense) ...")
+        doc["scaling"], doc["dense"] = bench_scaling(cfg)
+    if want("memory"):
+        log(f"memory (subprocess, n = {cfg.memory_n}) ...")
+        doc["memory"] = bench_memory(cfg)
+    if want("arms"):
+        log("arms (3 x arm_6dof, 3 x arm_2link) ...")
+        doc["arms"] = bench_arms(cfg)
+    if want("large"):
+        log(f"large group (subprocess, n = {cfg.large_n}{f', then {cfg.check_n}' if cfg.check_n else ''}) ...")
+        doc["large"] = bench_large(cfg)
+    if want("sweep"):
+        log("sweep (1 and 2 workers) ...")
+        doc["sweep"] = bench_sweep(cfg)
     doc["runtime_s"] = time.perf_counter() - t0
     doc["summary"] = summary(doc)
     return doc
@@ -848,6 +971,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=None, help="timed repetitions per figure (default 3, quick 2)")
     p.add_argument("--dense-budget", type=float, default=None, metavar="SECONDS",
                    help="dense stepping time per size and repeat before extrapolating (default 20)")
+    p.add_argument("--only", choices=SECTION_NAMES, default=None, metavar="SECTION",
+                   help=f"run one section only ({', '.join(SECTION_NAMES)}); its figures and targets alone")
     p.add_argument("--large", action="store_true",
                    help="also build and run 20 000 point masses for 3 steps (minutes, ~3 GB)")
     p.add_argument("--blas-threads", default="1", metavar="N",
@@ -871,7 +996,7 @@ def main(argv=None) -> int:
         cfg = dataclasses.replace(cfg, dense_budget=args.dense_budget)
     if args.large:
         cfg = dataclasses.replace(cfg, check_n=200 if args.quick else 20000)
-    doc = benchmark(cfg, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    doc = benchmark(cfg, log=lambda msg: print(msg, file=sys.stderr, flush=True), only=args.only)
     print(render(doc))
     args.json.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.json.with_name(f".{args.json.name}.tmp-{os.getpid()}")

@@ -713,23 +713,40 @@ def _pool_worker_init() -> None:
 
 
 def _indexed(item):
+    """(k, the pickled result of job k, its timing in the worker): the result is serialised
+    here, so that the job's time includes it (the pool then only copies the bytes)."""
+    import pickle
+    import time
+
+    start = time.perf_counter()
     k, job = item
-    return k, guarded_job(job)
+    r = guarded_job(job)
+    payload = pickle.dumps(r, protocol=pickle.HIGHEST_PROTOCOL)
+    return k, payload, {"job_s": time.perf_counter() - start, "sim_s": r.get("metrics", {}).get("wall_time_s")}
 
 
-def run_pool(job_list: list[Job], workers: int, log=None, *, sink=None) -> tuple[list, bool]:
+def run_pool(job_list: list[Job], workers: int, log=None, *, sink=None, timings: list | None = None
+             ) -> tuple[list, bool]:
     """Runs the jobs in local worker processes; (results in job order, interrupted).
 
     A job that raises gives ``{"index", "error"}`` (a failed row). Results are taken in the
     order they complete; ``sink(k, result)``, when given, is stored instead of the result (the
     sweep keeps only what the table needs). On Ctrl-C (or SIGTERM, which the CLI turns into
     one) the workers are terminated at once; the results of the runs that finished are
-    returned, the others are None."""
+    returned, the others are None. ``timings``, when given, is filled with one
+    ``{"job_s", "sim_s"}`` per finished job, in job order: the job's wall time in its worker
+    (from taking the job to its serialised result) and its simulation's (the step loop,
+    ``Result.wall_time``; None for a failed run)."""
+    import pickle
+
     results = [None] * len(job_list)
+    timed = [None] * len(job_list)
     pool = _pool_context().Pool(processes=max(1, min(workers, len(job_list))), initializer=_pool_worker_init)
     interrupted = False
     try:
-        for done, (k, r) in enumerate(pool.imap_unordered(_indexed, list(enumerate(job_list))), 1):
+        for done, (k, payload, timing) in enumerate(pool.imap_unordered(_indexed, list(enumerate(job_list))), 1):
+            r = pickle.loads(payload)
+            timed[k] = timing
             results[k] = sink(k, r) if sink else r
             if log:
                 log(f"  [{done}/{len(job_list)}] {job_list[k].name}" + (f" failed: {r['error']}" if "error" in r
@@ -743,6 +760,8 @@ def run_pool(job_list: list[Job], workers: int, log=None, *, sink=None) -> tuple
         raise
     finally:
         pool.join()
+    if timings is not None:
+        timings[:] = [x for x in timed if x is not None]
     return results, interrupted
 
 
