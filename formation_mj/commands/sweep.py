@@ -193,6 +193,12 @@ class Job:
     base_dir: str
     keep_dir: str | None = None
     memory: int = 0  # bytes its arrays need (formation_mj.simulation.runner.memory_estimate)
+    # (digest of ``data``, the Scenario it validated to on the driver) (:func:`jobs`): a worker
+    # on the driver's file system runs that Scenario instead of validating ``data`` again (one
+    # check of each run, not two) while ``data`` is still what was validated. None: validated
+    # where it runs (a Ray worker, whose files are local copies at other paths; jobs made
+    # elsewhere, e.g. by ``tune``).
+    validated: tuple | None = dataclasses.field(default=None, compare=False, repr=False)
 
 
 def load_spec(path, overrides=()) -> Spec:
@@ -387,7 +393,8 @@ def jobs(spec: Spec, *, keep_dir: Path | None = None, max_runs: int = MAX_RUNS) 
             out.append(Job(index=index, name=name, values=values, grid_point=g, sample=j,
                            seed=upd.get("seed", values.get("seed")), data=data, source=str(spec.base_path),
                            base_dir=str(spec.base_path.parent), keep_dir=str(keep_dir) if keep_dir else None,
-                           memory=memory_estimate(sc)))
+                           memory=memory_estimate(sc),
+                           validated=(data_digest(data), dataclasses.replace(sc, source=Path(spec.base_path)))))
     return out
 
 
@@ -447,16 +454,20 @@ def run_job(job: Job, *, keep_payload: bool = False, paths: dict | None = None) 
     from ..sinks import metrics as metrics_mod
     from ..simulation.runner import run
 
-    sc = scenario_from_dict(job.data, source=job.source, base_dir=job.base_dir)
-    plant = _plant(sc)
-    result = run(sc, plant=plant)
+    from ..model.builder import reusing_agents
+
+    sc = _scenario(job)
+    with reusing_agents():  # (the estimate model's agent file, checked and compiled once per process)
+        plant = _plant(sc)
+        result = run(sc, plant=plant)
     kwargs = {"ctrl_range": plant.ctrl_range()} if hasattr(plant, "ctrl_range") else {}
     m = metrics_mod.compute(result, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration,
                             scenario=sc, **kwargs)  # as `formation-mj run` computes them
     m.update(extra_metrics(result))
     e = np.abs(result.e)
-    norms = {"max_abs_e": e.max(axis=(1, 2)), "max_abs_e_L": e[:, 0].max(axis=1),
-             "max_abs_e_E": e[:, 1:].max(axis=(1, 2)) if e.shape[1] > 1 else np.zeros(len(result.t))}
+    e_L, e_E = metrics_mod.row_max(e[:, 0]), (metrics_mod.row_max(e[:, 1:]) if e.shape[1] > 1
+                                              else np.zeros(len(result.t)))
+    norms = {"max_abs_e": np.maximum(e_L, e_E), "max_abs_e_L": e_L, "max_abs_e_E": e_E}
     out = {"index": job.index, "metrics": m, "t": result.t, "norms": norms}
     if job.keep_dir or keep_payload:
         from ..outputs import json_safe as _json_safe
@@ -467,6 +478,21 @@ def run_job(job: Job, *, keep_payload: bool = False, paths: dict | None = None) 
         else:
             _write_kept(Path(job.keep_dir), job.name, result.arrays(), doc)
     return out
+
+
+def data_digest(data: dict) -> str:
+    """A digest of a scenario document (its JSON form, keys sorted)."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=repr).encode()).hexdigest()
+
+
+def _scenario(job: Job):
+    """The job's Scenario: the one the driver validated ``job.data`` to, if ``data`` is still
+    that document; else ``data`` validated here."""
+    if job.validated is not None and job.validated[0] == data_digest(job.data):
+        return job.validated[1]
+    return scenario_from_dict(job.data, source=job.source, base_dir=job.base_dir)
 
 
 #: Plants built in this process, by everything their build can read (a sweep's runs mostly
@@ -663,7 +689,8 @@ def localize(job: Job, bundles: dict) -> tuple[Job, dict]:
         data[section] = dict(data[section])
         data[section]["model"] = str(folder / bundle.entry)
         paths[str(folder)] = bundle.root
-    return dataclasses.replace(job, data=data, base_dir=str(next(iter(paths), job.base_dir)), keep_dir=None), paths
+    return dataclasses.replace(job, data=data, base_dir=str(next(iter(paths), job.base_dir)), keep_dir=None,
+                               validated=None), paths  # (validated here: its files are at other paths)
 
 
 def _ray_task(job: Job, keep: bool, sections: tuple, *bundles) -> dict:
@@ -952,7 +979,7 @@ def run_ray(job_list: list[Job], address: str, workers: int | None = None, log=N
 
         def submit(k, attempt):
             sections, brefs = args[k]
-            ref = task.remote(dataclasses.replace(job_list[k], keep_dir=None), keep, sections, *brefs)
+            ref = task.remote(dataclasses.replace(job_list[k], keep_dir=None, validated=None), keep, sections, *brefs)
             pending[ref] = (k, attempt)
 
         results = [None] * len(job_list)

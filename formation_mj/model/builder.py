@@ -18,7 +18,9 @@ per-agent ``(n, m)`` blocks.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 import re
 import warnings
 from pathlib import Path
@@ -135,7 +137,7 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
         ModelError: the agent file cannot be used.
     """
     agent_path = Path(agent_path)
-    info = inspect_agent(agent_path, underactuated=underactuated, adaptation=adaptation)
+    info, compiled_agent = _agent(agent_path, underactuated, adaptation)
     if count < 1:
         raise ValueError("count must be >= 1")
     if masses is not None:
@@ -177,7 +179,6 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
     template = parse_agent(agent_path, adaptation)
     template.option = spec.option
     root = root_body(template, agent_path)
-    compiled_agent = compile_spec(parse_agent(agent_path, adaptation))
     arena = arena_bytes(compiled_agent, count, actuators=info.dof + states, world=world)
     if arena is not None:
         spec.memory = arena
@@ -229,6 +230,49 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
     except Exception as exc:
         raise ModelError(agent_path, f"the composed model does not compile: {str(exc).splitlines()[0]}") from None
     return model, _layout(model, info, count, states), info
+
+
+#: Agent files checked and compiled in this process (:func:`_agent`), used while
+#: :func:`reusing_agents` is on; the last few kept.
+_AGENTS: dict = {}
+_AGENTS_KEPT = 4
+_REUSE = [False]
+
+
+@contextlib.contextmanager
+def reusing_agents():
+    """Within it, :func:`build` takes an agent file that it inspected and compiled before in this
+    process, unchanged since (its size and modification time, as a sweep's plant cache), from
+    that earlier build instead of parsing, compiling and checking it again: a sweep worker's
+    runs build one agent file over and over (each run's estimate model). The composed model is
+    built as before; tests/test_sweep.py checks the runs' arrays are the same bit for bit."""
+    before, _REUSE[0] = _REUSE[0], True
+    try:
+        yield
+    finally:
+        _REUSE[0] = before
+
+
+def _agent(path: Path, underactuated: bool, adaptation: Adaptation):
+    """(AgentInfo, the compiled agent file alone): :func:`inspect_agent` (which raises on an
+    unusable file) and a fresh parse compiled, or their earlier results (:func:`reusing_agents`)."""
+    key = None
+    if _REUSE[0]:
+        try:
+            st = os.stat(path)
+            key = (os.path.abspath(path), st.st_size, st.st_mtime_ns, underactuated, adaptation)
+            hash(key)
+        except (OSError, TypeError):
+            key = None
+        if key in _AGENTS:
+            return _AGENTS[key]
+    found = (inspect_agent(path, underactuated=underactuated, adaptation=adaptation),
+             compile_spec(parse_agent(path, adaptation)))
+    if key is not None:
+        while len(_AGENTS) >= _AGENTS_KEPT:
+            _AGENTS.pop(next(iter(_AGENTS)))
+        _AGENTS[key] = found
+    return found
 
 
 GROUP = 32

@@ -262,7 +262,9 @@ class Physical:
         if name == "q_des":
             return desired_configuration(self.phi, r.qa_des)
         if name == "qvel_des":
-            vel = sample_rows(self.reference, self.times, self.chunk, self.log_every, len(r.t))[1]
+            vel = getattr(self.inner, "_vel", None)  # sampled with q_a^d by the same call, if it was
+            if vel is None or len(vel) != len(r.t):
+                vel = sample_rows(self.reference, self.times, self.chunk, self.log_every, len(r.t))[1]
             return desired_configuration(self.phi, vel)
         if name == "e_q":
             return r.q - r.q_des

@@ -25,6 +25,23 @@ def _trapz(y: np.ndarray, t: np.ndarray) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
+def row_max(a: np.ndarray) -> np.ndarray:
+    """(N,) the maximum over every axis but the first of an (N, ...) array of magnitudes (a >= 0,
+    e.g. abs(x); a NaN propagates as in numpy's max): the values of ``a.max(axis=(1, ...))``. With
+    few columns it runs column by column (numpy reduces a short trailing axis several times
+    slower); a maximum is exact, so the order does not change a bit."""
+    if a.ndim < 2 or len(a) == 0:
+        return a.max(axis=tuple(range(1, a.ndim)))
+    flat = a.reshape(len(a), -1)
+    k = flat.shape[1]
+    if not 0 < k <= 64:
+        return flat.max(axis=1)
+    out = flat[:, 0].copy()
+    for j in range(1, k):
+        np.maximum(out, flat[:, j], out=out)
+    return out
+
+
 def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
     """The first time after which max |err| stays below ``threshold`` (None: never)."""
     above = np.flatnonzero(err >= threshold)
@@ -54,10 +71,10 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     """
     t = result.t
     e = np.abs(result.e)
-    eL = e[:, 0].max(axis=1)
-    eE = e[:, 1:].max(axis=(1, 2)) if e.shape[1] > 1 else np.zeros_like(eL)
+    eL = row_max(e[:, 0])
+    eE = row_max(e[:, 1:]) if e.shape[1] > 1 else np.zeros_like(eL)
     label, own = _own_error(result, scenario)
-    per_row = e.max(axis=(1, 2)) if own is None else np.abs(own).max(axis=1)
+    per_row = np.maximum(eL, eE) if own is None else np.abs(own).max(axis=1)
     ts = settling_time(t, per_row, threshold)
     start = after if after is not None else (ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0]))
     rule = ("metrics.after" if after is not None else "settling_time" if ts is not None else "last_20_percent")
@@ -113,7 +130,7 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         out["saturated_fraction"] = [float(x) for x in sat.any(axis=2).mean(axis=0)]
         out["saturated_fraction_any"] = float(sat.any(axis=(1, 2)).mean())
     if result.s is not None:
-        s = np.abs(result.s).max(axis=(1, 2))
+        s = row_max(np.abs(result.s))
         out["max_abs_s"] = float(s.max())
         out["max_abs_s_after"] = float(s[w].max()) if w.any() else None
     if scenario is not None:
@@ -143,8 +160,8 @@ def physical_error(result: Result, threshold: float, w: np.ndarray, after: float
     and the steady band from there (from ``after`` when given; the last 20 % of the run when
     it never settles), and the velocity error edot_q in the window."""
     t = result.t
-    eq = np.abs(result.e_q).max(axis=(1, 2))
-    eqd = np.abs(result.edot_q).max(axis=(1, 2))
+    eq = row_max(np.abs(result.e_q))
+    eqd = row_max(np.abs(result.edot_q))
     ts = settling_time(t, eq, threshold)
     start = after if after is not None else (ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0]))
     wq = t >= start
@@ -184,8 +201,8 @@ def disturbance_rejection(result: Result, disturbances, threshold: float) -> dic
     two of the decomposed e (``peak_error``, ``recovery_time``); RMS of e_q and of e while
     persistent disturbances act."""
     t = result.t
-    err = np.abs(result.e).max(axis=(1, 2))
-    err_q = np.abs(result.e_q).max(axis=(1, 2))
+    err = row_max(np.abs(result.e))
+    err_q = row_max(np.abs(result.e_q))
     kicks = sorted(disturbances.kicks())
     rows = []
     for k, (tk, agents) in enumerate(kicks):
