@@ -71,6 +71,7 @@ def test_runs_reusing_the_checked_agent_file_give_the_fresh_arrays_bit_for_bit()
     builder._AGENTS.clear()
     fresh = _arrays(b, reuse=False)
     builder._AGENTS.clear()
+    builder._MODELS.clear()  # (no composition from an earlier test)
     _arrays(a, reuse=True)
     assert len(builder._AGENTS) == 1  # the agent file, checked once
     calls = []
@@ -81,6 +82,24 @@ def test_runs_reusing_the_checked_agent_file_give_the_fresh_arrays_bit_for_bit()
     finally:
         builder.inspect_agent = real
     assert calls == []  # taken from the earlier build
+    _equal(fresh, again)
+
+
+def test_a_run_whose_estimate_was_built_before_gives_the_fresh_arrays_bit_for_bit():
+    jobs = _jobs()
+    a, b = jobs[0], jobs[4]  # draw 0 at both gains: the same estimate model
+    assert a.values["estimate.masses"] == b.values["estimate.masses"]
+    builder._AGENTS.clear()
+    builder._MODELS.clear()
+    fresh = _arrays(b, reuse=False)
+    _arrays(a, reuse=True)
+    models = dict(builder._MODELS)
+    again = _arrays(b, reuse=True)
+    assert builder._MODELS == models  # b's estimate model was a's: not built again
+    _equal(fresh, again)
+
+
+def _equal(fresh: dict, again: dict) -> None:
     assert sorted(fresh) == sorted(again)
     for k in fresh:
         assert np.asarray(fresh[k]).tobytes() == np.asarray(again[k]).tobytes(), k

@@ -135,8 +135,45 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
 
     Raises:
         ModelError: the agent file cannot be used.
+
+    Within :func:`reusing_agents`, a composition built before in this process from the same
+    arguments and the unchanged agent file is returned again (its model is never changed by a
+    run, which simulates in its own MjData).
     """
-    agent_path = Path(agent_path)
+    key = _build_key(agent_path, count, masses, world, underactuated, force_limits, base_positions, adaptation,
+                     states)
+    if key in _MODELS:
+        return _MODELS[key]
+    built = _build(Path(agent_path), count, masses=masses, world=world, underactuated=underactuated,
+                   force_limits=force_limits, base_positions=base_positions, adaptation=adaptation, states=states)
+    if key is not None:
+        while len(_MODELS) >= _MODELS_KEPT or (_MODELS and sum(m.nbuffer for m, _, _ in _MODELS.values())
+                                               + built[0].nbuffer > _MODELS_BYTES):
+            _MODELS.pop(next(iter(_MODELS)))
+        _MODELS[key] = built
+    return built
+
+
+def _build_key(agent_path, count, masses, world, underactuated, force_limits, base_positions, adaptation, states):
+    """What a build reads, as bytes (None: not reusing, or not expressible)."""
+    import pickle
+
+    if not _REUSE[0]:
+        return None
+    try:
+        st = os.stat(agent_path)
+        arrays = [None if a is None else np.asarray(a, dtype=float).tobytes() for a in (masses, force_limits,
+                                                                                       base_positions)]
+        return pickle.dumps((os.path.abspath(agent_path), st.st_size, st.st_mtime_ns, count, arrays,
+                             [None if a is None else np.shape(a) for a in (masses, force_limits, base_positions)],
+                             world, underactuated, adaptation, states))
+    except Exception:  # noqa: BLE001  (anything unpicklable or unstattable: built, as without reuse)
+        return None
+
+
+def _build(agent_path: Path, count: int, *, masses, world: World, underactuated: bool, force_limits,
+           base_positions, adaptation: Adaptation, states: int):
+    """:func:`build` itself."""
     info, compiled_agent = _agent(agent_path, underactuated, adaptation)
     if count < 1:
         raise ValueError("count must be >= 1")
@@ -236,6 +273,12 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
 #: :func:`reusing_agents` is on; the last few kept.
 _AGENTS: dict = {}
 _AGENTS_KEPT = 4
+#: Compositions built in this process (:func:`build`), used while :func:`reusing_agents` is on:
+#: a sweep's runs with a common random draw (one estimate for every grid point) build the same
+#: estimate model again. The last 32 kept, and at most 256 MiB of models.
+_MODELS: dict = {}
+_MODELS_KEPT = 32
+_MODELS_BYTES = 256 * 2**20
 _REUSE = [False]
 
 
@@ -243,9 +286,10 @@ _REUSE = [False]
 def reusing_agents():
     """Within it, :func:`build` takes an agent file that it inspected and compiled before in this
     process, unchanged since (its size and modification time, as a sweep's plant cache), from
-    that earlier build instead of parsing, compiling and checking it again: a sweep worker's
-    runs build one agent file over and over (each run's estimate model). The composed model is
-    built as before; tests/test_sweep.py checks the runs' arrays are the same bit for bit."""
+    that earlier build instead of parsing, compiling and checking it again, and a composition
+    of the same arguments from the earlier build of it: a sweep worker's runs build one agent
+    file over and over (each run's estimate model, the same one for the grid points of a common
+    random draw). tests/test_sweep_cost.py checks the runs' arrays are the same bit for bit."""
     before, _REUSE[0] = _REUSE[0], True
     try:
         yield
