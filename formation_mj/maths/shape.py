@@ -75,6 +75,8 @@ def row_max(x: np.ndarray) -> np.ndarray:
     """max over every axis but the first of x (N, ...) -> (N,): the values of
     ``x.max(axis=(1, ...))``, reduced over the contiguous columns of the transpose (numpy
     reduces a few trailing values at a time, one row after another: ~20x slower for (5001, 8))."""
+    if x.ndim < 2 or len(x) == 0:
+        return x.max(axis=tuple(range(1, x.ndim)))
     x = np.reshape(x, (x.shape[0], int(np.prod(x.shape[1:]))))
     return np.ascontiguousarray(x.T).max(axis=0)
 
