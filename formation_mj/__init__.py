@@ -10,9 +10,26 @@ Public API::
 
 from . import _gl  # noqa: F401  (must run before the first import of mujoco)
 from .errors import FormationError, ModelError, ScenarioError
-from .simulation.runner import Plant, build_plant, run
-from .model.scenario import Scenario, load_scenario, scenario_from_dict
-from .simulation.sim import Result
+
+#: The public names, imported on first use (PEP 562) so that ``formation-mj list``, ``validate``
+#: and ``--help`` do not load the simulation core and its compiled kernels (~2 s of imports).
+_LAZY = {"Plant": "simulation.runner", "build_plant": "simulation.runner", "run": "simulation.runner",
+         "Scenario": "model.scenario", "load_scenario": "model.scenario",
+         "scenario_from_dict": "model.scenario", "Result": "simulation.sim"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
 
 __all__ = [
     "FormationError", "ModelError", "ScenarioError", "Plant", "Result", "Scenario", "build_plant",

@@ -343,11 +343,11 @@ def test_6_ctrl_c_stops_a_tune_with_workers_and_keeps_the_finished_evaluations(t
 
 def test_7_tune_memory_check_counts_the_workers(monkeypatch, tmp_path, capsys):
     """--workers N runs N evaluations at once: the memory estimate must fit N times."""
-    from formation_mj.simulation import runner
+    from formation_mj.simulation import memory
     from formation_mj.model.scenario import load_scenario
 
-    need = runner.memory_estimate(load_scenario(SEED_FILE, ["duration=100"]))
-    monkeypatch.setattr(runner, "available_memory", lambda: int(need * 1.5))
+    need = memory.memory_estimate(load_scenario(SEED_FILE, ["duration=100"]))
+    monkeypatch.setattr(memory, "available_memory", lambda: int(need * 1.5))
     argv = ["tune", str(SEED_FILE), "--params", "controller.kp", "--objective", "ise", "--budget", "2",
             "--set", "duration=100", "--quiet"]
     assert main(argv + ["--workers", "2", "--out", str(tmp_path / "a")]) == 2
@@ -524,9 +524,10 @@ def test_2_an_unreachable_ray_address_fails_within_the_timeout(tmp_path):
 
 
 def test_7_sweep_runs_at_once_must_fit_in_memory(tmp_path, monkeypatch, capsys):
+    import formation_mj.simulation.memory as memory
     import formation_mj.simulation.runner as runner
 
-    monkeypatch.setattr(runner, "available_memory", lambda: 2**20)  # 1 MiB: less than one run's arrays
+    monkeypatch.setattr(memory, "available_memory", lambda: 2**20)  # 1 MiB: less than one run's arrays
     monkeypatch.setattr(runner, "run", lambda *a, **k: pytest.fail("ran although it cannot fit"))
     out = tmp_path / "o"
     code = main(["sweep", str(ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"), "--out", str(out),

@@ -197,3 +197,24 @@ def test_no_module_imports_a_higher_layer():
     bad = [f"{m}:{line} -> {t}" for m in modules for t, line in edges[m]
            if t in modules and rank[_layer(t)] > rank[_layer(m)]]
     assert not bad, "imports of a higher layer:\n  " + "\n  ".join(sorted(bad))
+
+
+def test_listing_and_validating_load_no_simulation_core():
+    """`formation-mj list`, `validate` and `--help` answer without loading the simulation core
+    and numba (about 2 s of imports): the package's public names and the commands' imports of
+    the runner are lazy. In a fresh interpreter, so that nothing else imported them first."""
+    import subprocess
+    import sys
+
+    code = ("import sys, io, contextlib\n"
+            "from formation_mj.commands.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    assert main(['list']) == 0\n"
+            "    assert main(['validate', 'scenarios/seed_ch6_ct.toml']) == 0\n"
+            "heavy = sorted(k for k in sys.modules if k == 'numba' or k.startswith('formation_mj.simulation.')\n"
+            "               and k != 'formation_mj.simulation.memory')\n"
+            "assert not heavy, heavy\n"
+            "import formation_mj\n"
+            "assert callable(formation_mj.run) and 'formation_mj.simulation.runner' in sys.modules\n")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -205,7 +205,7 @@ def cmd_run(args) -> int:
 
 def check_memory(sc) -> None:
     """Refuses (exit 2) a run whose arrays cannot fit in memory."""
-    from ..simulation.runner import check_memory as _check
+    from ..simulation.memory import check_memory as _check
 
     _check(sc)
 

@@ -402,7 +402,7 @@ def add_arguments(p) -> None:
 
 def cmd(args) -> int:
     from ..outputs import EXIT_DIVERGED, EXIT_INVALID, EXIT_OK, OutputSet, check_name, error
-    from ..simulation.runner import check_memory
+    from ..simulation.memory import check_memory
 
     names = None
     if args.controllers is not None:

@@ -126,7 +126,7 @@ def memory_estimate(scenario, exp: Experiment) -> int:
 
 
 def _check_memory(path, scenario, exp: Experiment, key: str) -> None:
-    from ..simulation.runner import available_memory
+    from ..simulation.memory import available_memory
 
     need, have = memory_estimate(scenario, exp), available_memory()
     if need > have:

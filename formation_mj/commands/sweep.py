@@ -49,7 +49,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScenarioError
-from ..simulation.runner import memory_estimate
 from ..model.scenario import Checker, apply_overrides, read_toml, scenario_from_dict
 
 SPEC_KEYS = ("name", "description", "base", "seed", "samples", "set", "axes", "summary")
@@ -393,14 +392,14 @@ def jobs(spec: Spec, *, keep_dir: Path | None = None, max_runs: int = MAX_RUNS) 
             out.append(Job(index=index, name=name, values=values, grid_point=g, sample=j,
                            seed=upd.get("seed", values.get("seed")), data=data, source=str(spec.base_path),
                            base_dir=str(spec.base_path.parent), keep_dir=str(keep_dir) if keep_dir else None,
-                           memory=memory_estimate(sc),
+                           memory=_memory_estimate(sc),
                            validated=(data_digest(data), dataclasses.replace(sc, source=Path(spec.base_path)))))
     return out
 
 
 def check_memory(job_list: list[Job], workers: int) -> None:
     """The largest runs, one per worker at once, must fit in the available memory (exit 2)."""
-    from ..simulation.runner import available_memory
+    from ..simulation.memory import available_memory
 
     if not job_list:
         return
@@ -478,6 +477,12 @@ def run_job(job: Job, *, keep_payload: bool = False, paths: dict | None = None) 
         else:
             _write_kept(Path(job.keep_dir), job.name, result.arrays(), doc)
     return out
+
+
+def _memory_estimate(sc) -> int:
+    from ..simulation.memory import memory_estimate
+
+    return memory_estimate(sc)
 
 
 def data_digest(data: dict) -> str:

@@ -531,7 +531,7 @@ def add_arguments(p) -> None:
 
 def cmd(args) -> int:
     from ..outputs import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, OutputSet, error as _error
-    from ..simulation.runner import check_memory
+    from ..simulation.memory import check_memory
 
     for flag, v, ok in (("--budget", args.budget, 2 <= args.budget <= 100000),
                         ("--workers", args.workers, args.workers >= 1),
