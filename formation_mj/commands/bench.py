@@ -929,25 +929,20 @@ def benchmark(cfg: Config, *, log=None, only: str | None = None) -> dict:
     doc = {"formation_mj_bench": 1, "mode": cfg.mode, "repeats": cfg.repeats,
            "config": dataclasses.asdict(cfg), "machine": machine_info(), "versions": versions(),
            "blas_threads": blas_threads(), "only": only}
-    want = (lambda name: only is None or only == name)
-    if want("seed"):
-        log("seed scenario ...")
-        doc["seed"] = bench_seed(cfg)
-    if want("scaling"):
-        log(f"scaling n = {', '.join(map(str, cfg.sizes))} (structured and dense) ...")
-        doc["scaling"], doc["dense"] = bench_scaling(cfg)
-    if want("memory"):
-        log(f"memory (subprocess, n = {cfg.memory_n}) ...")
-        doc["memory"] = bench_memory(cfg)
-    if want("arms"):
-        log("arms (3 x arm_6dof, 3 x arm_2link) ...")
-        doc["arms"] = bench_arms(cfg)
-    if want("large"):
-        log(f"large group (subprocess, n = {cfg.large_n}{f', then {cfg.check_n}' if cfg.check_n else ''}) ...")
-        doc["large"] = bench_large(cfg)
-    if want("sweep"):
-        log("sweep (1 and 2 workers) ...")
-        doc["sweep"] = bench_sweep(cfg)
+    sections = [
+        ("seed", "seed scenario", lambda: {"seed": bench_seed(cfg)}),
+        ("scaling", f"scaling n = {', '.join(map(str, cfg.sizes))} (structured and dense)",
+         lambda: dict(zip(("scaling", "dense"), bench_scaling(cfg)))),
+        ("memory", f"memory (subprocess, n = {cfg.memory_n})", lambda: {"memory": bench_memory(cfg)}),
+        ("arms", "arms (3 x arm_6dof, 3 x arm_2link)", lambda: {"arms": bench_arms(cfg)}),
+        ("large", f"large group (subprocess, n = {cfg.large_n}{f', then {cfg.check_n}' if cfg.check_n else ''})",
+         lambda: {"large": bench_large(cfg)}),
+        ("sweep", "sweep (1 and 2 workers)", lambda: {"sweep": bench_sweep(cfg)}),
+    ]
+    for name, what, measure in sections:
+        if only is None or only == name:
+            log(f"{what} ...")
+            doc.update(measure())
     doc["runtime_s"] = time.perf_counter() - t0
     doc["summary"] = summary(doc)
     return doc
