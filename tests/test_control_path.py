@@ -71,7 +71,7 @@ def test_the_time_probe_requires_one_match_of_each_sentinel():
 
 @pytest.mark.parametrize("changes, fragment", [
     ({}, None),
-    ({"sensing": {"rate": 100.0}}, "sensing"),
+    ({"sensing": {"rate": 100.0}}, None),  # sensing: the integrator stages compiled (simulation.sensed_path)
     ({"agents": {"model": "arm_2link", "count": 3, "masses": [1.0, 1.2, 0.8],
                  "initial_positions": [[0.1, 0.2], [0.0, 0.3], [-0.1, 0.1]], "_replace": True},
       "average": {"kind": "polynomial", "coefficients": [[0.2], [0.4]], "_replace": True},

@@ -223,7 +223,7 @@ def test_a_published_robot_runs_compiled_where_it_can_and_says_why_not(law, monk
 
 def test_the_gap_no_longer_refuses_configuration_dependent_inertia():
     assert sim_mod._compiled_gap(native=True, fast=True) is None
-    assert "sensing" in sim_mod._compiled_gap(native=True, fast=False, sensing=object())
+    assert sim_mod._compiled_gap(native=True, fast=True, sensing="the sensed path's reason") == "the sensed path's reason"
     assert sim_mod._compiled_gap(native=True, fast=True, direct=False, reason="why") == "why"
 
 

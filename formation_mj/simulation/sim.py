@@ -35,7 +35,7 @@ import time as _time
 import mujoco
 import numpy as np
 
-from . import _kernels, _native
+from . import _kernels, _native, sensed_path
 from . import plant as plant_mod
 from ..model.builder import Layout
 from .law_stage import KernelStage, PythonStage, StepClock
@@ -143,10 +143,13 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
         rec = Recorder(timing.rows, n, m, sliding, layout.n_act)
         if plant.n_z:
             rec.z = np.zeros((timing.rows, plant.n_z))
-        gap = _compiled_gap(native=native, fast=False, sensing=sensing, underactuated=layout.n_act not in (None, m),
-                            law=controller.NAME)
+        sensed = None if sensing is None else sensed_path.gap(plant)
+        gap = _compiled_gap(native=native, fast=sensing is not None, sensing=sensed,
+                            underactuated=sensing is None and layout.n_act not in (None, m), law=controller.NAME)
         part = PythonStage(plant, controller=controller, params=params, refs=refs, dist=dist, clock=clock,
                            recorder=rec, hold=timing.hold, sensing=sensing, seed=seed)
+        if sensing is not None and gap is None:  # the integrator stages compiled (simulation.sensed_path)
+            return _sensed_stage(part, plant, refs=refs, dist=dist, hold=timing.hold)
         return _Stage(part, callback=part, clock=clock, gap=gap)
     rec = KernelRecorder(timing.rows, n, m, sliding, eager_ua=not plant.constant_M)
     part = KernelStage(plant, fast, refs=refs, dist=dist, clock=clock, recorder=rec, hold=timing.hold)
@@ -170,6 +173,22 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
         return _Stage(part, callback=part, clock=clock, gap=gap)
     C, keep = _native_context(part, plant, refs=refs, dist=dist, hold=timing.hold, est_fns=est_fns)
     return _Stage(part, callback=_native.control.ctypes, clock=NativeClock(C, refs, dist, keep=keep), gap=None)
+
+
+def _sensed_stage(part: PythonStage, plant, *, refs, dist, hold: int) -> _Stage:
+    """A sensed run's stage: the compiled callback for the integrator stages and the Python
+    stage ``part`` at each step's boundary (:mod:`formation_mj.simulation.sensed_path`), or ``part``
+    alone with the reason when the compiled callback is unavailable or would not be bit-identical."""
+    ok, gap = _native.available(plant.model, plant.data)
+    if not ok:
+        _warn_fallback(gap)
+        return _Stage(part, callback=part, clock=part.clock, gap=gap)
+    C, keep = sensed_path.context(part, plant, refs=refs, dist=dist, hold=hold)
+    gap = sensed_path.probe(C, plant, keep["PH"][0], refs=refs, dist=dist)
+    if gap is not None:
+        return _Stage(part, callback=part, clock=part.clock, gap=gap)
+    return _Stage(part, callback=_native.control.ctypes, clock=sensed_path.SensedClock(C, part, refs, dist, keep=keep),
+                  gap=None)
 
 
 def _native_context(part: KernelStage, plant, *, refs, dist, hold: int, est_fns) -> tuple[np.ndarray, dict]:
@@ -280,8 +299,8 @@ def _compiled_gap(*, native, fast, direct=True, est_fns=None, sensing=None, unde
     (then :func:`formation_mj.simulation._native.available` has the last word)."""
     if not native:
         return "the Python callback was asked for (native=False)"
-    if sensing is not None:
-        return "runs with sensing use the Python callback (the sensor and estimator are Python)"
+    if sensing is not None:  # the reason of simulation.sensed_path.gap
+        return sensing
     if underactuated:
         return "under-actuated agents use the Python callback"
     if not fast:

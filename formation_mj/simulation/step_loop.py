@@ -52,7 +52,7 @@ class StepLoop:
             for i, gids in enumerate(layout.geom_ids):
                 self.geom_agent[gids] = i
         self.loop = None
-        if self.C is not None and bounded_memory(model):
+        if self.C is not None and bounded_memory(model) and not getattr(clock, "steps_in_python", False):
             self.loop = _native.loop_layout(data)
         self.warnings, self.reset = [], False
 

@@ -1,0 +1,148 @@
+"""Runs with sensing on the compiled control path (formation_mj.simulation.sensed_path): the
+integrator stages in the compiled callback, each step's boundary (sensor, estimator, the law
+at sample steps, the row) in the Python stage itself. The Python callback is the reference:
+every recorded array is bit-identical."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+
+import formation_mj
+from conftest import ROOT, seed
+from formation_mj import controllers
+from formation_mj.sinks import metrics
+from formation_mj.simulation import sensed_path
+from formation_mj.simulation import sim as sim_mod
+from formation_mj.simulation.runner import build_estimate
+from formation_mj.simulation.sim import simulate
+
+NOISY = {"rate": 100.0, "position_noise": [0.002, 0.002], "quantization": [0.001, 0.001], "delay": 0.01}
+DISTURBANCES = [{"kind": "sinusoid", "agents": [2], "amplitude": [40.0, 25.0], "omega": [0.8, 1.3]},
+                {"kind": "kick", "agents": [0], "impulse": [60.0, -30.0], "time": 1.3}]
+ARM = {"agents": {"model": "arm_2link", "count": 3, "masses": [1.0, 1.2, 0.8],
+                  "initial_positions": [[0.1, 0.2], [0.0, 0.3], [-0.1, 0.1]], "_replace": True},
+       "average": {"kind": "polynomial", "coefficients": [[0.2], [0.4]], "_replace": True},
+       "formation": {"initial": [[0.1, 0.0], [0.1, 0.0]], "_replace": True}, "sim": {"gravity": [0, 0, -9.81]}}
+
+
+def _kwargs(sc):
+    return dict(controller=controllers.get(sc.controller), params=sc.controller_params, reference=sc.reference,
+                q0=sc.agents.initial_positions, v0=sc.agents.initial_velocities, duration=sc.duration,
+                control=sc.sim.control, control_period=sc.sim.control_period, log_every=sc.output.log_every,
+                disturbances=sc.disturbances, disturbance_belief=sc.estimate.disturbance, sensing=sc.sensing,
+                seed=sc.seed, decomposition=sc.decomposition)
+
+
+def _both(sc):
+    plant = formation_mj.build_plant(sc)
+    a = simulate(plant.model, plant.layout, native=True, estimate=build_estimate(sc), **_kwargs(sc))
+    b = simulate(plant.model, plant.layout, native=False, estimate=build_estimate(sc), **_kwargs(sc))
+    return a, b
+
+
+def _assert_identical(a, b):
+    assert a.control_path == "compiled", a.control_path_reason
+    assert b.control_path == "python"
+    assert a.diverged is None
+    arrays = a.arrays()
+    assert {"q_hat", "qvel_hat", "q", "qvel", "T", "e"} <= set(arrays)
+    assert arrays.keys() == b.arrays().keys()
+    for k, v in arrays.items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+
+
+@pytest.mark.parametrize("changes", [
+    {"sensing": {**NOISY, "velocity": "kalman", "process_noise": 1.0}},
+    {"sensing": {**NOISY, "velocity": "differentiation", "cutoff": 10.0}},
+    {"sensing": {"rate": 20.0, "velocity": "exact"}},
+    {"sensing": {**NOISY, "velocity": "kalman"}, "estimate": {"masses": [37, 24, 35, 9]}},
+    {"sensing": {**NOISY, "velocity": "kalman"}, "disturbances": DISTURBANCES, "estimate": {"disturbance": 1.0}},
+    {"sensing": {**NOISY, "rate": 25.0, "delay": 0.08, "velocity": "differentiation", "cutoff": 5.0},
+     "output": {"log_every": 5}},
+    {"sensing": {**NOISY, "velocity": "kalman"}, "controller": {
+        "kind": "sliding_mode", "lambda": 2.0, "gamma": 200.0, "m1": 120.0, "switching": "saturation",
+        "boundary_layer": 0.5, "_replace": True}},
+    {"sensing": {**NOISY, "velocity": "kalman"}, "sim": {"integrator": "Euler"}},
+], ids=["kalman", "differentiation", "exact", "estimate", "disturbed", "slow-sensor-log_every", "smc", "euler"])
+def test_sensed_runs_on_the_compiled_path_are_bit_identical_to_the_python_callback(changes):
+    """Point masses (the bundled seed): every estimator, noise, quantisation, delay, an
+    estimate model, disturbances with the controller told of them, a sensor slower than the
+    timestep (the law held over 4 steps) with every 5th row recorded, another law and another
+    integrator (one stage per step)."""
+    sc = formation_mj.scenario_from_dict(seed(duration=3.0, **copy.deepcopy(changes)))
+    a, b = _both(sc)
+    _assert_identical(a, b)
+    if sc.sensing.velocity != "exact":
+        assert np.abs(a.q_hat - a.q).max() > 1e-4  # the estimates are the sensor's, not the state
+
+
+def test_reference_chunks_reloaded_mid_run_change_no_number(monkeypatch):
+    """A 4-step reference (and disturbance) chunk: the tables the compiled stages read are
+    reloaded 75 times by the sensed clock, in step with the Python stage's lookups."""
+    real_init = sim_mod._ReferenceTable.__init__
+    monkeypatch.setattr(sim_mod._ReferenceTable, "__init__", lambda self, *args, chunk=None: real_init(self, *args, chunk=4))
+    sc = formation_mj.scenario_from_dict(seed(duration=3.0, sensing={**NOISY, "velocity": "kalman"},
+                                              disturbances=copy.deepcopy(DISTURBANCES)))
+    a, b = _both(sc)
+    _assert_identical(a, b)
+
+
+def test_configuration_dependent_agents_holonomic_run_compiled_integrated_keep_python():
+    """2-link arms with sensing: under the holonomic decomposition the stages' S is constant
+    (the compiled stages use its phi) and the run is compiled and bit-identical; under the
+    integrated one phi(q) changes at every stage and the run keeps the Python callback, saying why."""
+    arm = copy.deepcopy(ARM)
+    arm["controller"] = {"kind": "computed_torque", "kp": 25.0, "kv": 10.0, "_replace": True}
+    sens = {"rate": 100.0, "position_noise": [0.001, 0.001], "velocity": "kalman"}
+    sc = formation_mj.scenario_from_dict(seed(duration=1.0, sensing=dict(sens), decomposition={"kind": "holonomic"},
+                                              **copy.deepcopy(arm)))
+    a, b = _both(sc)
+    _assert_identical(a, b)
+    sc = formation_mj.scenario_from_dict(seed(duration=0.3, sensing=dict(sens), decomposition={"kind": "integrated"},
+                                              **copy.deepcopy(arm)))
+    r = formation_mj.run(sc)
+    assert r.control_path == "python"
+    assert "integrated decomposition" in r.control_path_reason and "\n" not in r.control_path_reason
+
+
+def test_the_probe_refuses_weights_the_compiled_stages_do_not_sum_like_numpy():
+    """The probe compares the q_L ctrl the compiled callback writes with numpy's (S qdot)_L;
+    weights other than the context's (a last-bit change) must be refused, the data restored."""
+    sc = formation_mj.scenario_from_dict(seed(duration=1.0, sensing={**NOISY, "velocity": "kalman"}))
+    plant_ = formation_mj.build_plant(sc)
+    from formation_mj.simulation import plant as plant_mod
+    from formation_mj.simulation.law_stage import PythonStage, StepClock
+    from formation_mj.simulation.recorder import Recorder
+    from formation_mj.simulation.sources import ReferenceTable
+
+    kw = _kwargs(sc)
+    p = plant_mod.start(plant_.model, plant_.layout, q0=kw["q0"], v0=kw["v0"], estimate=None,
+                        decomposition="holonomic", controller=kw["controller"], params=kw["params"], n_z=0)
+    n, m = p.layout.n, p.layout.m
+    refs = ReferenceTable(sc.reference, p.model.opt.timestep, 100, (3, n, m))
+    part = PythonStage(p, controller=kw["controller"], params=kw["params"], refs=refs, dist=None,
+                       clock=StepClock(), recorder=Recorder(101, n, m, False, None), hold=1, sensing=sc.sensing, seed=3)
+    C, keep = sensed_path.context(part, p, refs=refs, dist=None, hold=1)
+    state = (p.data.qvel.copy(), p.data.ctrl.copy(), p.data.time)
+    assert sensed_path.probe(C, p, keep["PH"][0], refs=refs, dist=None) is None
+    wrong = np.nextafter(keep["PH"][0], 2.0)
+    reason = sensed_path.probe(C, p, wrong, refs=refs, dist=None)
+    assert reason is not None and "numpy's order" in reason
+    np.testing.assert_array_equal(p.data.qvel, state[0])
+    np.testing.assert_array_equal(p.data.ctrl, state[1])
+    assert p.data.time == state[2]
+
+
+def test_the_sensing_scenario_runs_on_the_compiled_path():
+    """scenarios/sensing.toml (a 100 Hz noisy, quantised, delayed sensor and a Kalman observer)
+    reports the compiled path in its result and its metrics."""
+    sc = dataclasses.replace(formation_mj.load_scenario(ROOT / "scenarios" / "sensing.toml"), duration=1.0)
+    r = formation_mj.run(sc)
+    m = metrics.compute(r, scenario=sc)
+    assert r.control_path == m["control_path"] == "compiled", r.control_path_reason
+    assert r.control_path_reason is None and m["control_path_reason"] is None
+
