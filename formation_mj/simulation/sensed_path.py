@@ -109,13 +109,14 @@ class SensedClock:
     """The step clock of a sensed run on the compiled callback: before each step it sets the
     callback's context (step, no boundary, the reference and disturbance chunk) and then takes
     the step's boundary with the Python stage ``part`` itself (sensing, the law at sample
-    steps, the recorded row). ``keep``: the arrays C points into."""
+    steps, the recorded row); a step that is neither a sample nor recorded is left to the
+    compiled stages alone. ``keep``: the arrays C points into."""
 
     steps_in_python = True  # the step loop calls before_step for every step (no compiled loop)
 
     def __init__(self, C: np.ndarray, part: PythonStage, refs, dist, *, keep: dict):
         self.context, self.part, self.refs, self.dist, self.chunk, self.keep = C, part, refs, dist, refs.chunk, keep
-        self.model, self.data = part.plant.model, part.plant.data
+        self.model, self.data, self.hold = part.plant.model, part.plant.data, part.hold
 
     def load(self, step: int) -> None:
         self.refs.load(step)
@@ -131,7 +132,8 @@ class SensedClock:
         C[slot["boundary"]] = 0
         C[slot["row"]] = -1
         self.part.clock.before_step(k, row)
-        self.part(self.model, self.data)  # the boundary: MuJoCo's first forward pass sees this very state
+        if row >= 0 or k % self.hold == 0:  # else the Python stage would do what the compiled one does
+            self.part(self.model, self.data)  # the boundary: MuJoCo's first forward pass sees this very state
 
     def step_now(self) -> int:
         return self.part.clock.step_now()
