@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import tomllib
 
 import numpy as np
 import pytest
@@ -78,6 +79,30 @@ def test_sensed_runs_on_the_compiled_path_are_bit_identical_to_the_python_callba
     _assert_identical(a, b)
     if sc.sensing.velocity != "exact":
         assert np.abs(a.q_hat - a.q).max() > 1e-4  # the estimates are the sensor's, not the state
+
+
+@pytest.mark.parametrize("name", ["frp_vessels", "potentials_tetrahedron", "sync_fig2_1"])
+def test_other_laws_and_agents_with_sensing_are_bit_identical_too(name):
+    """Laws without a compiled kernel (the compiled stages never run a law): the formation
+    reference point (its own states carried as activations, m = 3), potentials (m = 3) and
+    synchronisation (m = 1), each with a differentiating sensor at the step rate."""
+    d = tomllib.loads((ROOT / "scenarios" / f"{name}.toml").read_text())
+    d.pop("compare", None)
+    dt = d.get("sim", {}).get("timestep", 0.01)
+    d["duration"] = min(d.get("duration", 2.0), 300 * dt)
+    d["sensing"] = {"rate": 1.0 / dt, "position_noise": [1e-3] * len(d["agents"]["initial_positions"][0]),
+                    "velocity": "differentiation", "cutoff": 0.2 / dt}
+    a, b = _both(formation_mj.scenario_from_dict(d))
+    _assert_identical(a, b)
+
+
+def test_under_actuated_agents_with_sensing_keep_the_python_callback():
+    d = tomllib.loads((ROOT / "scenarios" / "lawton_formation.toml").read_text())
+    d.pop("compare", None)
+    d["duration"] = 0.1
+    d["sensing"] = {"velocity": "exact"}
+    r = formation_mj.run(formation_mj.scenario_from_dict(d))
+    assert r.control_path == "python" and "under-actuated" in r.control_path_reason
 
 
 def test_reference_chunks_reloaded_mid_run_change_no_number(monkeypatch):

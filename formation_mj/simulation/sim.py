@@ -145,7 +145,7 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
             rec.z = np.zeros((timing.rows, plant.n_z))
         sensed = None if sensing is None else sensed_path.gap(plant)
         gap = _compiled_gap(native=native, fast=sensing is not None, sensing=sensed,
-                            underactuated=sensing is None and layout.n_act not in (None, m), law=controller.NAME)
+                            underactuated=layout.n_act not in (None, m), law=controller.NAME)
         part = PythonStage(plant, controller=controller, params=params, refs=refs, dist=dist, clock=clock,
                            recorder=rec, hold=timing.hold, sensing=sensing, seed=seed)
         if sensing is not None and gap is None:  # the integrator stages compiled (simulation.sensed_path)
