@@ -85,8 +85,10 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             decomposition and ignore it.
         native: allow the compiled C callback (:mod:`formation_mj.simulation._native`) where it applies
             (a kernel law, the exact model or an estimate whose forward pass needs bounded
-            memory, no sensing; configuration-dependent inertia too; disturbances are read from a
-            table sampled in the reference's chunks); the results are the same as the Python
+            memory; configuration-dependent inertia too; disturbances are read from a table
+            sampled in the reference's chunks; with sensing, any law: the integrator stages
+            compiled, each step's boundary in the Python stage, see
+            :mod:`formation_mj.simulation.sensed_path`); the results are the same as the Python
             callback's, bit for bit.
 
     Returns:

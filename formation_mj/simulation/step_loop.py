@@ -31,7 +31,8 @@ class StepLoop:
     """Runs the steps of one simulation.
 
     ``clock`` (:class:`formation_mj.simulation.law_stage.StepClock`, or the compiled callback's clock
-    with ``context``, ``chunk`` and ``load``) is told each step before it is taken;
+    with ``context``, ``chunk`` and ``load``) is told each step before it is taken (a clock
+    with ``steps_in_python`` set needs that for every step: no compiled step loop then);
     ``callback`` is the law stage; ``times`` (nsteps + 2,) the step-start times; ``scalars``
     the recorder's (2+, N) block (row 0: t). After :meth:`run`: ``rows`` recorded,
     ``diverged`` None or (time, reason), ``interrupted`` None or the time Ctrl-C stopped at,
