@@ -171,3 +171,26 @@ def test_the_sensing_scenario_runs_on_the_compiled_path():
     assert r.control_path == m["control_path"] == "compiled", r.control_path_reason
     assert r.control_path_reason is None and m["control_path_reason"] is None
 
+
+
+def test_a_refused_probe_or_an_unavailable_callback_keeps_the_python_callback(monkeypatch, capsys):
+    """Where the probe finds another summation order, or the compiled callback is unavailable
+    on this MuJoCo, a sensed run takes the Python callback with that reason (the second also
+    warns) and the same numbers."""
+    sc = formation_mj.scenario_from_dict(seed(duration=1.0, sensing={**NOISY, "velocity": "kalman"}))
+    a, _ = _both(sc)
+    monkeypatch.setattr(sensed_path, "probe", lambda *args, **kw: "probe refused by the test")
+    b, _ = _both(sc)
+    assert b.control_path == "python" and b.control_path_reason == "probe refused by the test"
+    monkeypatch.undo()
+    from formation_mj.simulation import _native
+
+    monkeypatch.setattr(_native, "available", lambda model, data: (False, "callback made unavailable by the test"))
+    monkeypatch.setattr(sim_mod, "_WARNED", set())
+    capsys.readouterr()
+    c, _ = _both(sc)
+    assert c.control_path == "python" and c.control_path_reason == "callback made unavailable by the test"
+    assert "callback made unavailable by the test" in capsys.readouterr().err
+    for r in (b, c):
+        for k, v in a.arrays().items():
+            np.testing.assert_array_equal(r.arrays()[k], v, err_msg=k)
