@@ -23,6 +23,7 @@ from formation_mj.simulation.sim import simulate
 
 NOISY = {"rate": 100.0, "position_noise": [0.002, 0.002], "quantization": [0.001, 0.001], "delay": 0.01}
 DISTURBANCES = [{"kind": "sinusoid", "agents": [2], "amplitude": [40.0, 25.0], "omega": [0.8, 1.3]},
+                {"kind": "random", "sigma": [8.0, 8.0], "bandwidth": 1.0},
                 {"kind": "kick", "agents": [0], "impulse": [60.0, -30.0], "time": 1.3}]
 ARM = {"agents": {"model": "arm_2link", "count": 3, "masses": [1.0, 1.2, 0.8],
                   "initial_positions": [[0.1, 0.2], [0.0, 0.3], [-0.1, 0.1]], "_replace": True},
