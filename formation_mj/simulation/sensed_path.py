@@ -43,6 +43,8 @@ def gap(plant) -> str | None:
 def weights(part: PythonStage, plant) -> np.ndarray:
     """(n, m, m) the phi the Python stage's S uses at every stage (its constant decomposition,
     formed here as its first stage forms it, or the holonomic phi_W)."""
+    if hasattr(part, "phi"):  # the kernel stage (simulation.sensed_stage): its kernel phi
+        return part.phi
     if plant.holonomic:
         return part.phi_W
     terms = plant.plant_terms.read_from(plant.data) if plant.direct else plant.estimate.evaluate(part.qpos, part.qvel)
@@ -74,7 +76,11 @@ def context(part: PythonStage, plant, *, refs, dist, hold: int) -> tuple[np.ndar
     return _native.context(keep, scalars, d), keep
 
 
-def probe(C: np.ndarray, plant, phi: np.ndarray, *, refs, dist, tries: int = 16) -> str | None:
+def _einsum_rate(phi: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+    return np.einsum("iab,ib->a", phi, qdot)
+
+
+def probe(C: np.ndarray, plant, phi: np.ndarray, *, refs, dist, tries: int = 16, rate=_einsum_rate) -> str | None:
     """Runs the compiled callback on the plant's data at t = 0 for ``tries`` velocities (the
     initial one and seeded random ones of its scale) and compares the q_L ctrl it writes with
     numpy's (S qdot)_L; the data is restored. None when every one is equal bit for bit, else the reason."""
@@ -94,7 +100,7 @@ def probe(C: np.ndarray, plant, phi: np.ndarray, *, refs, dist, tries: int = 16)
             d.qvel[:] = v.ravel()
             d.time = refs.T0[0]
             _native.control.ctypes(plant.model._address, d._address)
-            want = np.einsum("iab,ib->a", phi, d.qvel.reshape(n, m))
+            want = rate(phi, d.qvel.reshape(n, m))
             if C[_native.S["miss"]] or not np.array_equal(d.ctrl[layout.ql_actuators], want):
                 return ("runs with sensing use the Python callback: the compiled qdot_L does not sum in numpy's "
                         f"order here (n = {n}, m = {m})")

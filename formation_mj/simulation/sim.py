@@ -35,7 +35,7 @@ import time as _time
 import mujoco
 import numpy as np
 
-from . import _kernels, _native, sensed_path
+from . import _kernels, _native, sensed_path, sensed_stage
 from . import plant as plant_mod
 from ..model.builder import Layout
 from .law_stage import KernelStage, PythonStage, StepClock
@@ -148,10 +148,15 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
         sensed = None if sensing is None else sensed_path.gap(plant)
         gap = _compiled_gap(native=native, fast=sensing is not None, sensing=sensed,
                             underactuated=layout.n_act not in (None, m), law=controller.NAME)
-        part = PythonStage(plant, controller=controller, params=params, refs=refs, dist=dist, clock=clock,
-                           recorder=rec, hold=timing.hold, sensing=sensing, seed=seed)
+        part, hybrid = None, None
+        if sensing is not None:  # the sensor, estimator and law on kernels (simulation.sensed_stage)
+            part, hybrid = _sensed_kernel_part(plant, timing, controller=controller, params=params, refs=refs,
+                                               dist=dist, clock=clock, recorder=rec, sensing=sensing, seed=seed)
+        if part is None:
+            part = PythonStage(plant, controller=controller, params=params, refs=refs, dist=dist, clock=clock,
+                               recorder=rec, hold=timing.hold, sensing=sensing, seed=seed)
         if sensing is not None and gap is None:  # the integrator stages compiled (simulation.sensed_path)
-            return _sensed_stage(part, plant, refs=refs, dist=dist, hold=timing.hold)
+            return _sensed_stage(part, plant, refs=refs, dist=dist, hold=timing.hold, reason=hybrid)
         return _Stage(part, callback=part, clock=clock, gap=gap)
     rec = KernelRecorder(timing.rows, n, m, sliding, eager_ua=not plant.constant_M)
     part = KernelStage(plant, fast, refs=refs, dist=dist, clock=clock, recorder=rec, hold=timing.hold)
@@ -177,7 +182,20 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
     return _Stage(part, callback=_native.control.ctypes, clock=NativeClock(C, refs, dist, keep=keep), gap=None)
 
 
-def _sensed_stage(part: PythonStage, plant, *, refs, dist, hold: int) -> _Stage:
+def _sensed_kernel_part(plant, timing, *, controller, params, refs, dist, clock, recorder, sensing, seed):
+    """(the kernel stage of a sensed run, None) where :func:`formation_mj.simulation.sensed_stage.gap`
+    allows it, else (None, the reason a compiled run gives: the sample in Python)."""
+    fast = _fast_law(controller, params)
+    terms = plant.estimate if plant.estimate is not None else ModelTerms(plant.model, plant.layout)
+    why = sensed_stage.gap(plant, fast, terms)
+    if why is not None:
+        return None, (f"the sensor, estimator and law run in Python at each sample ({why}); "
+                      "the stages between are compiled")
+    return sensed_stage.SensedKernelStage(plant, fast, terms=terms, refs=refs, dist=dist, clock=clock,
+                                          recorder=recorder, hold=timing.hold, sensing=sensing, seed=seed), None
+
+
+def _sensed_stage(part: PythonStage, plant, *, refs, dist, hold: int, reason: str | None = None) -> _Stage:
     """A sensed run's stage: the compiled callback for the integrator stages and the Python
     stage ``part`` at each step's boundary (:mod:`formation_mj.simulation.sensed_path`), or ``part``
     alone with the reason when the compiled callback is unavailable or would not be bit-identical."""
@@ -186,11 +204,12 @@ def _sensed_stage(part: PythonStage, plant, *, refs, dist, hold: int) -> _Stage:
         _warn_fallback(gap)
         return _Stage(part, callback=part, clock=part.clock, gap=gap)
     C, keep = sensed_path.context(part, plant, refs=refs, dist=dist, hold=hold)
-    gap = sensed_path.probe(C, plant, keep["PH"][0], refs=refs, dist=dist)
+    gap = sensed_path.probe(C, plant, keep["PH"][0], refs=refs, dist=dist,
+                            rate=getattr(part, "rate", sensed_path._einsum_rate))
     if gap is not None:
         return _Stage(part, callback=part, clock=part.clock, gap=gap)
     return _Stage(part, callback=_native.control.ctypes, clock=sensed_path.SensedClock(C, part, refs, dist, keep=keep),
-                  gap=None)
+                  gap=reason)
 
 
 def _native_context(part: KernelStage, plant, *, refs, dist, hold: int, est_fns) -> tuple[np.ndarray, dict]:
