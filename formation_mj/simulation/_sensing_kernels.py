@@ -148,22 +148,32 @@ def estimate(est, q, qdot, y, first, Y, V, X, P, R, acc, Ts, alpha, q00, q01, q1
             vh[i, a] = src_v[i, a]
 
 
+# integer state IS and float scalars FS of :func:`boundary`
+I_EST, I_COUNT, I_WNEXT, I_CHUNK, I_HOLD, I_LAW, I_SW, I_DIAG, I_HASF, I_SMC = range(10)
+F_TS, F_ALPHA, F_Q00, F_Q01, F_Q11, F_BL, F_BELIEF, F_V = range(8)
+# rows of the (16, n, m) estimator block E
+E_Y, E_YPREV, E_VD, E_ACC, E_QH, E_VH, E_X, E_P, E_R, E_MBUF, E_FH, E_MD = 0, 1, 2, 3, 4, 5, 6, 8, 11, 12, 13, 14
+
+
 @njit(cache=True)
-def sample(est, first, q, qdot, H, count, w, NZ, y, Y, V, X, P, R, acc, EF, qh, vh, eqpos, eqvel, bias, passive,
-           law, bl, ref, PL, IX, JX, PH, OUT, M, Md, Minv, diag, qLh, uctrl, ctrl, Fh, has_f, mbuf, work):
-    """One sensor sample of a sensed run: measure (NZ = (noise, resolution) (2, m)), estimate,
-    the estimate model's terms at (q^, qdot^) (EF = (mj_fwdPosition, mj_fwdVelocity, model,
-    data) addresses: the calls ``ModelTerms.evaluate`` makes, into that data's ``eqpos``,
+def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, PL, IX, JX, PH, OUT, M, Minv,
+           qLh, uctrl, ctrl, work):
+    """One sensor sample: measure (noise row W[IS[I_WNEXT]]; NZ = (noise, resolution) (2, m)),
+    estimate, the estimate model's terms at (q^, qdot^) (EF = (mj_fwdPosition, mj_fwdVelocity,
+    model, data) addresses: the calls ``ModelTerms.evaluate`` makes, into that data's ``eqpos``,
     ``eqvel``; ``bias``, ``passive`` (n, m) its qfrc_bias, qfrc_passive), q^_L = sum phi_i q^_i
     by (3.3) with the constant phi of PH[0], the law kernel on the estimates (T_a, T, s in
-    OUT[0], OUT[1], OUT[4]; its ctrl written to the scratch ``uctrl`` and the agents' entries
-    ``IX``'s actuators copied to ``ctrl``: the q_L integrators keep the true qdot_L), and the
-    acceleration the law expects into ``acc``. Estimator scalars in R's companion ``Ts``
-    arrays: EF[4:] unused. Returns the law's V at the estimates."""
-    Ts, alpha, q00, q01, q11 = work[0], work[1], work[2], work[3], work[4]
+    OUT[0], OUT[1], OUT[4]; its ctrl into the scratch ``uctrl``, the agents' actuators then
+    copied to ``ctrl``: the q_L integrators keep the true qdot_L), and the acceleration the law
+    expects into E[E_ACC]. F^ is E[E_FH] when IS[I_HASF]. Sets FS[F_V] (the law's V)."""
+    est, first = IS[I_EST], IS[I_COUNT] == 0
     if est != EXACT:
-        measure(H, count, q, w, NZ[0], NZ[1], y)
-    estimate(est, q, qdot, y, first, Y, V, X, P, R, acc, Ts, alpha, q00, q01, q11, qh, vh)
+        measure(H, IS[I_COUNT], q, W[IS[I_WNEXT]], NZ[0], NZ[1], E[E_Y])
+        IS[I_WNEXT] += 1
+    IS[I_COUNT] += 1
+    qh, vh = E[E_QH], E[E_VH]
+    estimate(est, q, qdot, E[E_Y], first, E[E_YPREV], E[E_VD], E[E_X:E_X + 2], E[E_P:E_P + 3], E[E_R], E[E_ACC],
+             FS[F_TS], FS[F_ALPHA], FS[F_Q00], FS[F_Q01], FS[F_Q11], qh, vh)
     n, m = q.shape
     for i in range(n):
         for a in range(m):
@@ -172,14 +182,107 @@ def sample(est, first, q, qdot, H, count, w, NZ, y, Y, V, X, P, R, acc, EF, qh, 
     _call_mj(EF[0], EF[2], EF[3])
     _call_mj(EF[1], EF[2], EF[3])
     _kernels.average_of(PH[0], qh, qLh)
+    has_f = IS[I_HASF] != 0
+    Fh, mbuf = E[E_FH], E[E_MBUF]
     for i in range(n):
         for a in range(m):
             mbuf[i, a] = passive[i, a] + Fh[i, a] if has_f else passive[i, a]
-    V = _kernels.law_stage(law, qh, vh, qLh, JX[0], bias, mbuf, M, PH[0], PH[1], M, False, 0, ref, PL[0], PL[1],
-                           PL[2], PL[3], int(work[5]), bl, IX[0], IX[1], PL[4], JX[1], True, True, True, uctrl,
-                           OUT[0], OUT[1], OUT[2], OUT[3], OUT[4], OUT[5:14])
+    FS[F_V] = _kernels.law_stage(IS[I_LAW], qh, vh, qLh, JX[0], bias, mbuf, M, PH[0], PH[1], M, False, 0, ref,
+                                 PL[0], PL[1], PL[2], PL[3], IS[I_SW], FS[F_BL], IX[0], IX[1], PL[4], JX[1], True,
+                                 True, True, uctrl, OUT[0], OUT[1], OUT[2], OUT[3], OUT[4], OUT[5:14])
     for i in range(n):
         for k in range(m):
             ctrl[IX[0, i, k]] = uctrl[IX[0, i, k]]
-    expect(OUT[1], bias, passive, Fh, has_f, Md, Minv, diag, work[6:], acc)
-    return V
+    expect(OUT[1], bias, passive, Fh, has_f, E[E_MD], Minv, IS[I_DIAG] != 0, work, E[E_ACC])
+
+
+@njit(cache=True)
+def record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, OUT, E, qLd, REC, RS, HAT):
+    """Row ``row`` of the Python recorder's blocks (:class:`formation_mj.simulation.recorder.Recorder`):
+    REC (K, N, n, m) q, qvel, qa, qa_des, e, edot, ua, T, u (+ s), RS (2, N) t, V and HAT
+    (2, N, n, m) q^, qdot^; qa, qa_dot the true ones (q_L the integrated act[JX[2]], qdot_L
+    ``qLd``), T_a, T, s, V the held law's."""
+    n, m = q.shape
+    RS[0, row] = t
+    RS[1, row] = FS[F_V]
+    smc = IS[I_SMC] != 0
+    for j in range(n):
+        for a in range(m):
+            if j == 0:
+                x, xd = act[JX[2, a]], qLd[a]
+            else:
+                x, xd = q[j - 1, a] - q[j, a], qdot[j - 1, a] - qdot[j, a]
+            REC[0, row, j, a] = q[j, a]
+            REC[1, row, j, a] = qdot[j, a]
+            REC[2, row, j, a] = x
+            REC[3, row, j, a] = ref[0, j, a]
+            REC[4, row, j, a] = x - ref[0, j, a]
+            REC[5, row, j, a] = xd - ref[1, j, a]
+            REC[6, row, j, a] = OUT[0, j, a]
+            REC[7, row, j, a] = OUT[1, j, a]
+            REC[8, row, j, a] = ctrl[IX[0, j, a]]
+            if smc:
+                REC[9, row, j, a] = OUT[4, j, a]
+            HAT[0, row, j, a] = E[E_QH, j, a]
+            HAT[1, row, j, a] = E[E_VH, j, a]
+
+
+@njit(cache=True)
+def boundary(k, row, t, IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, PL, IX, JX,
+             PH, OUT, M, Minv, qLd, qLh, uctrl, work, REC, RS, HAT):
+    """A step boundary of a sensed run on kernels, on the state the step starts from: qdot_L
+    into ``qLd`` (and the q_L integrators' ctrl), the sample at every IS[I_HOLD]-th step
+    (:func:`sample`; the noise chunk W must have a row left: IS[I_WNEXT] < IS[I_CHUNK]) and
+    row ``row`` (>= 0) of the recorder (:func:`record`)."""
+    rate_L(PH[0], qdot, qLd)
+    for a in range(qLd.shape[0]):
+        ctrl[JX[1, a]] = qLd[a]
+    if k % IS[I_HOLD] == 0:
+        sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, PL, IX, JX, PH, OUT, M, Minv,
+               qLh, uctrl, ctrl, work)
+    if row >= 0:
+        record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, OUT, E, qLd, REC, RS, HAT)
+
+
+I_REFILL = 10  # set by :func:`steps` when it stopped before a sample for want of noise
+
+
+@njit(cache=True)
+def steps(fn, m_addr, d_addr, C, k0, k1, log_every, qpos, qvel, act, limit, ints, warn_at, warn0, ncon_at, base,
+          T0, R0, D0, IS, FS, q, qdot, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, PL, IX, JX, PH, OUT, M,
+          Minv, qLd, qLh, uctrl, work, REC, RS, HAT):
+    """Steps k0 .. k1-1 of a sensed run in compiled code (the step loop of
+    :func:`formation_mj.simulation._kernels.step_loop`, with each step's boundary, :func:`boundary`,
+    taken here before ``mj_step``; the integrator stages are the compiled callback's, with a
+    context whose law is never applied). The reference and disturbance rows are those of the
+    loaded chunk (``base``: its first step; T0, R0, D0 its boundary tables, D0 unused without
+    F^). Returns the step after which an event stopped it (as ``step_loop``), k1, or the step
+    before which it stopped for a noise refill (IS[I_REFILL] = 1, that step not taken)."""
+    hold = IS[I_HOLD]
+    for k in range(k0, k1):
+        sample_now = k % hold == 0
+        if sample_now and IS[I_EST] != EXACT and IS[I_WNEXT] >= IS[I_CHUNK]:
+            IS[I_REFILL] = 1
+            return k
+        row = k // log_every if k % log_every == 0 else -1
+        if row >= 0 or sample_now:
+            j = k - base
+            if IS[I_HASF] != 0:
+                Fh, Fd, belief = E[E_FH], D0[j], FS[F_BELIEF]
+                for i in range(Fh.shape[0]):
+                    for a in range(Fh.shape[1]):
+                        Fh[i, a] = Fd[i, a] * belief
+            boundary(k, row, T0[j], IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, R0[j],
+                     PL, IX, JX, PH, OUT, M, Minv, qLd, qLh, uctrl, work, REC, RS, HAT)
+        C[_kernels._STEP] = k
+        C[_kernels._BOUNDARY] = 0
+        C[_kernels._ROW] = -1
+        _call_mj(fn, m_addr, d_addr)
+        total = 0
+        for w in warn_at:
+            total += ints[w]
+        if total != warn0 or C[_kernels._MISS] != 0 or (ncon_at >= 0 and ints[ncon_at] > 0):
+            return k
+        if _kernels.unhealthy(qpos, qvel, act, limit):
+            return k
+    return k1

@@ -123,6 +123,9 @@ class SensedClock:
     def __init__(self, C: np.ndarray, part: PythonStage, refs, dist, *, keep: dict):
         self.context, self.part, self.refs, self.dist, self.chunk, self.keep = C, part, refs, dist, refs.chunk, keep
         self.model, self.data, self.hold = part.plant.model, part.plant.data, part.hold
+        # the kernel stage (simulation.sensed_stage) takes whole chunks of steps in compiled code
+        self.steps_in_python = not hasattr(part, "steps")
+        self.no_dist = np.zeros((1,) + part.q.shape)
 
     def load(self, step: int) -> None:
         self.refs.load(step)
@@ -143,3 +146,9 @@ class SensedClock:
 
     def step_now(self) -> int:
         return self.part.clock.step_now()
+
+    def step_loop(self, *args) -> int:
+        """The compiled step loop of :func:`formation_mj.simulation._kernels.step_loop` (same arguments
+        and result) with each step's boundary in the kernel stage's compiled code."""
+        D0 = self.dist.table.R0 if self.dist is not None else self.no_dist
+        return self.part.steps(args, int(self.context[_native.S["base"]]), self.refs.T0, self.refs.R0, D0)

@@ -51,69 +51,69 @@ def gap(plant, fast, terms) -> str | None:
 
 class SensedKernelStage:
     """The Python callback (``mjcb_control``) of a sensed run on the kernels (module docstring).
-    ``fast``: the law's kernel parameters (:func:`formation_mj.simulation.sim._fast_law`)."""
+    ``fast``: the law's kernel parameters (:func:`formation_mj.simulation.sim._fast_law`); ``terms``
+    the model the law evaluates at the estimates; ``recorder`` a
+    :class:`~formation_mj.simulation.recorder.Recorder` (its blocks are written by the kernels)."""
 
     def __init__(self, plant, fast, *, terms, refs, dist, clock, recorder, hold: int, sensing, seed: int):
         _kernels.warm_up()
         layout, d = plant.layout, plant.data
         n, m = layout.n, layout.m
         self.plant, self.layout, self.refs, self.dist, self.clock, self.rec = plant, layout, refs, dist, clock, recorder
-        self.hold, self.cfg, self.phi_W = max(1, hold), sensing, plant.phi_W
+        self.phi_W, self.hold = plant.phi_W, max(1, hold)
         self.qpos, self.qvel, self.act, self.ctrl = d.qpos, d.qvel, d.act, d.ctrl
         self.q, self.qdot = self.qpos.reshape(n, m), self.qvel.reshape(n, m)
-        self.ql_actuators, self.ql_act = layout.ql_actuators, layout.ql_act
         self.qLd, self.qLh, self.uctrl = np.zeros(m), np.zeros(m), np.zeros_like(d.ctrl)
-        self.act_idx = layout.act_adr.ravel()
-        law, p1, p2, p3, p4, switching, self.bl = fast
-        self.law, self.sliding = law, law == _kernels.SMC
-        self.PL = np.stack([p1, p2, p3, p4, layout.ctrl_gain])
+        law, p1, p2, p3, p4, switching, bl = fast
+        self.PL = np.stack([p1, p2, p3, p4, layout.ctrl_gain]).astype(float)
         self.IX = np.stack([layout.act_adr, layout.act_dof]).astype(np.int64)
-        self.JX = np.stack([np.arange(m), layout.ql_actuators]).astype(np.int64)
+        self.JX = np.stack([np.arange(m), layout.ql_actuators, layout.ql_act]).astype(np.int64)
         self.PH, self.OUT = np.zeros((2, n, m, m)), np.zeros((14, n, m))
         self.M = np.ascontiguousarray(plant.M0, dtype=float)
         _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)))
         self.phi = self.PH[0]
-        self.diag = not (self.M * (1.0 - np.eye(m))).any()
-        self.Md = np.ascontiguousarray(np.diagonal(self.M, axis1=1, axis2=2))
         self.Minv = np.zeros((n, m, m))
-        if not self.diag:
+        diag = not (self.M * (1.0 - np.eye(m))).any()
+        if not diag:
             for i in range(n):
                 _kernels.inverse(self.M[i], self.Minv[i])
         self._terms(terms)
-        self._estimator(sensing, n, m, seed, switching)
-        self.mbuf, self.Fz, self.V = np.zeros((n, m)), np.zeros((n, m)), 0.0
-        recorder.q_hat = np.zeros_like(recorder.q)
-        recorder.qvel_hat = np.zeros_like(recorder.q)
+        self._estimator(sensing, n, m, seed)
+        self.IS[[sk.I_HOLD, sk.I_LAW, sk.I_SW, sk.I_DIAG, sk.I_SMC]] = (max(1, hold), law, switching, diag,
+                                                                      law == _kernels.SMC)
+        self.IS[sk.I_HASF] = dist is not None and dist.belief != 0.0
+        self.FS[[sk.F_BL, sk.F_BELIEF]] = bl, 0.0 if dist is None else dist.belief
+        self.E[sk.E_MD] = np.diagonal(self.M, axis1=1, axis2=2)
+        self.HAT = np.zeros((2,) + recorder.q.shape)
+        recorder.q_hat, recorder.qvel_hat = self.HAT
 
     def _terms(self, terms) -> None:
         """The estimate model's data, evaluated in place by the sample kernel."""
         n, m = self.layout.n, self.layout.m
-        ed = terms.data
-        self.terms_data = ed
+        ed = self.terms_data = terms.data
         self.EF = np.array([_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity"),
                             terms.model._address, ed._address], dtype=np.int64)
         self.bias, self.passive = ed.qfrc_bias.reshape(n, m), ed.qfrc_passive.reshape(n, m)
 
-    def _estimator(self, cfg, n: int, m: int, seed: int, switching: int) -> None:
+    def _estimator(self, cfg, n: int, m: int, seed: int) -> None:
         """The sensor's ring buffer and noise chunk, the estimator's state and scalars."""
-        self.est = {"exact": sk.EXACT, "differentiation": sk.DIFFERENTIATION, "kalman": sk.KALMAN}[cfg.velocity]
+        self.IS, self.FS = np.zeros(11, dtype=np.int64), np.zeros(8)
+        self.IS[sk.I_EST] = {"exact": sk.EXACT, "differentiation": sk.DIFFERENTIATION, "kalman": sk.KALMAN}[cfg.velocity]
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5E45]))
         self.H = np.zeros((cfg.delay_samples + 1, n, m))
         self.NZ = np.stack([cfg.noise, cfg.resolution]).astype(float)
-        self.chunk = max(1, min(CHUNK, _CHUNK_VALUES // (n * m)))
-        self.W, self.w_next = np.zeros((self.chunk, n, m)), self.chunk  # drawn when first needed
-        self.count = 0
-        self.y, self.Y, self.Vd, self.acc = (np.zeros((n, m)) for _ in range(4))
-        self.qh, self.vh = np.zeros((n, m)), np.zeros((n, m))
+        chunk = 1 if cfg.velocity == "exact" else max(1, min(CHUNK, _CHUNK_VALUES // (n * m)))
+        self.W = np.zeros((chunk, n, m))
+        self.IS[sk.I_CHUNK] = self.IS[sk.I_WNEXT] = chunk  # drawn when first needed
+        self.E = np.zeros((16, n, m))
         Ts = cfg.period
-        R = cfg.noise ** 2 + cfg.resolution ** 2 / 12.0 + 1e-18
-        self.R = np.ascontiguousarray(np.broadcast_to(R, (n, m)))
-        self.X, self.P = np.zeros((2, n, m)), np.zeros((3, n, m))
-        self.P[0], self.P[2] = self.R.max() + 1e-12, 1.0
-        alpha = 1.0 - np.exp(-2 * np.pi * cfg.cutoff * Ts)
+        self.E[sk.E_R] = cfg.noise ** 2 + cfg.resolution ** 2 / 12.0 + 1e-18
+        self.E[sk.E_P] = self.E[sk.E_R].max() + 1e-12
+        self.E[sk.E_P + 2] = 1.0
         q_ = cfg.process_noise ** 2
-        self.work = np.zeros(6 + m)
-        self.work[:6] = (Ts, alpha, q_ * Ts ** 4 / 4, q_ * Ts ** 3 / 2, q_ * Ts ** 2, switching)
+        self.FS[:5] = (Ts, 1.0 - np.exp(-2 * np.pi * cfg.cutoff * Ts), q_ * Ts ** 4 / 4, q_ * Ts ** 3 / 2,
+                       q_ * Ts ** 2)
+        self.work = np.zeros(m)
 
     @staticmethod
     def rate(phi: np.ndarray, qdot: np.ndarray) -> np.ndarray:
@@ -122,44 +122,44 @@ class SensedKernelStage:
         sk.rate_L(phi, qdot, out)
         return out
 
+    def refill(self) -> None:
+        """Draws the next chunk of noise when the sensor has used up the last one."""
+        if self.IS[sk.I_WNEXT] >= self.IS[sk.I_CHUNK] and self.IS[sk.I_EST] != sk.EXACT:
+            self.W[:] = self.rng.standard_normal(self.W.shape)
+            self.IS[sk.I_WNEXT] = 0
+
     def __call__(self, m_, d_) -> None:
         sk.rate_L(self.phi, self.qdot, self.qLd)
-        self.ctrl[self.ql_actuators] = self.qLd
+        self.ctrl[self.layout.ql_actuators] = self.qLd
         step, boundary, row = self.clock.take_boundary()
         t = d_.time
         Fh = self.dist(step, t) if self.dist is not None else None  # F(t) acts at every stage
-        if boundary and step % self.hold == 0:
-            self._sample(step, t, Fh)
-        if row >= 0:
-            self._record(row, step, t)
+        if boundary and (row >= 0 or step % self.IS[sk.I_HOLD] == 0):
+            if Fh is not None:
+                self.E[sk.E_FH] = Fh
+            self.boundary(step, row, t, self.refs.at(step, t))
 
-    def _noise(self) -> np.ndarray:
-        """This sample's (n, m) standard-normal draws, from the chunk (refilled when used up)."""
-        if self.est == sk.EXACT:
-            return self.W[0]
-        if self.w_next == self.chunk:
-            self.W[:] = self.rng.standard_normal(self.W.shape)
-            self.w_next = 0
-        w = self.W[self.w_next]
-        self.w_next += 1
-        return w
+    def boundary(self, step: int, row: int, t: float, ref: np.ndarray) -> None:
+        """The kernels' :func:`~formation_mj.simulation._sensing_kernels.boundary` at step ``step``."""
+        if step % self.IS[sk.I_HOLD] == 0:
+            self.refill()
+        sk.boundary(step, row, t, self.IS, self.FS, self.q, self.qdot, self.act, self.ctrl, self.H, self.W, self.NZ,
+                    self.E, self.EF, self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive, ref,
+                    self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.qLd, self.qLh, self.uctrl,
+                    self.work, self.rec.block, self.rec.scalars, self.HAT)
 
-    def _sample(self, step: int, t: float, Fh) -> None:
-        w = self._noise()
-        self.V = sk.sample(self.est, self.count == 0, self.q, self.qdot, self.H, self.count, w, self.NZ, self.y,
-                           self.Y, self.Vd, self.X, self.P, self.R, self.acc, self.EF, self.qh, self.vh,
-                           self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive, self.law, self.bl,
-                           self.refs.at(step, t), self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Md,
-                           self.Minv, self.diag, self.qLh, self.uctrl, self.ctrl, self.Fz if Fh is None else Fh,
-                           Fh is not None, self.mbuf, self.work)
-        self.count += 1
-
-    def _record(self, row: int, step: int, t: float) -> None:
-        """The row: the true q, qdot, qa, qa_dot; the held T_a, T, V, s; the estimates."""
-        n = self.layout.n
-        q, qdot = self.q, self.qdot
-        qa = np.vstack([self.act[self.ql_act][None], q[:-1] - q[1:]])
-        qa_dot = np.vstack([self.qLd[None], qdot[:-1] - qdot[1:]])
-        self.rec.record(row, t=t, q=q, qdot=qdot, qa=qa, ref=self.refs.at(step, t), qa_dot=qa_dot,
-                        Ta=self.OUT[0], T=self.OUT[1], u=self.ctrl[self.act_idx].reshape(n, -1), V=self.V,
-                        s=self.OUT[4] if self.sliding else None, q_hat=self.qh, v_hat=self.vh)
+    def steps(self, loop_args: tuple, base: int, T0, R0, D0) -> int:
+        """:func:`~formation_mj.simulation._sensing_kernels.steps` over ``loop_args`` (those of
+        ``_kernels.step_loop``), refilling the noise whenever it stops for it."""
+        k0, k1 = loop_args[4], loop_args[5]
+        while True:
+            self.IS[sk.I_REFILL] = 0
+            k = sk.steps(*loop_args[:4], k0, k1, *loop_args[6:], base, T0, R0, D0, self.IS, self.FS, self.q,
+                         self.qdot, self.ctrl, self.H, self.W, self.NZ, self.E, self.EF, self.terms_data.qpos,
+                         self.terms_data.qvel, self.bias, self.passive, self.PL, self.IX, self.JX, self.PH, self.OUT,
+                         self.M, self.Minv, self.qLd, self.qLh, self.uctrl, self.work, self.rec.block,
+                         self.rec.scalars, self.HAT)
+            if not self.IS[sk.I_REFILL]:
+                return k
+            self.refill()
+            k0 = k

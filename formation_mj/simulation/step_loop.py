@@ -126,8 +126,9 @@ class StepLoop:
         if k - C[S["base"]] >= chunk:
             self.clock.load(k)
         end = min(nsteps, int(C[S["base"]]) + chunk)
-        k = _kernels.step_loop(loop["fn"], self.model._address, d._address, C, k, end, self.timing.log_every,
-                               self.qpos, self.qvel, self.act, 1e8, loop["ints"], self.warn_at, self.warn_sum, self.ncon_at)
+        steps = getattr(self.clock, "step_loop", _kernels.step_loop)  # a sensed run's own (simulation.sensed_path)
+        k = steps(loop["fn"], self.model._address, d._address, C, k, end, self.timing.log_every,
+                  self.qpos, self.qvel, self.act, 1e8, loop["ints"], self.warn_at, self.warn_sum, self.ncon_at)
         if C[S["miss"]]:
             if check(d, self.warn0) is None:
                 return k, "redo"
