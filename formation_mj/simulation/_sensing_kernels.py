@@ -14,11 +14,24 @@ samples); the Kalman state X (2, n, m) (q, qdot) and covariance P (3, n, m) (p00
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numpy as np
 from numba import njit
 
 from . import _kernels
 from ._kernels import _call_mj
+
+# numba's on-disk cache is invalidated by a change of the cached function's own file only: a
+# kernel here that calls into _kernels.py would keep a cached copy of an older law kernel after
+# _kernels.py changed. So the kernels that call into it are cached only while _kernels.py is
+# the file whose hash is recorded here (then a change of this line invalidates them); else they
+# are compiled afresh in each process (correct, a few seconds more at the first sensed run).
+# tests/test_sensed_path.py says when to update it.
+KERNELS_SHA = "968397c08d736ac7"
+KERNELS_CURRENT = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16] == KERNELS_SHA
+calls_kernels = njit(cache=KERNELS_CURRENT)
 
 # estimators (the ``est`` argument)
 EXACT, DIFFERENTIATION, KALMAN = 0, 1, 2
@@ -155,7 +168,7 @@ F_TS, F_ALPHA, F_Q00, F_Q01, F_Q11, F_BL, F_BELIEF, F_V = range(8)
 E_Y, E_YPREV, E_VD, E_ACC, E_QH, E_VH, E_X, E_P, E_R, E_MBUF, E_FH, E_MD = 0, 1, 2, 3, 4, 5, 6, 8, 11, 12, 13, 14
 
 
-@njit(cache=True)
+@calls_kernels
 def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, PL, IX, JX, PH, OUT, M, Minv,
            qLh, uctrl, ctrl, work):
     """One sensor sample: measure (noise row W[IS[I_WNEXT]]; NZ = (noise, resolution) (2, m)),
@@ -227,7 +240,7 @@ def record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, OUT, E, qLd, REC, RS
             HAT[1, row, j, a] = E[E_VH, j, a]
 
 
-@njit(cache=True)
+@calls_kernels
 def boundary(k, row, t, IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, PL, IX, JX,
              PH, OUT, M, Minv, qLd, qLh, uctrl, work, REC, RS, HAT):
     """A step boundary of a sensed run on kernels, on the state the step starts from: qdot_L
@@ -247,7 +260,7 @@ def boundary(k, row, t, IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqve
 I_REFILL = 10  # set by :func:`steps` when it stopped before a sample for want of noise
 
 
-@njit(cache=True)
+@calls_kernels
 def steps(fn, m_addr, d_addr, C, k0, k1, log_every, qpos, qvel, act, limit, ints, warn_at, warn0, ncon_at, base,
           T0, R0, D0, IS, FS, q, qdot, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, PL, IX, JX, PH, OUT, M,
           Minv, qLd, qLh, uctrl, work, REC, RS, HAT):
