@@ -144,7 +144,8 @@ def test_a_controller_never_steps_mujoco_nor_imports_rerun(name):
 #: compiled function per law stage, no calls that numba would have to inline).
 CORE = ("formation_mj.simulation.sim", "formation_mj.simulation.plant", "formation_mj.simulation.sources", "formation_mj.simulation.law_stage",
         "formation_mj.simulation.recorder", "formation_mj.simulation.step_loop", "formation_mj.simulation._native", "formation_mj.maths.sensing",
-        "formation_mj.simulation.runner", "formation_mj.simulation.sensed_path")
+        "formation_mj.simulation.runner", "formation_mj.simulation.sensed_path", "formation_mj.simulation.sensed_stage",
+        "formation_mj.simulation._sensing_kernels")
 MAX_LINES = 80
 
 

@@ -27,6 +27,12 @@ CHUNK = 256
 _CHUNK_VALUES = 1 << 20
 
 
+def noise_chunk(n: int, m: int) -> int:
+    """Sensor samples whose noise is drawn at a time: ``CHUNK``, fewer for large groups (at
+    most about 2^20 values, 8 MB)."""
+    return max(1, min(CHUNK, _CHUNK_VALUES // (n * m)))
+
+
 def gap(plant, fast, terms) -> str | None:
     """Why a sensed run cannot take the kernel stage (one line), or None. ``fast``: the law's
     kernel parameters (None: no kernel); ``terms``: the model the law evaluates at the estimates."""
@@ -102,7 +108,7 @@ class SensedKernelStage:
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5E45]))
         self.H = np.zeros((cfg.delay_samples + 1, n, m))
         self.NZ = np.stack([cfg.noise, cfg.resolution]).astype(float)
-        chunk = 1 if cfg.velocity == "exact" else max(1, min(CHUNK, _CHUNK_VALUES // (n * m)))
+        chunk = 1 if cfg.velocity == "exact" else noise_chunk(n, m)
         self.W = np.zeros((chunk, n, m))
         self.IS[sk.I_CHUNK] = self.IS[sk.I_WNEXT] = chunk  # drawn when first needed
         self.E = np.zeros((16, n, m))
