@@ -58,6 +58,9 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
 
     # The sweep figure is measured (a ratio of two real pool runs), not asserted.
     assert doc["sweep"]["applicable"] is True and doc["sweep"]["speedup_2_workers"] > 0
+    sens = doc["sensing"]  # scenarios/sensing.toml: the sensed kernel path, compiled and as the Python callback
+    assert sens["control_path"]["compiled_s"] == "compiled" and sens["control_path"]["python_s"].startswith("python")
+    assert _positive_finite(sens["compiled_ratio"]) and _positive_finite(sens["python_ratio"])
     assert {r["key"] for r in doc["summary"]} == set(TARGETS)
     # Quick mode never judges the targets.
     assert all(r["met"] is None for r in doc["summary"])

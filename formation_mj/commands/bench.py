@@ -65,9 +65,11 @@ import numpy as np
 
 from .. import __version__, build_plant, load_scenario, run, scenario_from_dict
 from ..controllers import Output
+from ..controllers import get as get_controller
 from ..controllers import computed_torque as _ct
 from ..maths.decomposition import block_diag, dense_S
 from ..model.scenario import read_toml
+from ..simulation.runner import build_estimate
 from ..simulation.sim import simulate
 from ..model.terms import ModelTerms
 
@@ -482,6 +484,37 @@ def bench_memory(cfg: Config) -> dict:
     }
 
 
+def bench_sensing(cfg: Config) -> dict:
+    """scenarios/sensing.toml (4 point masses, a 100 Hz noisy, quantised, delayed sensor, Kalman):
+    the compiled path and the Python callback (``native=False``), each ÷ bare, interleaved."""
+    sc = load_scenario(ROOT / "scenarios" / "sensing.toml")
+    if cfg.mode == "quick":
+        sc = dataclasses.replace(sc, duration=1.0)
+    plant = build_plant(sc)
+    nsteps = _nsteps(sc)
+    kw = dict(controller=get_controller(sc.controller), params=sc.controller_params, reference=sc.reference,
+              estimate=build_estimate(sc), q0=sc.agents.initial_positions, v0=sc.agents.initial_velocities,
+              duration=sc.duration, control=sc.sim.control, control_period=sc.sim.control_period,
+              log_every=sc.output.log_every, disturbances=sc.disturbances,
+              disturbance_belief=sc.estimate.disturbance, sensing=sc.sensing, seed=sc.seed,
+              decomposition=sc.decomposition)  # as formation_mj.run passes them
+    times = {"bare_s": [], "compiled_s": [], "python_s": []}
+    paths = {}
+    for k in range(cfg.repeats + 1):  # the first round is not timed (kernel cache load)
+        b = bare_steps(plant.model, plant.layout, sc.agents.initial_positions, sc.agents.initial_velocities, nsteps)
+        for key, native in (("compiled_s", True), ("python_s", False)):
+            t, res = _timed(lambda: simulate(plant.model, plant.layout, native=native, **kw))
+            paths[key] = _path(res)
+            if k:
+                times[key].append(t)
+        if k:
+            times["bare_s"].append(b)
+    b = min(times["bare_s"])
+    return {"steps": nsteps, "bare_s": b, "compiled_ratio": min(times["compiled_s"]) / b,
+            "python_ratio": min(times["python_s"]) / b, "control_path": paths, "samples": times,
+            "what": "simulate(native=True / False) on the built plant ÷ bare mj_step of the same model"}
+
+
 ARM_CASES = {"arm_6dof": ("arms_6dof_formation.toml", None),
              "arm_2link": ("arms_sync.toml", {"kind": "computed_torque", "kp": 25.0, "kv": 10.0})}
 
@@ -822,6 +855,8 @@ def benchmark(cfg: Config, *, log=None) -> dict:
     doc["memory"] = bench_memory(cfg)
     log("arms (3 x arm_6dof, 3 x arm_2link) ...")
     doc["arms"] = bench_arms(cfg)
+    log("sensing (scenarios/sensing.toml, compiled and Python callback) ...")
+    doc["sensing"] = bench_sensing(cfg)
     log(f"large group (subprocess, n = {cfg.large_n}{f', then {cfg.check_n}' if cfg.check_n else ''}) ...")
     doc["large"] = bench_large(cfg)
     doc["sweep"] = bench_sweep(cfg)

@@ -1,5 +1,10 @@
 """Runs with sensing on the compiled control path.
 
+For constant-inertia agents under a law with a kernel, the stage is the kernel stage of
+:mod:`formation_mj.simulation.sensed_stage`: the boundary of each step is compiled as well, and
+:class:`SensedClock` hands whole chunks of steps to its compiled step loop. What follows is
+the general scheme, and what every other sensed run does (the numpy stage at each boundary).
+
 With a ``[sensing]`` section the law is a digital controller: it runs once per sensor sample,
 at the boundary of every ``hold``-th step, on the estimates of :class:`~formation_mj.simulation.law_stage.SensedState`,
 and its output is held in between. What changes at every integrator stage is only
@@ -145,7 +150,7 @@ class SensedClock:
             self.part(self.model, self.data)  # the boundary: MuJoCo's first forward pass sees this very state
 
     def step_now(self) -> int:
-        return self.part.clock.step_now()
+        return int(self.context[_native.S["step"]])  # set for every step, by either loop
 
     def step_loop(self, *args) -> int:
         """The compiled step loop of :func:`formation_mj.simulation._kernels.step_loop` (same arguments
