@@ -194,11 +194,11 @@ def test_runs_are_bit_identical():
 @pytest.mark.parametrize("extra", [{}, {"estimate": {"masses": [40, 20, 30, 10]}},
                                    {"disturbances": [{"kind": "constant", "force": [3.0, -1.0]}]},
                                    {"sensing": {"rate": 100.0, "velocity": "exact"}}],
-                         ids=["native", "native-estimate", "native-disturbances", "python-callback"])
+                         ids=["native", "native-estimate", "native-disturbances", "native-sensing"])
 def test_control_callback_is_restored_even_on_error(extra):
-    """The exact model, a constant-inertia estimate and disturbances run the native callback
-    (the reference fails in the Python loop, which samples it in chunks); a run with sensing
-    runs the Python callback (the reference fails inside the callback)."""
+    """The exact model, a constant-inertia estimate, disturbances and sensing run the native
+    callback (the reference fails in the Python loop, which samples it in chunks; sensed runs
+    of point masses are compiled too, simulation.sensed_stage)."""
     import mujoco
 
     def sentinel(m, d):
@@ -209,8 +209,7 @@ def test_control_callback_is_restored_even_on_error(extra):
         sc = formation_mj.scenario_from_dict(seed(duration=0.5, **extra))
         bad = formation_mj.scenario_from_dict(seed(duration=0.5, **extra))
         r = formation_mj.run(sc)
-        expected = "python" if "sensing" in extra else "compiled"
-        assert r.control_path == expected, r.control_path_reason
+        assert r.control_path == "compiled", r.control_path_reason
         assert mujoco.get_mjcb_control() is sentinel
         class Broken:
             def sample(self, times, out=None):
