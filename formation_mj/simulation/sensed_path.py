@@ -131,6 +131,18 @@ class SensedClock:
         # the kernel stage (simulation.sensed_stage) takes whole chunks of steps in compiled code
         self.steps_in_python = not hasattr(part, "steps")
         self.no_dist = np.zeros((1,) + part.q.shape)
+        if not self.steps_in_python:
+            self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compiles (or loads) the kernel stage's step loop for the types the step loop passes
+        (no step is taken: k0 = k1)."""
+        loop = _native.loop_layout(self.data)
+        if loop is None:
+            return
+        d = self.data
+        self.step_loop(loop["fn"], self.model._address, d._address, self.context, 0, 0, 1, d.qpos, d.qvel, d.act, 1e8,
+                       loop["ints"], np.zeros(1, dtype=np.int64), 0, -1)
 
     def load(self, step: int) -> None:
         self.refs.load(step)

@@ -92,6 +92,19 @@ class SensedKernelStage:
         self.E[sk.E_MD] = np.diagonal(self.M, axis1=1, axis2=2)
         self.HAT = np.zeros((2,) + recorder.q.shape)
         recorder.q_hat, recorder.qvel_hat = self.HAT
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compiles (or loads from numba's cache) the boundary kernel for this run's argument
+        types, so the run's wall time is not charged with it: a boundary that is neither a
+        sample nor a row (a copy of IS with hold 2, step 1) writes only the q_L integrators'
+        ctrl, with the qdot_L of the initial state that the first stage writes anyway."""
+        IS = self.IS.copy()
+        IS[sk.I_HOLD] = 2
+        sk.boundary(1, -1, 0.0, IS, self.FS, self.q, self.qdot, self.act, self.ctrl, self.H, self.W, self.NZ,
+                    self.E, self.EF, self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive,
+                    self.refs.R0[0], self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.qLd,
+                    self.qLh, self.uctrl, self.work, self.rec.block, self.rec.scalars, self.HAT)
 
     def _terms(self, terms) -> None:
         """The estimate model's data, evaluated in place by the sample kernel."""
