@@ -140,3 +140,27 @@ def test_the_recorded_hash_of_the_law_kernels_file_is_current():
 
     current = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16]
     assert sk.KERNELS_CURRENT, f"set KERNELS_SHA = \"{current}\" in formation_mj/simulation/_sensing_kernels.py"
+
+
+@pytest.mark.parametrize("changes", [
+    {"sensing": {**NOISY, "velocity": "kalman"}, "estimate": {"masses": [37, 24, 35, 9], "disturbance": 1.0},
+     "disturbances": DISTURBANCES},
+    {"sensing": {**NOISY, "velocity": "differentiation", "cutoff": 10.0}, "controller": {
+        "kind": "sliding_mode", "lambda": 2.0, "gamma": 200.0, "m1": 120.0, "switching": "saturation",
+        "boundary_layer": 0.5, "_replace": True}},
+], ids=["kalman-estimate-disturbed", "differentiation-smc"])
+def test_the_kernel_path_agrees_with_the_numpy_sensor_estimator_and_law(changes, monkeypatch):
+    """The kernel stage against the plain-numpy one (numpy sensor, estimators, law, LAPACK
+    solves; forced by refusing the kernel stage): the same run up to rounding. 3 s of a stable
+    closed loop keep the rounding differences near 1e-13 of each array's scale; 1e-9 leaves room
+    for that, while a wrong sample (a delay off by one, a wrong h^ or expected acceleration)
+    would move the numbers by the sensor's millimetres."""
+    sc = formation_mj.scenario_from_dict(seed(duration=3.0, **copy.deepcopy(changes)))
+    a = formation_mj.run(sc)
+    assert a.control_path == "compiled" and a.control_path_reason is None
+    monkeypatch.setattr(sensed_stage, "gap", lambda *args: "refused by the test")
+    b = formation_mj.run(sc)
+    assert "refused by the test" in b.control_path_reason
+    for k, v in b.arrays().items():
+        np.testing.assert_allclose(a.arrays()[k], v, rtol=0, atol=1e-9 * max(1.0, np.abs(v).max()), err_msg=k)
+    assert np.abs(a.q_hat - a.q).max() > 1e-4  # the sensor's noise is in both
