@@ -63,6 +63,9 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
     assert o["jobs"] == doc["sweep"]["runs"] * doc["repeats"]
     assert 0 < o["median_share"] < 1 and 0 < o["mean_share"] < 1 and 0 < o["driver_share"] < 1
     assert 0 < o["median_sim_s"] < o["median_job_s"]
+    sens = doc["sensing"]  # scenarios/sensing.toml: the sensed kernel path, compiled and as the Python callback
+    assert sens["control_path"]["compiled_s"] == "compiled" and sens["control_path"]["python_s"].startswith("python")
+    assert _positive_finite(sens["compiled_ratio"]) and _positive_finite(sens["python_ratio"])
     assert {r["key"] for r in doc["summary"]} == set(TARGETS)
     # Quick mode never judges the targets.
     assert all(r["met"] is None for r in doc["summary"])

@@ -71,9 +71,11 @@ import numpy as np
 
 from .. import __version__, build_plant, load_scenario, run, scenario_from_dict
 from ..controllers import Output
+from ..controllers import get as get_controller
 from ..controllers import computed_torque as _ct
 from ..maths.decomposition import block_diag, dense_S
 from ..model.scenario import read_toml
+from ..simulation.runner import build_estimate
 from ..simulation.sim import simulate
 from ..model.terms import ModelTerms
 
@@ -489,6 +491,37 @@ def bench_memory(cfg: Config) -> dict:
     }
 
 
+def bench_sensing(cfg: Config) -> dict:
+    """scenarios/sensing.toml (4 point masses, a 100 Hz noisy, quantised, delayed sensor, Kalman):
+    the compiled path and the Python callback (``native=False``), each ÷ bare, interleaved."""
+    sc = load_scenario(ROOT / "scenarios" / "sensing.toml")
+    if cfg.mode == "quick":
+        sc = dataclasses.replace(sc, duration=1.0)
+    plant = build_plant(sc)
+    nsteps = _nsteps(sc)
+    kw = dict(controller=get_controller(sc.controller), params=sc.controller_params, reference=sc.reference,
+              estimate=build_estimate(sc), q0=sc.agents.initial_positions, v0=sc.agents.initial_velocities,
+              duration=sc.duration, control=sc.sim.control, control_period=sc.sim.control_period,
+              log_every=sc.output.log_every, disturbances=sc.disturbances,
+              disturbance_belief=sc.estimate.disturbance, sensing=sc.sensing, seed=sc.seed,
+              decomposition=sc.decomposition)  # as formation_mj.run passes them
+    times = {"bare_s": [], "compiled_s": [], "python_s": []}
+    paths = {}
+    for k in range(cfg.repeats + 1):  # the first round is not timed (kernel cache load)
+        b = bare_steps(plant.model, plant.layout, sc.agents.initial_positions, sc.agents.initial_velocities, nsteps)
+        for key, native in (("compiled_s", True), ("python_s", False)):
+            t, res = _timed(lambda: simulate(plant.model, plant.layout, native=native, **kw))
+            paths[key] = _path(res)
+            if k:
+                times[key].append(t)
+        if k:
+            times["bare_s"].append(b)
+    b = min(times["bare_s"])
+    return {"steps": nsteps, "bare_s": b, "compiled_ratio": min(times["compiled_s"]) / b,
+            "python_ratio": min(times["python_s"]) / b, "control_path": paths, "samples": times,
+            "what": "simulate(native=True / False) on the built plant ÷ bare mj_step of the same model"}
+
+
 ARM_CASES = {"arm_6dof": ("arms_6dof_formation.toml", None),
              "arm_2link": ("arms_sync.toml", {"kind": "computed_torque", "kp": 25.0, "kv": 10.0})}
 
@@ -806,7 +839,8 @@ def render(doc: dict) -> str:
     lines += _table(("figure", "value", "target", "status", "control path"), rows)
 
     for name, part in (("seed", _render_seed), ("scaling", _render_scaling), ("memory", _render_memory),
-                       ("arms", _render_arms), ("large", _render_large), ("sweep", _render_sweep)):
+                       ("arms", _render_arms), ("sensing", _render_sensing), ("large", _render_large),
+                       ("sweep", _render_sweep)):
         if name in doc:  # (--only: one section)
             lines += part(doc)
     lines += ["", f"benchmark runtime: {doc['runtime_s']:.1f} s"]
@@ -881,6 +915,16 @@ def _render_arms(doc: dict) -> list[str]:
     return lines
 
 
+def _render_sensing(doc: dict) -> list[str]:
+    """The sensing section's lines (no target: issue 17 asks that sensed runs take the compiled path)."""
+    sens = doc["sensing"]
+    return ["", f"sensing (scenarios/sensing.toml, {sens['steps']} steps, 100 Hz sensor, Kalman; "
+                f"{doc['repeats']} repetitions interleaved with bare physics)"] + _table(
+        ("path", "/ bare", "control path"),
+        [("compiled", f"{sens['compiled_ratio']:.2f}", sens["control_path"]["compiled_s"]),
+         ("Python callback", f"{sens['python_ratio']:.2f}", sens["control_path"]["python_s"])])
+
+
 def _render_large(doc: dict) -> list[str]:
     """The large section's lines."""
     lines = []
@@ -919,7 +963,7 @@ def _table(header, rows) -> list[str]:
 
 
 #: The sections ``--only`` can pick (scaling includes dense).
-SECTION_NAMES = ("seed", "scaling", "memory", "arms", "large", "sweep")
+SECTION_NAMES = ("seed", "scaling", "memory", "arms", "sensing", "large", "sweep")
 
 
 def benchmark(cfg: Config, *, log=None, only: str | None = None) -> dict:
@@ -935,6 +979,8 @@ def benchmark(cfg: Config, *, log=None, only: str | None = None) -> dict:
          lambda: dict(zip(("scaling", "dense"), bench_scaling(cfg)))),
         ("memory", f"memory (subprocess, n = {cfg.memory_n})", lambda: {"memory": bench_memory(cfg)}),
         ("arms", "arms (3 x arm_6dof, 3 x arm_2link)", lambda: {"arms": bench_arms(cfg)}),
+        ("sensing", "sensing (scenarios/sensing.toml, compiled and Python callback)",
+         lambda: {"sensing": bench_sensing(cfg)}),
         ("large", f"large group (subprocess, n = {cfg.large_n}{f', then {cfg.check_n}' if cfg.check_n else ''})",
          lambda: {"large": bench_large(cfg)}),
         ("sweep", "sweep (1 and 2 workers)", lambda: {"sweep": bench_sweep(cfg)}),

@@ -31,7 +31,8 @@ class StepLoop:
     """Runs the steps of one simulation.
 
     ``clock`` (:class:`formation_mj.simulation.law_stage.StepClock`, or the compiled callback's clock
-    with ``context``, ``chunk`` and ``load``) is told each step before it is taken;
+    with ``context``, ``chunk`` and ``load``) is told each step before it is taken (a clock
+    with ``steps_in_python`` set needs that for every step: no compiled step loop then);
     ``callback`` is the law stage; ``times`` (nsteps + 2,) the step-start times; ``scalars``
     the recorder's (2+, N) block (row 0: t). After :meth:`run`: ``rows`` recorded,
     ``diverged`` None or (time, reason), ``interrupted`` None or the time Ctrl-C stopped at,
@@ -52,7 +53,7 @@ class StepLoop:
             for i, gids in enumerate(layout.geom_ids):
                 self.geom_agent[gids] = i
         self.loop = None
-        if self.C is not None and bounded_memory(model):
+        if self.C is not None and bounded_memory(model) and not getattr(clock, "steps_in_python", False):
             self.loop = _native.loop_layout(data)
         self.warnings, self.reset = [], False
 
@@ -125,8 +126,9 @@ class StepLoop:
         if k - C[S["base"]] >= chunk:
             self.clock.load(k)
         end = min(nsteps, int(C[S["base"]]) + chunk)
-        k = _kernels.step_loop(loop["fn"], self.model._address, d._address, C, k, end, self.timing.log_every,
-                               self.qpos, self.qvel, self.act, 1e8, loop["ints"], self.warn_at, self.warn_sum, self.ncon_at)
+        steps = getattr(self.clock, "step_loop", _kernels.step_loop)  # a sensed run's own (simulation.sensed_path)
+        k = steps(loop["fn"], self.model._address, d._address, C, k, end, self.timing.log_every,
+                  self.qpos, self.qvel, self.act, 1e8, loop["ints"], self.warn_at, self.warn_sum, self.ncon_at)
         if C[S["miss"]]:
             if check(d, self.warn0) is None:
                 return k, "redo"
