@@ -283,23 +283,30 @@ def stage(law, switching, has_mdot, apply, need_ta, row, t, bl, q, qdot, act, d_
                   P[1], P[2], P[3], sw, bl, IX[0], IX[1], P[4], JX[1], apply, ta, boundary, d_ctrl,
                   OUT[0], OUT[1], OUT[2], OUT[3], OUT[4], OUT[5:14])
     if boundary:
-        RS[0, row] = t
-        RS[1, row] = V
+        record_row(law, row, t, V, q, qdot, OUT, REC, RS)
+
+
+@njit(cache=True, inline="always")
+def record_row(law, row, t, V, q, qdot, OUT, REC, RS):
+    """Row ``row`` of the recorder's blocks REC and RS at a step boundary (see :func:`stage`)."""
+    n, m = q.shape
+    RS[0, row] = t
+    RS[1, row] = V
+    for a in range(m):
+        RS[2 + a, row] = OUT[2, 0, a]
+        RS[2 + m + a, row] = OUT[3, 0, a]
+    K = REC.shape[0]
+    s_slot = K - 1 if law == SMC else -1
+    ua_slot = 3 if K - (1 if law == SMC else 0) == 4 else -1
+    for i in range(n):
         for a in range(m):
-            RS[2 + a, row] = OUT[2, 0, a]
-            RS[2 + m + a, row] = OUT[3, 0, a]
-        K = REC.shape[0]
-        s_slot = K - 1 if law == SMC else -1
-        ua_slot = 3 if K - (1 if law == SMC else 0) == 4 else -1
-        for i in range(n):
-            for a in range(m):
-                REC[0, row, i, a] = q[i, a]
-                REC[1, row, i, a] = qdot[i, a]
-                REC[2, row, i, a] = OUT[1, i, a]
-                if ua_slot >= 0:
-                    REC[ua_slot, row, i, a] = OUT[0, i, a]
-                if s_slot >= 0:
-                    REC[s_slot, row, i, a] = OUT[4, i, a]
+            REC[0, row, i, a] = q[i, a]
+            REC[1, row, i, a] = qdot[i, a]
+            REC[2, row, i, a] = OUT[1, i, a]
+            if ua_slot >= 0:
+                REC[ua_slot, row, i, a] = OUT[0, i, a]
+            if s_slot >= 0:
+                REC[s_slot, row, i, a] = OUT[4, i, a]
 
 
 @njit(cache=True)
@@ -773,6 +780,29 @@ def inertia_stage(C, n, m, q, act, M, Mdot, PH):
             phidot_of(M, Mdot, PH[0], Ms_inv, PH[1])
 
 
+@njit(cache=True, inline="always")
+def _ct_diag_stage(C, n, m, q, act, h, minus, phi, ref, apply, need_ta, row, t):
+    """:func:`stage` for computed torque with diagonal, constant inertia blocks, written into
+    the callback (inlined, as :func:`_ct_diag` and :func:`record_row` are): the same
+    operations on the same arrays, without the two calls of ``stage`` and ``law_stage``, whose
+    thirty-odd array arguments cost more than the law itself for a small group."""
+    OUT = carray(_ptr(C[_OUT]), (14, n, m), np.float64)
+    work = OUT[5:14]
+    flags = C[_SWITCHING] // 10
+    qdot = carray(_ptr(C[_QVEL]), (n, m), np.float64)
+    P = carray(_ptr(C[_P]), (5, n, m), np.float64)
+    IX = carray(_ptr(C[_IX]), (2, n, m), np.int64)
+    JX = carray(_ptr(C[_JX]), (2, m), np.int64)
+    ctrl = carray(_ptr(C[_CTRL]), (n * m + m,), np.float64)
+    boundary = row >= 0
+    V = _ct_diag(q, qdot, act, JX[0], h, minus, work[8], work[7], phi, ref, P[0], P[1], IX[0], IX[1], P[4], JX[1],
+                 apply, need_ta or boundary, boundary, ctrl, OUT[0], OUT[1], OUT[2], OUT[3], work, (flags & 2) == 2,
+                 (flags & 4) == 4)
+    if boundary:
+        record_row(CT, row, t, V, q, qdot, OUT, carray(_ptr(C[_REC]), (C[_K], C[_NROWS], n, m), np.float64),
+                   carray(_ptr(C[_RS]), (2 + 2 * m, C[_NROWS]), np.float64))
+
+
 def _control(m_ptr, d_ptr):
     ctx = _context_address()
     if ctx == 0:  # no run installed a context
@@ -857,6 +887,9 @@ def _control(m_ptr, d_ptr):
     PH = carray(_ptr(C[_PH]), (2, n, m, m), np.float64)
     if C[_INERTIA] != 0:
         inertia_stage(C, n, m, q, act, M, Mdot, PH)
+    if C[_LAW] == CT and ((C[_SWITCHING] // 10) & 1) == 1 and not has_mdot:  # point masses: see _ct_diag_stage
+        _ct_diag_stage(C, n, m, q, act, h_or_bias, minus, PH[0], ref, apply, need_ta, row, t)
+        return
     stage(C[_LAW], C[_SWITCHING], has_mdot, apply, need_ta, row, t, F[0],
           q, carray(_ptr(C[_QVEL]), (n, m), np.float64),
           act, carray(_ptr(C[_CTRL]), (nv + m,), np.float64),
