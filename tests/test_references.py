@@ -67,3 +67,19 @@ def test_vector_sampling_equals_scalar_evaluation_bit_for_bit():
     block = ref.sample(times)
     for k, t in enumerate(times):
         np.testing.assert_array_equal(block[k], ref(t))
+
+
+def test_ordered_times_give_the_same_samples_as_unordered_ones_bit_for_bit():
+    """Ordered times (a reference table's) are indexed by slices, any other by masks: the same
+    elements, the same values, including times exactly at a transition's ends."""
+    f = Formation(initial=np.array([[0.0, 10.0], [0.0, 10.0]]),
+                  transitions=(Transition(1.0, 2.5, np.array([[1.0, 1.0], [2.0, 2.0]])),
+                               Transition(3.0, 3.7, np.array([[-1.0, 0.5], [2.0, -2.0]]))))
+    times = np.add.accumulate(np.concatenate([[0.0], np.full(500, 0.01)]))  # MuJoCo's times: by additions
+    times = np.sort(np.concatenate([times, times + 0.005, [1.0, 2.5, 3.0, 3.7, 3.7]]))
+    perm = np.random.default_rng(3).permutation(len(times))
+    ordered, shuffled = f.sample(times), f.sample(times[perm])
+    assert np.all(np.diff(times) >= 0) and not np.all(np.diff(times[perm]) >= 0)
+    for a, b in zip(ordered, shuffled):
+        np.testing.assert_array_equal(a[perm], b)
+    np.testing.assert_array_equal(f.sample(times[::-1])[0][::-1], ordered[0])

@@ -97,6 +97,17 @@ class Transition:
     to: np.ndarray
 
 
+def _spans(t: np.ndarray, start: float, end: float, ordered: bool):
+    """The times during (start, end) and from ``end`` on, as index objects of ``t``: slices
+    when ``t`` is non-decreasing (found by bisection; the same elements, cheaper to index
+    than masks), else boolean masks."""
+    if not ordered:
+        return (t > start) & (t < end), t >= end
+    i0 = int(np.searchsorted(t, start, side="right"))
+    i1 = int(np.searchsorted(t, end, side="left"))
+    return slice(i0, max(i0, i1)), slice(i1, None)
+
+
 @dataclasses.dataclass(frozen=True)
 class Formation:
     """q_E^d(t): ``initial`` ((n-1, m)) held until the first transition, then transitions."""
@@ -115,17 +126,18 @@ class Formation:
         pos[...] = prev
         vel[...] = 0.0
         acc[...] = 0.0
+        ordered = t.ndim == 1 and bool((t[1:] >= t[:-1]).all())  # (a table's times; False with a NaN)
         for tr in self.transitions:  # ordered and non-overlapping: later ones overwrite later times
             to = np.asarray(tr.to, dtype=float)
             T = tr.end - tr.start
-            during = (t > tr.start) & (t < tr.end)
-            if during.any():
+            during, after = _spans(t, tr.start, tr.end, ordered)
+            if t[during].size:
                 p, v, a = ref3_profile((t[during] - tr.start) / T)
                 delta = to - prev
                 pos[during] = prev + p[:, None, None] * delta
                 vel[during] = (v / T)[:, None, None] * delta
                 acc[during] = (a / T ** 2)[:, None, None] * delta
-            pos[t >= tr.end] = to
+            pos[after] = to
             prev = to
         return pos, vel, acc
 
