@@ -83,3 +83,21 @@ def test_ordered_times_give_the_same_samples_as_unordered_ones_bit_for_bit():
     for a, b in zip(ordered, shuffled):
         np.testing.assert_array_equal(a[perm], b)
     np.testing.assert_array_equal(f.sample(times[::-1])[0][::-1], ordered[0])
+
+
+def test_polynomial_derivatives_are_the_power_rule_bit_for_bit():
+    """The derivatives reuse the position's powers: the same numbers as k t^(k-1) and
+    k (k-1) t^(k-2) evaluated on their own."""
+    rng = np.random.default_rng(5)
+    t = np.concatenate([np.add.accumulate(np.full(3000, 0.01)), rng.uniform(-40, 40, 2000)])
+    for K in (1, 2, 3, 5):
+        c = rng.normal(size=(2, K))
+        k = np.arange(K)
+        tt = t[:, None]
+        d1, d2 = np.zeros((len(t), K)), np.zeros((len(t), K))
+        d1[:, 1:] = k[1:] * tt ** (k[1:] - 1)
+        d2[:, 2:] = k[2:] * (k[2:] - 1) * tt ** (k[2:] - 2)
+        p, v, a = Polynomial(c).sample(t)
+        np.testing.assert_array_equal(p, (tt ** k) @ c.T)
+        np.testing.assert_array_equal(v, d1 @ c.T)
+        np.testing.assert_array_equal(a, d2 @ c.T)

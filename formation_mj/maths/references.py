@@ -33,10 +33,11 @@ class Polynomial:
         powers = t ** k
         dpow = np.zeros_like(powers)
         ddpow = np.zeros_like(powers)
+        # t ** (k - 1) and t ** (k - 2) are columns of ``powers`` (the same powers, not recomputed)
         if K > 1:
-            dpow[:, 1:] = k[1:] * t ** (k[1:] - 1)
+            dpow[:, 1:] = k[1:] * powers[:, :-1]
         if K > 2:
-            ddpow[:, 2:] = k[2:] * (k[2:] - 1) * t ** (k[2:] - 2)
+            ddpow[:, 2:] = k[2:] * (k[2:] - 1) * powers[:, :-2]
         return powers @ c.T, dpow @ c.T, ddpow @ c.T
 
     def __call__(self, t: float):
