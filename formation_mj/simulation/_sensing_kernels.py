@@ -29,7 +29,7 @@ from ._kernels import _call_mj
 # the file whose hash is recorded here (then a change of this line invalidates them); else they
 # are compiled afresh in each process (correct, a few seconds more at the first sensed run).
 # tests/test_sensed_path.py says when to update it.
-KERNELS_SHA = "968397c08d736ac7"
+KERNELS_SHA = "02bb9c4efb0c6341"
 KERNELS_CURRENT = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16] == KERNELS_SHA
 calls_kernels = njit(cache=KERNELS_CURRENT)
 
