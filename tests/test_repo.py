@@ -51,7 +51,8 @@ def test_ci_also_tests_the_compiled_path_on_the_oldest_supported_mujoco():
     assert pinned.operator == "==" and Version(pinned.version) == Version(lower[0]), (pinned, lower)
     ci = (ROOT / ".ci" / "run").read_text()
     assert "-c .ci/constraints-oldest.txt" in ci
-    assert "tests/test_kernels.py" in ci.splitlines()[-1] and "tests/test_control_path.py" in ci.splitlines()[-1]
+    for name in ("test_kernels", "test_control_path", "test_native_inertia", "test_sensed_path", "test_sensed_kernels"):
+        assert f"tests/{name}.py" in ci.splitlines()[-1], name  # (the sensed kernels call MuJoCo from numba too)
 
 
 def test_generated_outputs_are_ignored_and_not_tracked():
