@@ -306,3 +306,29 @@ def loop_layout(data) -> dict | None:
         return None
     _OFFSETS.update(warning=warning, ncon=ncon[0])
     return {"fn": fn, "ints": ints, "warning": warning, "ncon": ncon[0]}
+
+
+class NativeClock:
+    """The step clock of the compiled callback: the step, boundary and row live in its context
+    C; the reference (and disturbance) chunk is loaded here when a step leaves it. ``keep``:
+    the arrays C points into, alive as long as the clock."""
+
+    def __init__(self, C: np.ndarray, refs, dist, *, keep: dict):
+        self.context, self.refs, self.dist, self.chunk, self.keep = C, refs, dist, refs.chunk, keep
+
+    def load(self, step: int) -> None:
+        self.refs.load(step)
+        if self.dist is not None:
+            self.dist.table.load(step)
+        self.context[S["base"]] = step
+
+    def before_step(self, k: int, row: int) -> None:
+        C, slot = self.context, S
+        if k - C[slot["base"]] >= self.chunk:
+            self.load(k)
+        C[slot["step"]] = k
+        C[slot["boundary"]] = 1
+        C[slot["row"]] = row
+
+    def step_now(self) -> int:
+        return int(self.context[S["step"]])

@@ -116,7 +116,7 @@ def probe(C: np.ndarray, plant, phi: np.ndarray, *, refs, dist, tries: int = 16,
     return None
 
 
-class SensedClock:
+class SensedClock(_native.NativeClock):
     """The step clock of a sensed run on the compiled callback: before each step it sets the
     callback's context (step, no boundary, the reference and disturbance chunk) and then takes
     the step's boundary with the Python stage ``part`` itself (sensing, the law at sample
@@ -126,7 +126,8 @@ class SensedClock:
     steps_in_python = True  # the step loop calls before_step for every step (no compiled loop)
 
     def __init__(self, C: np.ndarray, part: PythonStage, refs, dist, *, keep: dict):
-        self.context, self.part, self.refs, self.dist, self.chunk, self.keep = C, part, refs, dist, refs.chunk, keep
+        super().__init__(C, refs, dist, keep=keep)
+        self.part = part
         self.model, self.data, self.hold = part.plant.model, part.plant.data, part.hold
         # the kernel stage (simulation.sensed_stage) takes whole chunks of steps in compiled code
         self.steps_in_python = not hasattr(part, "steps")
@@ -144,25 +145,14 @@ class SensedClock:
         self.step_loop(loop["fn"], self.model._address, d._address, self.context, 0, 0, 1, d.qpos, d.qvel, d.act, 1e8,
                        loop["ints"], np.zeros(1, dtype=np.int64), 0, -1)
 
-    def load(self, step: int) -> None:
-        self.refs.load(step)
-        if self.dist is not None:
-            self.dist.table.load(step)
-        self.context[_native.S["base"]] = step
-
     def before_step(self, k: int, row: int) -> None:
+        super().before_step(k, row)
         C, slot = self.context, _native.S
-        if k - C[slot["base"]] >= self.chunk:
-            self.load(k)
-        C[slot["step"]] = k
-        C[slot["boundary"]] = 0
+        C[slot["boundary"]] = 0  # the compiled stages take no boundary: the Python stage below does
         C[slot["row"]] = -1
         self.part.clock.before_step(k, row)
         if row >= 0 or k % self.hold == 0:  # else the Python stage would do what the compiled one does
             self.part(self.model, self.data)  # the boundary: MuJoCo's first forward pass sees this very state
-
-    def step_now(self) -> int:
-        return int(self.context[_native.S["step"]])  # set for every step, by either loop
 
     def step_loop(self, *args) -> int:
         """The compiled step loop of :func:`formation_mj.simulation._kernels.step_loop` (same arguments

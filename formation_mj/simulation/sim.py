@@ -181,7 +181,7 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
     if gap is not None:
         return _Stage(part, callback=part, clock=clock, gap=gap)
     C, keep = _native_context(part, plant, refs=refs, dist=dist, hold=timing.hold, est_fns=est_fns)
-    return _Stage(part, callback=_native.control.ctypes, clock=NativeClock(C, refs, dist, keep=keep), gap=None)
+    return _Stage(part, callback=_native.control.ctypes, clock=_native.NativeClock(C, refs, dist, keep=keep), gap=None)
 
 
 def _sensed_kernel_part(plant, timing, *, controller, params, refs, dist, clock, recorder, sensing, seed):
@@ -246,32 +246,6 @@ def _native_context(part: KernelStage, plant, *, refs, dist, hold: int, est_fns)
         keep.update(D0=dist.table.R0, DH=dist.table.RH, applied=d.qfrc_applied, mbuf=np.zeros((n, m)),
                     hbuf=np.zeros((n, m)))
     return _native.context(keep, scalars, d), keep
-
-
-class NativeClock:
-    """The step clock of the compiled callback: the step, boundary and row live in its context
-    C; the reference (and disturbance) chunk is loaded here when a step leaves it. ``keep``:
-    the arrays C points into, alive as long as the clock."""
-
-    def __init__(self, C: np.ndarray, refs, dist, *, keep: dict):
-        self.context, self.refs, self.dist, self.chunk, self.keep = C, refs, dist, refs.chunk, keep
-
-    def load(self, step: int) -> None:
-        self.refs.load(step)
-        if self.dist is not None:
-            self.dist.table.load(step)
-        self.context[_native.S["base"]] = step
-
-    def before_step(self, k: int, row: int) -> None:
-        C, slot = self.context, _native.S
-        if k - C[slot["base"]] >= self.chunk:
-            self.load(k)
-        C[slot["step"]] = k
-        C[slot["boundary"]] = 1
-        C[slot["row"]] = row
-
-    def step_now(self) -> int:
-        return int(self.context[_native.S["step"]])
 
 
 def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timing, progress) -> Result:
