@@ -136,6 +136,7 @@ def test_video_error_is_a_formation_error_with_exit_code_2():
 _NO_GL_SCRIPT = textwrap.dedent("""
     import os, sys
     import formation_mj
+    import mujoco  # (formation_mj imports it on first use; here before MUJOCO_GL changes below)
     from formation_mj.sinks.video import VideoError, write_video
     if len(sys.argv) > 2:
         # after import: mujoco itself rejects an invalid MUJOCO_GL when it is imported
@@ -188,8 +189,10 @@ def test_missing_egl_driver_raises_video_error(tmp_path):
 
 
 def test_video_module_does_not_import_gl_at_import_time():
-    code = ("import sys, formation_mj, formation_mj.sinks; before = set(sys.modules); import formation_mj.sinks.video; "
-            "print(sorted(set(sys.modules) - before))")
+    # (formation_mj.run: the package's public names are imported on first use; the run path
+    # loads what a video needs besides the video module)
+    code = ("import sys, formation_mj, formation_mj.sinks; formation_mj.run; before = set(sys.modules); "
+            "import formation_mj.sinks.video; print(sorted(set(sys.modules) - before))")
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
