@@ -98,3 +98,21 @@ def _expm2(A: np.ndarray, t: np.ndarray) -> np.ndarray:
         f = t * e1
     I = np.eye(2)
     return np.real(e1[:, None, None] * I + f[:, None, None] * (A - l1 * I))
+
+
+def read_recording(path, contents, *, index: str | None = "sim_time"):
+    """The columns of ``contents`` (entity path patterns) of a written .rrd, read back with
+    rerun's own API (rerun-sdk[catalog]: a local server bound to 127.0.0.1), as one arrow table,
+    sorted by ``index`` (None: the static columns)."""
+    import rerun as rr
+
+    with rr.server.Server(host="127.0.0.1", datasets={"run": [path]}) as srv:
+        client = srv.client()  # (kept alive while the reader's frame is collected)
+        table = client.get_dataset("run").filter_contents(list(contents)).reader(index=index).to_arrow_table()
+    return table.sort_by(index) if index else table
+
+
+def tensor_frames(table, column: str) -> list[dict]:
+    """The tensors logged in ``column`` of a table from :func:`read_recording`, one per logged
+    frame (rows where the entity was not logged are left out): dicts with "shape" and "buffer"."""
+    return [x[0] if isinstance(x, list) else x for x in table.column(column).to_pylist() if x is not None]

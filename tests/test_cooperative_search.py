@@ -33,7 +33,7 @@ import numpy as np
 import pytest
 
 import formation_mj
-from conftest import ROOT, assert_scenario_error, cli
+from conftest import ROOT, assert_scenario_error, cli, read_recording, tensor_frames
 from formation_mj.sinks import metrics
 from formation_mj.controllers import cooperative_search as cs
 
@@ -220,8 +220,6 @@ def test_deterministic_with_a_seed_and_no_global_randomness():
 
 
 def test_searched_area_and_target_in_the_recording(tmp_path):
-    import rerun as rr
-
     from formation_mj.sinks import recording as R
 
     sc = formation_mj.load_scenario(FILE, ["duration=40", "controller.target=[22.0, 37.0]"])
@@ -229,14 +227,10 @@ def test_searched_area_and_target_in_the_recording(tmp_path):
     r = formation_mj.run(sc, plant=plant)
     path = tmp_path / "cs.rrd"
     R.write_recording(path, sc, plant, r)
-    with rr.server.Server(host="127.0.0.1", datasets={"cs": [path]}) as srv:
-        client = srv.client()
-        frame = client.get_dataset("cs").filter_contents(["/field/**"]).reader(index="sim_time")
-        table = frame.to_arrow_table().sort_by("sim_time")
-        ptable = client.get_dataset("cs").filter_contents(["/world/target"]).reader(index=None).to_arrow_table()
+    table = read_recording(path, ["/field/**"])
+    ptable = read_recording(path, ["/world/target"], index=None)
     p = sc.controller_params
-    cells = [x[0] if isinstance(x, list) else x for x in table.column("/field/searched:Tensor:data").to_pylist()
-             if x is not None]
+    cells = tensor_frames(table, "/field/searched:Tensor:data")
     got = np.array([np.asarray(c["buffer"], dtype=np.float32) for c in cells]).reshape(-1, p.ny, p.nx)
     want = cs.recorded_fields(r, p)["searched"][R.visual_rows(r.t)][:, ::-1]
     np.testing.assert_array_equal(got, want)

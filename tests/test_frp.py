@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 import formation_mj
-from conftest import ROOT
+from conftest import ROOT, read_recording
 from formation_mj.sinks import metrics
 from formation_mj.model.builder import World, build
 from formation_mj.controllers import formation_reference_point as frp
@@ -260,8 +260,6 @@ def test_bad_values_name_the_key(edit, match):
 def test_path_variable_is_recorded(tmp_path):
     """s is in the npz arrays (Result.z) and in the rerun recording (/controller/z), read back
     with rerun's own API."""
-    import rerun as rr
-
     from formation_mj.sinks import recording as R
 
     sc = formation_mj.load_scenario(FILE, ["duration=2"])
@@ -271,9 +269,6 @@ def test_path_variable_is_recorded(tmp_path):
     assert r.z[0, 0] == sc.controller_params.s0 and r.z[-1, 0] != r.z[0, 0]
     path = tmp_path / "frp.rrd"
     R.write_recording(path, sc, plant, r)
-    with rr.server.Server(host="127.0.0.1", datasets={"frp": [path]}) as srv:
-        client = srv.client()  # (kept alive while the reader's frame is collected)
-        frame = client.get_dataset("frp").filter_contents(["/controller/**"]).reader(index="sim_time")
-        table = frame.to_arrow_table().sort_by("sim_time")
+    table = read_recording(path, ["/controller/**"])
     z = np.array(table.column("/controller/z:Scalars:scalars").to_pylist(), dtype=float)
     np.testing.assert_array_equal(z, r.z)

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import formation_mj
-from conftest import ROOT
+from conftest import ROOT, read_recording, tensor_frames
 from formation_mj.sinks import metrics
 from formation_mj.controllers import pheromones as ph
 from formation_mj.errors import ScenarioError
@@ -122,8 +122,6 @@ def test_search_reaches_targets_avoids_threat_and_covers(run, record_property):
 
 
 def test_fields_in_the_recording_and_runs_are_deterministic(tmp_path):
-    import rerun as rr
-
     from formation_mj.sinks import recording as R
 
     sc = formation_mj.load_scenario(FILE, ["duration=3"])
@@ -133,12 +131,7 @@ def test_fields_in_the_recording_and_runs_are_deterministic(tmp_path):
     assert np.array_equal(r.z, again.z) and np.array_equal(r.q, again.q)
     path = tmp_path / "ph.rrd"
     R.write_recording(path, sc, plant, r)
-    with rr.server.Server(host="127.0.0.1", datasets={"ph": [path]}) as srv:
-        client = srv.client()
-        frame = client.get_dataset("ph").filter_contents(["/field/**"]).reader(index="sim_time")
-        table = frame.to_arrow_table().sort_by("sim_time")
-    cells = [x[0] if isinstance(x, list) else x for x in table.column("/field/target:Tensor:data").to_pylist()
-             if x is not None]
+    cells = tensor_frames(read_recording(path, ["/field/**"]), "/field/target:Tensor:data")
     assert all(list(c["shape"]) == [sc.controller_params.ny, sc.controller_params.nx] for c in cells)
     got = np.array([np.asarray(c["buffer"], dtype=np.float32) for c in cells])
     rows = R.visual_rows(r.t)
