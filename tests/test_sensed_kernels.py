@@ -152,8 +152,8 @@ def test_the_recorded_hash_of_the_law_kernels_file_is_current():
 def test_the_kernel_path_agrees_with_the_numpy_sensor_estimator_and_law(changes, monkeypatch):
     """The kernel stage against the plain-numpy one (numpy sensor, estimators, law, LAPACK
     solves; forced by refusing the kernel stage): the same run up to rounding. 3 s of a stable
-    closed loop keep the rounding differences near 1e-13 of each array's scale; 1e-9 leaves room
-    for that, while a wrong sample (a delay off by one, a wrong h^ or expected acceleration)
+    closed loop keep the rounding differences near 1e-13 of each array's scale; 1e-11 leaves a
+    factor 100 for that, while a wrong sample (a delay off by one, a wrong h^ or expected acceleration)
     would move the numbers by the sensor's millimetres."""
     sc = formation_mj.scenario_from_dict(seed(duration=3.0, **copy.deepcopy(changes)))
     a = formation_mj.run(sc)
@@ -162,5 +162,5 @@ def test_the_kernel_path_agrees_with_the_numpy_sensor_estimator_and_law(changes,
     b = formation_mj.run(sc)
     assert "refused by the test" in b.control_path_reason
     for k, v in b.arrays().items():
-        np.testing.assert_allclose(a.arrays()[k], v, rtol=0, atol=1e-9 * max(1.0, np.abs(v).max()), err_msg=k)
+        np.testing.assert_allclose(a.arrays()[k], v, rtol=0, atol=1e-11 * max(1.0, np.abs(v).max()), err_msg=k)
     assert np.abs(a.q_hat - a.q).max() > 1e-4  # the sensor's noise is in both

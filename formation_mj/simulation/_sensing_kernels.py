@@ -27,8 +27,8 @@ from ._kernels import _call_mj
 # kernel here that calls into _kernels.py would keep a cached copy of an older law kernel after
 # _kernels.py changed. So the kernels that call into it are cached only while _kernels.py is
 # the file whose hash is recorded here (then a change of this line invalidates them); else they
-# are compiled afresh in each process (correct, a few seconds more at the first sensed run).
-# tests/test_sensed_path.py says when to update it.
+# are compiled afresh in each process (correct, but ~25 s more at the first sensed run of a
+# process). tests/test_sensed_kernels.py fails, with the new value, until it is updated.
 KERNELS_SHA = "02bb9c4efb0c6341"
 KERNELS_CURRENT = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16] == KERNELS_SHA
 calls_kernels = njit(cache=KERNELS_CURRENT)
