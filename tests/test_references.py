@@ -101,3 +101,55 @@ def test_polynomial_derivatives_are_the_power_rule_bit_for_bit():
         np.testing.assert_array_equal(p, (tt ** k) @ c.T)
         np.testing.assert_array_equal(v, d1 @ c.T)
         np.testing.assert_array_equal(a, d2 @ c.T)
+
+
+def _ref3_both_formulas(tau):
+    """The profile as its two quarter formulas evaluated on every element and picked by np.where
+    (the definition :func:`ref3_profile` evaluates more cheaply, each element by its own formula)."""
+    tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
+    j, q = 32.0, 0.25
+    x = np.where(tau <= 0.5, tau, 1.0 - tau)
+    first = x <= q
+    y = x - q
+    p_half = np.where(first, j * x ** 3 / 6.0, j * q ** 3 / 6.0 + j * q ** 2 / 2.0 * y + j * q * y ** 2 / 2.0
+                      - j * y ** 3 / 6.0)
+    v_half = np.where(first, j * x ** 2 / 2.0, j * q ** 2 / 2.0 + j * q * y - j * y ** 2 / 2.0)
+    a_half = np.where(first, j * x, j * q - j * y)
+    upper = tau > 0.5
+    return np.where(upper, 1.0 - p_half, p_half), v_half, np.where(upper, -a_half, a_half)
+
+
+def test_ref3_profile_is_its_quarter_formulas_bit_for_bit():
+    """Each element computed by its own quarter's formula only gives the values of both formulas
+    evaluated everywhere and picked per element: ordered and shuffled, at the quarter and half
+    points and next to them, outside [0, 1] (clipped), NaN, and as a scalar."""
+    rng = np.random.default_rng(11)
+    edges = [0.0, 0.25, 0.5, 0.75, 1.0]
+    near = [np.nextafter(e, d) for e in edges for d in (-1.0, 2.0)]
+    tau = np.concatenate([np.linspace(-0.1, 1.1, 3001), rng.uniform(0, 1, 4000), edges, near, [np.nan]])
+    for x in (tau, rng.permutation(tau), tau[:1], tau[:0]):
+        for got, want in zip(ref3_profile(x), _ref3_both_formulas(x)):
+            np.testing.assert_array_equal(got, want)
+    for s in (0.1, 0.3, 0.6, 0.9):
+        for got, want in zip(ref3_profile(s), _ref3_both_formulas(s)):
+            assert np.shape(got) == np.shape(want) == () and got == want
+
+
+def test_formation_at_table_times_writes_every_time_once_with_the_overwriting_definition():
+    """At ordered times (a reference table's) each time is written once, by the hold or the
+    transition it falls in; the values are those of the definition (every transition's span and
+    the times after it, overwritten in order), which unordered times still take: transitions that
+    touch (start = previous end) and times exactly at their ends included."""
+    f = Formation(initial=np.array([[0.0, 10.0], [5.0, -1.0]]),
+                  transitions=(Transition(1.0, 2.5, np.array([[1.0, 1.0], [2.0, 2.0]])),
+                               Transition(2.5, 3.0, np.array([[-1.0, 0.5], [2.0, -2.0]])),
+                               Transition(3.7, 4.1, np.array([[0.0, 0.0], [1.0, 1.0]]))))
+    times = np.add.accumulate(np.concatenate([[0.0], np.full(500, 0.01)]))
+    times = np.sort(np.concatenate([times, times + 0.005, [1.0, 2.5, 3.0, 3.7, 4.1, 4.1]]))
+    perm = np.random.default_rng(4).permutation(len(times))
+    out = tuple(np.full((len(times), 2, 2), np.nan) for _ in range(3))
+    f.sample(times, out=out)
+    shuffled = f.sample(times[perm])
+    for a, b in zip(out, shuffled):
+        assert np.isfinite(a).all()  # every time written
+        np.testing.assert_array_equal(a[perm], b)

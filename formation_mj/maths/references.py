@@ -72,16 +72,24 @@ def ref3_profile(tau: np.ndarray | float):
 
     Returns (p, dp/dtau, d2p/dtau2) with p(0) = 0, p(1) = 1 and zero first and second
     derivatives at both ends; the third derivative is +-32 (jerk J = D / (2 (T/4)^3)).
+    Each element is computed by its own quarter's formula only (the operations of the
+    ``np.where`` over both formulas that this replaces, on half the elements: the same values).
     """
     tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
     j = 32.0
     x = np.where(tau <= 0.5, tau, 1.0 - tau)  # use the odd symmetry about tau = 1/2
     q = 0.25
     first = x <= q
-    y = x - q
-    p_half = np.where(first, j * x ** 3 / 6.0, j * q ** 3 / 6.0 + j * q ** 2 / 2.0 * y + j * q * y ** 2 / 2.0 - j * y ** 3 / 6.0)
-    v_half = np.where(first, j * x ** 2 / 2.0, j * q ** 2 / 2.0 + j * q * y - j * y ** 2 / 2.0)
-    a_half = np.where(first, j * x, j * q - j * y)
+    p_half, v_half, a_half = np.empty_like(x), np.empty_like(x), np.empty_like(x)
+    xf = x[first]
+    p_half[first] = j * xf ** 3 / 6.0
+    v_half[first] = j * xf ** 2 / 2.0
+    a_half[first] = j * xf
+    rest = ~first
+    y = x[rest] - q
+    p_half[rest] = j * q ** 3 / 6.0 + j * q ** 2 / 2.0 * y + j * q * y ** 2 / 2.0 - j * y ** 3 / 6.0
+    v_half[rest] = j * q ** 2 / 2.0 + j * q * y - j * y ** 2 / 2.0
+    a_half[rest] = j * q - j * y
     upper = tau > 0.5
     p = np.where(upper, 1.0 - p_half, p_half)
     v = v_half
@@ -98,17 +106,6 @@ class Transition:
     to: np.ndarray
 
 
-def _spans(t: np.ndarray, start: float, end: float, ordered: bool):
-    """The times during (start, end) and from ``end`` on, as index objects of ``t``: slices
-    when ``t`` is non-decreasing (found by bisection; the same elements, cheaper to index
-    than masks), else boolean masks."""
-    if not ordered:
-        return (t > start) & (t < end), t >= end
-    i0 = int(np.searchsorted(t, start, side="right"))
-    i1 = int(np.searchsorted(t, end, side="left"))
-    return slice(i0, max(i0, i1)), slice(i1, None)
-
-
 @dataclasses.dataclass(frozen=True)
 class Formation:
     """q_E^d(t): ``initial`` ((n-1, m)) held until the first transition, then transitions."""
@@ -123,24 +120,50 @@ class Formation:
         prev = np.asarray(self.initial, dtype=float)
         if out is None:
             out = tuple(np.empty((len(t),) + prev.shape) for _ in range(3))
+        ordered = t.ndim == 1 and bool((t[1:] >= t[:-1]).all())  # (a table's times; False with a NaN)
+        if ordered and all(a.end <= b.start for a, b in zip(self.transitions, self.transitions[1:])):
+            return self._sample_spans(t, prev, out)
         pos, vel, acc = out
         pos[...] = prev
         vel[...] = 0.0
         acc[...] = 0.0
-        ordered = t.ndim == 1 and bool((t[1:] >= t[:-1]).all())  # (a table's times; False with a NaN)
-        for tr in self.transitions:  # ordered and non-overlapping: later ones overwrite later times
+        for tr in self.transitions:  # later ones overwrite later times
             to = np.asarray(tr.to, dtype=float)
-            T = tr.end - tr.start
-            during, after = _spans(t, tr.start, tr.end, ordered)
+            during, after = (t > tr.start) & (t < tr.end), t >= tr.end
             if t[during].size:
-                p, v, a = ref3_profile((t[during] - tr.start) / T)
-                delta = to - prev
-                pos[during] = prev + p[:, None, None] * delta
-                vel[during] = (v / T)[:, None, None] * delta
-                acc[during] = (a / T ** 2)[:, None, None] * delta
+                self._moving(t[during], tr, prev, to, out, during)
             pos[after] = to
             prev = to
-        return pos, vel, acc
+        return out
+
+    def _sample_spans(self, t: np.ndarray, prev: np.ndarray, out):
+        """:meth:`sample` at non-decreasing times, for transitions in order: each time is
+        written once, in the hold before a transition, during it (found by bisection), or in
+        the hold after the last one (the values the overwriting loop gives, with less work)."""
+        pos, vel, acc = out
+        h = 0  # where the current hold starts
+        for tr in self.transitions:
+            to = np.asarray(tr.to, dtype=float)
+            i0 = int(np.searchsorted(t, tr.start, side="right"))
+            i1 = max(i0, int(np.searchsorted(t, tr.end, side="left")))
+            pos[h:i0], vel[h:i0], acc[h:i0] = prev, 0.0, 0.0
+            if i1 > i0:
+                self._moving(t[i0:i1], tr, prev, to, out, slice(i0, i1))
+            prev, h = to, i1
+        pos[h:], vel[h:], acc[h:] = prev, 0.0, 0.0
+        return out
+
+    @staticmethod
+    def _moving(t: np.ndarray, tr: Transition, prev: np.ndarray, to: np.ndarray, out, where) -> None:
+        """The transition ``tr`` from ``prev`` to ``to`` at times ``t`` (inside it), into ``out[where]``."""
+        T = tr.end - tr.start
+        p, v, a = ref3_profile((t - tr.start) / T)
+        # (rows x DOFs, times) products: long inner loops; then one transposing copy each
+        delta = (to - prev).reshape(-1, 1)
+        shape = (len(t),) + prev.shape
+        out[0][where] = (prev.reshape(-1, 1) + delta * p).T.reshape(shape)
+        out[1][where] = (delta * (v / T)).T.reshape(shape)
+        out[2][where] = (delta * (a / T ** 2)).T.reshape(shape)
 
     def __call__(self, t: float):
         p, v, a = self.sample(np.array([t]))
