@@ -461,15 +461,17 @@ def _ct_diag(q, qdot, act, ql_act, h, minus, Md, phid, phi, ref, kp, kv, act_adr
     MuJoCo's passes over a large model, with a cold cache."""
     n, m = q.shape
     qLd, corr, w0 = work[0][0], work[1][0], work[2][0]  # (m,) scratch: no allocation per stage
-    R = work[3]
+    R, VT = work[3], work[4]
     V = 0.0
+    # The backward pass DOF by DOF: each DOF's sums (R, corr, qdot_L) are chains of their own,
+    # kept in registers; the same operations in the same order per DOF as agent by agent.
     for a in range(m):
-        R[n - 1, a] = 0.0
-        corr[a] = 0.0
-        qLd[a] = phid[n - 1, a] * qdot[n - 1, a]
-    for j in range(n - 1, 0, -1):
-        g = 1 if uniform else j
-        for a in range(m):
+        r = 0.0
+        R[n - 1, a] = r
+        c = 0.0
+        ld = phid[n - 1, a] * qdot[n - 1, a]
+        for j in range(n - 1, 0, -1):
+            g = 1 if uniform else j
             x = q[j - 1, a] - q[j, a]
             xd = qdot[j - 1, a] - qdot[j, a]
             e = x - ref[0, j, a]
@@ -477,11 +479,17 @@ def _ct_diag(q, qdot, act, ql_act, h, minus, Md, phid, phi, ref, kp, kv, act_adr
             if need_v:
                 qa[j, a] = x
                 qa_dot[j, a] = xd
-                V += 0.5 * ed * ed + 0.5 * kp[g, a] * e * e
-            r = R[j, a] + (ref[2, j, a] - kv[g, a] * ed - kp[g, a] * e)
+                VT[j, a] = 0.5 * ed * ed + 0.5 * kp[g, a] * e * e
+            c += phid[j, a] * r
+            r = r + (ref[2, j, a] - kv[g, a] * ed - kp[g, a] * e)
             R[j - 1, a] = r
-            corr[a] += phid[j, a] * R[j, a]
-            qLd[a] += phid[j - 1, a] * qdot[j - 1, a]
+            ld += phid[j - 1, a] * qdot[j - 1, a]
+        corr[a] = c
+        qLd[a] = ld
+    if need_v:  # V summed in the agents' order (rows n-1 .. 1, then the L row below)
+        for j in range(n - 1, 0, -1):
+            for a in range(m):
+                V += VT[j, a]
     for a in range(m):
         corr[a] += phid[0, a] * R[0, a]
         d_ctrl[ql_actuators[a]] = qLd[a]
@@ -795,8 +803,9 @@ def _ct_diag_stage(C, n, m, q, act, h, minus, phi, ref, apply, need_ta, row, t):
     JX = carray(_ptr(C[_JX]), (2, m), np.int64)
     ctrl = carray(_ptr(C[_CTRL]), (n * m + m,), np.float64)
     boundary = row >= 0
+    # (T_a only when the held control needs it: constant inertia records T, and T_a is derived from it)
     V = _ct_diag(q, qdot, act, JX[0], h, minus, work[8], work[7], phi, ref, P[0], P[1], IX[0], IX[1], P[4], JX[1],
-                 apply, need_ta or boundary, boundary, ctrl, OUT[0], OUT[1], OUT[2], OUT[3], work, (flags & 2) == 2,
+                 apply, need_ta, boundary, ctrl, OUT[0], OUT[1], OUT[2], OUT[3], work, (flags & 2) == 2,
                  (flags & 4) == 4)
     if boundary:
         record_row(CT, row, t, V, q, qdot, OUT, carray(_ptr(C[_REC]), (C[_K], C[_NROWS], n, m), np.float64),
