@@ -253,7 +253,7 @@ def Madot_mul(M, Mdot, phi, phidot, xa, out, w1, w2, w3):
     S_inv_T_mul(phi, w2, out)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def stage(law, switching, has_mdot, apply, need_ta, row, t, bl, q, qdot, act, d_ctrl, h_or_bias, minus, M,
           Mdot, ref, P, IX, JX, PH, OUT, REC, RS):
     """One integrator stage of the sim's compiled path: unpacks the packed arrays and calls
