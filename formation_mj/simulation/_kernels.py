@@ -175,14 +175,12 @@ def S_inv_T_mul(phi, T, out):
         for i in range(n):
             acc += T[i, a]
         out[0, a] = acc
-    run = np.zeros(m)
-    for i in range(n - 1):
+    for i in range(n - 1):  # the running sum is the row above (no (m,) array allocated per call)
         for a in range(m):
             acc = T[i, a]
             for b in range(m):
                 acc -= phi[i, b, a] * out[0, b]
-            run[a] += acc
-            out[i + 1, a] = run[a]
+            out[i + 1, a] = (out[i, a] if i > 0 else 0.0) + acc
 
 
 @njit(cache=True)
@@ -212,7 +210,8 @@ def Ca_qdot(M, phi, phidot, has_mdot, h, qdot, out, w1):
     if not has_mdot:
         S_inv_T_mul(phi, h, out)
         return
-    b = np.zeros(m)
+    b = out[0]  # scratch until S_inv_T_mul fills out (no allocation per call)
+    b[:] = 0.0
     for i in range(n):
         for a in range(m):
             for c in range(m):
@@ -231,7 +230,8 @@ def Madot_mul(M, Mdot, phi, phidot, xa, out, w1, w2, w3):
     """out = dM_a/dt x_a (see Decomposition.Madot)."""
     n, m = xa.shape
     S_inv_mul(phi, xa, w1)  # y
-    b = np.zeros(m)
+    b = w3[0]  # scratch until block_mul fills w3 (no allocation per call)
+    b[:] = 0.0
     for i in range(n):
         for a in range(m):
             for c in range(m):
