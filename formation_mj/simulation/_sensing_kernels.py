@@ -10,6 +10,16 @@ floating-point order is fixed by this file, not by a BLAS.
 Shapes: n agents, m DOFs; the sensor's ring buffer H (delay + 1, n, m); the pre-drawn noise
 W (K, n, m) (standard normal, from the run's seeded Generator, refilled from Python every K
 samples); the Kalman state X (2, n, m) (q, qdot) and covariance P (3, n, m) (p00, p01, p11).
+
+Configuration-dependent agents (IS[I_CD], the holonomic decomposition: constant phi_W) take
+the model terms at each sample as ``ModelTerms.evaluate`` forms them at the estimates: M(q^)
+gathered from the estimate data's sparse M (MS, through the index MX (n, m, m), as
+``Layout.M_blocks``), h from its qfrc_bias and qfrc_passive, and, where the law reads it
+(IS[I_MDOT]: sliding mode's Mdot_a), Mdot(q^, qdot^) by RNE polarisation into MD[0] (MD[1]
+scratch, RB (8, nv) scratch; EF[4], EF[5] the addresses of ``mj_rne`` and ``mj_comVel``), with
+the kernels of the compiled callback (:func:`formation_mj.simulation._kernels.gather_blocks`,
+:func:`~formation_mj.simulation._kernels.rne_mdot`). Constant-inertia runs pass one-element
+placeholders for MS, MX, MD, RB.
 """
 
 from __future__ import annotations
@@ -163,18 +173,35 @@ def estimate(est, q, qdot, y, first, Y, V, X, P, R, acc, Ts, alpha, q00, q01, q1
 
 # integer state IS and float scalars FS of :func:`boundary`
 I_EST, I_COUNT, I_WNEXT, I_CHUNK, I_HOLD, I_LAW, I_SW, I_DIAG, I_HASF, I_SMC = range(10)
+I_CD, I_MDOT = 11, 12  # configuration-dependent agents (M(q^) at each sample); Mdot(q^, qdot^) too
 F_TS, F_ALPHA, F_Q00, F_Q01, F_Q11, F_BL, F_BELIEF, F_V = range(8)
-# rows of the (16, n, m) estimator block E
-E_Y, E_YPREV, E_VD, E_ACC, E_QH, E_VH, E_X, E_P, E_R, E_MBUF, E_FH, E_MD = 0, 1, 2, 3, 4, 5, 6, 8, 11, 12, 13, 14
+# rows of the (16, n, m) estimator block E (E_QL: row 0 the recorded q_L of the true state)
+E_Y, E_YPREV, E_VD, E_ACC, E_QH, E_VH, E_X, E_P, E_R, E_MBUF, E_FH, E_MD, E_QL = (0, 1, 2, 3, 4, 5, 6, 8, 11, 12, 13,
+                                                                                14, 15)
+
+
+@calls_kernels
+def model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv):
+    """M(q^) into M (n, m, m) and its inverse blocks into Minv, Mdot(q^, qdot^) into MD[0]
+    with IS[I_MDOT], from the estimate data whose position and velocity passes just ran (the
+    module docstring); nothing for constant inertia."""
+    if IS[I_CD] == 0:
+        return
+    _kernels.gather_blocks(MS, MX, M)
+    if IS[I_MDOT] != 0:
+        _kernels.rne_mdot(EF[4], EF[5], EF[2], EF[3], eqvel, M.shape[1], RB, MD[1], MD[0])
+    for i in range(M.shape[0]):
+        _kernels.inverse(M[i], Minv[i])
 
 
 @calls_kernels
 def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, PL, IX, JX, PH, OUT, M, Minv,
-           qLh, uctrl, ctrl, work):
+           MS, MX, MD, RB, qLh, uctrl, ctrl, work):
     """One sensor sample: measure (noise row W[IS[I_WNEXT]]; NZ = (noise, resolution) (2, m)),
     estimate, the estimate model's terms at (q^, qdot^) (EF = (mj_fwdPosition, mj_fwdVelocity,
     model, data) addresses: the calls ``ModelTerms.evaluate`` makes, into that data's ``eqpos``,
-    ``eqvel``; ``bias``, ``passive`` (n, m) its qfrc_bias, qfrc_passive), q^_L = sum phi_i q^_i
+    ``eqvel``; ``bias``, ``passive`` (n, m) its qfrc_bias, qfrc_passive; M(q^), Mdot by
+    :func:`model_terms` for configuration-dependent agents), q^_L = sum phi_i q^_i
     by (3.3) with the constant phi of PH[0], the law kernel on the estimates (T_a, T, s in
     OUT[0], OUT[1], OUT[4]; its ctrl into the scratch ``uctrl``, the agents' actuators then
     copied to ``ctrl``: the q_L integrators keep the true qdot_L), and the acceleration the law
@@ -194,13 +221,15 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
             eqvel[i * m + a] = vh[i, a]
     _call_mj(EF[0], EF[2], EF[3])
     _call_mj(EF[1], EF[2], EF[3])
+    model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv)
     _kernels.average_of(PH[0], qh, qLh)
     has_f = IS[I_HASF] != 0
     Fh, mbuf = E[E_FH], E[E_MBUF]
     for i in range(n):
         for a in range(m):
             mbuf[i, a] = passive[i, a] + Fh[i, a] if has_f else passive[i, a]
-    FS[F_V] = _kernels.law_stage(IS[I_LAW], qh, vh, qLh, JX[0], bias, mbuf, M, PH[0], PH[1], M, False, 0, ref,
+    FS[F_V] = _kernels.law_stage(IS[I_LAW], qh, vh, qLh, JX[0], bias, mbuf, M, PH[0], PH[1], MD[0], IS[I_MDOT] != 0,
+                                 0, ref,
                                  PL[0], PL[1], PL[2], PL[3], IS[I_SW], FS[F_BL], IX[0], IX[1], PL[4], JX[1], True,
                                  True, True, uctrl, OUT[0], OUT[1], OUT[2], OUT[3], OUT[4], OUT[5:14])
     for i in range(n):
@@ -210,19 +239,25 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
 
 
 @njit(cache=True)
-def record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, OUT, E, qLd, REC, RS, HAT):
+def record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, PH, OUT, E, qLd, REC, RS, HAT):
     """Row ``row`` of the Python recorder's blocks (:class:`formation_mj.simulation.recorder.Recorder`):
     REC (K, N, n, m) q, qvel, qa, qa_des, e, edot, ua, T, u (+ s), RS (2, N) t, V and HAT
-    (2, N, n, m) q^, qdot^; qa, qa_dot the true ones (q_L the integrated act[JX[2]], qdot_L
-    ``qLd``), T_a, T, s, V the held law's."""
+    (2, N, n, m) q^, qdot^; qa, qa_dot the true ones (q_L the integrated act[JX[2]], or with
+    IS[I_CD] the holonomic sum phi_i q_i of PH[0]; qdot_L ``qLd``), T_a, T, s, V the held law's."""
     n, m = q.shape
+    qL = E[E_QL, 0]
+    if IS[I_CD] != 0:
+        rate_L(PH[0], q, qL)  # (the same weighted sum, of positions)
+    else:
+        for a in range(m):
+            qL[a] = act[JX[2, a]]
     RS[0, row] = t
     RS[1, row] = FS[F_V]
     smc = IS[I_SMC] != 0
     for j in range(n):
         for a in range(m):
             if j == 0:
-                x, xd = act[JX[2, a]], qLd[a]
+                x, xd = qL[a], qLd[a]
             else:
                 x, xd = q[j - 1, a] - q[j, a], qdot[j - 1, a] - qdot[j, a]
             REC[0, row, j, a] = q[j, a]
@@ -242,7 +277,7 @@ def record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, OUT, E, qLd, REC, RS
 
 @calls_kernels
 def boundary(k, row, t, IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, PL, IX, JX,
-             PH, OUT, M, Minv, qLd, qLh, uctrl, work, REC, RS, HAT):
+             PH, OUT, M, Minv, MS, MX, MD, RB, qLd, qLh, uctrl, work, REC, RS, HAT):
     """A step boundary of a sensed run on kernels, on the state the step starts from: qdot_L
     into ``qLd`` (and the q_L integrators' ctrl), the sample at every IS[I_HOLD]-th step
     (:func:`sample`; the noise chunk W must have a row left: IS[I_WNEXT] < IS[I_CHUNK]) and
@@ -252,18 +287,18 @@ def boundary(k, row, t, IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqve
         ctrl[JX[1, a]] = qLd[a]
     if k % IS[I_HOLD] == 0:
         sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, PL, IX, JX, PH, OUT, M, Minv,
-               qLh, uctrl, ctrl, work)
+               MS, MX, MD, RB, qLh, uctrl, ctrl, work)
     if row >= 0:
-        record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, OUT, E, qLd, REC, RS, HAT)
+        record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, PH, OUT, E, qLd, REC, RS, HAT)
 
 
-I_REFILL = 10  # set by :func:`steps` when it stopped before a sample for want of noise
+I_REFILL = 10  # set by :func:`steps` when it stopped before a sample for want of noise (IS has 13 slots)
 
 
 @calls_kernels
 def steps(fn, m_addr, d_addr, C, k0, k1, log_every, qpos, qvel, act, limit, ints, warn_at, warn0, ncon_at, base,
           T0, R0, D0, IS, FS, q, qdot, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, PL, IX, JX, PH, OUT, M,
-          Minv, qLd, qLh, uctrl, work, REC, RS, HAT):
+          Minv, MS, MX, MD, RB, qLd, qLh, uctrl, work, REC, RS, HAT):
     """Steps k0 .. k1-1 of a sensed run in compiled code (the step loop of
     :func:`formation_mj.simulation._kernels.step_loop`, with each step's boundary, :func:`boundary`,
     taken here before ``mj_step``; the integrator stages are the compiled callback's, with a
@@ -286,7 +321,7 @@ def steps(fn, m_addr, d_addr, C, k0, k1, log_every, qpos, qvel, act, limit, ints
                     for a in range(Fh.shape[1]):
                         Fh[i, a] = Fd[i, a] * belief
             boundary(k, row, T0[j], IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, R0[j],
-                     PL, IX, JX, PH, OUT, M, Minv, qLd, qLh, uctrl, work, REC, RS, HAT)
+                     PL, IX, JX, PH, OUT, M, Minv, MS, MX, MD, RB, qLd, qLh, uctrl, work, REC, RS, HAT)
         C[_kernels._STEP] = k
         C[_kernels._BOUNDARY] = 0
         C[_kernels._ROW] = -1

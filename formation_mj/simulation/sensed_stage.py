@@ -40,8 +40,8 @@ def gap(plant, fast, terms) -> str | None:
     from .step_loop import bounded_memory
 
     layout = plant.layout
-    if not plant.constant_M:
-        return "configuration-dependent agents"
+    if not (plant.constant_M or plant.holonomic):
+        return "configuration-dependent agents under the integrated decomposition"
     if fast is None:
         return "a law without a compiled kernel"
     if layout.n_act not in (None, layout.m) or plant.n_z:
@@ -52,6 +52,8 @@ def gap(plant, fast, terms) -> str | None:
         return "an estimate model evaluated in Python"
     if None in (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity")):
         return "mj_fwdPosition / mj_fwdVelocity not found in MuJoCo's library"
+    if not plant.constant_M and fast[0] == _kernels.SMC:  # Mdot(q^, qdot^) by RNE polarisation
+        return _native.rne_functions()[1]
     return None
 
 
@@ -75,18 +77,23 @@ class SensedKernelStage:
         self.IX = np.stack([layout.act_adr, layout.act_dof]).astype(np.int64)
         self.JX = np.stack([np.arange(m), layout.ql_actuators, layout.ql_act]).astype(np.int64)
         self.PH, self.OUT = np.zeros((2, n, m, m)), np.zeros((14, n, m))
-        self.M = np.ascontiguousarray(plant.M0, dtype=float)
-        _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)))
+        cd = not plant.constant_M  # configuration-dependent: M(q^) at each sample, the holonomic phi_W
+        self.M = np.array(plant.M0, dtype=float) if cd else np.ascontiguousarray(plant.M0, dtype=float)
+        if cd:
+            self.PH[0] = plant.phi_W
+        else:
+            _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)))
         self.phi = self.PH[0]
         self.Minv = np.zeros((n, m, m))
-        diag = not (self.M * (1.0 - np.eye(m))).any()
+        diag = not cd and not (self.M * (1.0 - np.eye(m))).any()
         if not diag:
             for i in range(n):
                 _kernels.inverse(self.M[i], self.Minv[i])
-        self._terms(terms)
+        self._terms(terms, cd, cd and law == _kernels.SMC)
         self._estimator(sensing, n, m, seed)
         self.IS[[sk.I_HOLD, sk.I_LAW, sk.I_SW, sk.I_DIAG, sk.I_SMC]] = (max(1, hold), law, switching, diag,
                                                                       law == _kernels.SMC)
+        self.IS[[sk.I_CD, sk.I_MDOT]] = cd, cd and law == _kernels.SMC
         self.IS[sk.I_HASF] = dist is not None and dist.belief != 0.0
         self.FS[[sk.F_BL, sk.F_BELIEF]] = bl, 0.0 if dist is None else dist.belief
         self.E[sk.E_MD] = np.diagonal(self.M, axis1=1, axis2=2)
@@ -103,20 +110,30 @@ class SensedKernelStage:
         IS[sk.I_HOLD] = 2
         sk.boundary(1, -1, 0.0, IS, self.FS, self.q, self.qdot, self.act, self.ctrl, self.H, self.W, self.NZ,
                     self.E, self.EF, self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive,
-                    self.refs.R0[0], self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.qLd,
+                    self.refs.R0[0], self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.MS, self.MX,
+                    self.MD, self.RB, self.qLd,
                     self.qLh, self.uctrl, self.work, self.rec.block, self.rec.scalars, self.HAT)
 
-    def _terms(self, terms) -> None:
-        """The estimate model's data, evaluated in place by the sample kernel."""
+    def _terms(self, terms, cd: bool, mdot: bool) -> None:
+        """The estimate model's data, evaluated in place by the sample kernel; with ``cd``
+        (configuration-dependent agents) its sparse M and the index of the blocks in it, with
+        ``mdot`` the RNE functions and scratch of Mdot (one-element placeholders otherwise)."""
         n, m = self.layout.n, self.layout.m
         ed = self.terms_data = terms.data
+        rne = _native.rne_functions()[0] if mdot else (0, 0)
         self.EF = np.array([_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity"),
-                            terms.model._address, ed._address], dtype=np.int64)
+                            terms.model._address, ed._address, *rne], dtype=np.int64)
         self.bias, self.passive = ed.qfrc_bias.reshape(n, m), ed.qfrc_passive.reshape(n, m)
+        lay = terms.layout
+        self.MS = ed.M if cd else np.zeros(1)
+        self.MX = (np.where(lay.M_present, lay.M_index, -1).astype(np.int64) if cd
+                   else np.zeros((1, 1, 1), dtype=np.int64))
+        self.MD = np.zeros((2, n, m, m) if mdot else (2, 1, 1, 1))
+        self.RB = np.zeros((8, n * m) if mdot else (8, 1))
 
     def _estimator(self, cfg, n: int, m: int, seed: int) -> None:
         """The sensor's ring buffer and noise chunk, the estimator's state and scalars."""
-        self.IS, self.FS = np.zeros(11, dtype=np.int64), np.zeros(8)
+        self.IS, self.FS = np.zeros(13, dtype=np.int64), np.zeros(8)
         self.IS[sk.I_EST] = {"exact": sk.EXACT, "differentiation": sk.DIFFERENTIATION, "kalman": sk.KALMAN}[cfg.velocity]
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5E45]))
         self.H = np.zeros((cfg.delay_samples + 1, n, m))
@@ -164,8 +181,8 @@ class SensedKernelStage:
             self.refill()
         sk.boundary(step, row, t, self.IS, self.FS, self.q, self.qdot, self.act, self.ctrl, self.H, self.W, self.NZ,
                     self.E, self.EF, self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive, ref,
-                    self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.qLd, self.qLh, self.uctrl,
-                    self.work, self.rec.block, self.rec.scalars, self.HAT)
+                    self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.MS, self.MX, self.MD, self.RB,
+                    self.qLd, self.qLh, self.uctrl, self.work, self.rec.block, self.rec.scalars, self.HAT)
 
     def steps(self, loop_args: tuple, base: int, T0, R0, D0) -> int:
         """:func:`~formation_mj.simulation._sensing_kernels.steps` over ``loop_args`` (those of
@@ -176,8 +193,8 @@ class SensedKernelStage:
             k = sk.steps(*loop_args[:4], k0, k1, *loop_args[6:], base, T0, R0, D0, self.IS, self.FS, self.q,
                          self.qdot, self.ctrl, self.H, self.W, self.NZ, self.E, self.EF, self.terms_data.qpos,
                          self.terms_data.qvel, self.bias, self.passive, self.PL, self.IX, self.JX, self.PH, self.OUT,
-                         self.M, self.Minv, self.qLd, self.qLh, self.uctrl, self.work, self.rec.block,
-                         self.rec.scalars, self.HAT)
+                         self.M, self.Minv, self.MS, self.MX, self.MD, self.RB, self.qLd, self.qLh, self.uctrl,
+                         self.work, self.rec.block, self.rec.scalars, self.HAT)
             if not self.IS[sk.I_REFILL]:
                 return k
             self.refill()
