@@ -119,8 +119,9 @@ def test_reference_chunks_reloaded_mid_run_change_no_number(monkeypatch):
 
 def test_configuration_dependent_agents_holonomic_run_compiled_integrated_keep_python():
     """2-link arms with sensing: under the holonomic decomposition the stages' S is constant
-    (the compiled stages use its phi) and the run is compiled and bit-identical; under the
-    integrated one phi(q) changes at every stage and the run keeps the Python callback, saying why."""
+    (the compiled stages use its phi, the sensed kernels the model terms at the estimates) and
+    the run is compiled and bit-identical; under the integrated one phi(q) changes at every
+    stage and the run keeps the Python callback, saying why."""
     arm = copy.deepcopy(ARM)
     arm["controller"] = {"kind": "computed_torque", "kp": 25.0, "kv": 10.0, "_replace": True}
     sens = {"rate": 100.0, "position_noise": [0.001, 0.001], "velocity": "kalman"}
@@ -128,6 +129,7 @@ def test_configuration_dependent_agents_holonomic_run_compiled_integrated_keep_p
                                               **copy.deepcopy(arm)))
     a, b = _both(sc)
     _assert_identical(a, b)
+    assert a.control_path_reason is None  # (before: the sensor, estimator and law in Python at each sample)
     sc = formation_mj.scenario_from_dict(seed(duration=0.3, sensing=dict(sens), decomposition={"kind": "integrated"},
                                               **copy.deepcopy(arm)))
     r = formation_mj.run(sc)
@@ -195,3 +197,90 @@ def test_a_refused_probe_or_an_unavailable_callback_keeps_the_python_callback(mo
     for r in (b, c):
         for k, v in a.arrays().items():
             np.testing.assert_array_equal(r.arrays()[k], v, err_msg=k)
+
+
+def _sensed_arm(agent: str, law: str, velocity: str, estimate: bool, duration=None) -> dict:
+    """A bundled arm formation (:func:`test_native_inertia._arm`: 3 arm_2link or 3 arm_6dof,
+    holonomic) with a 100 Hz sensor (two 5 ms steps per sample): noisy, quantised and one
+    sample late, or the exact state."""
+    from test_native_inertia import ESTIMATES, _arm
+
+    d = _arm(agent, law, "holonomic", dict(ESTIMATES[agent]) if estimate else None, duration=duration)
+    m = len(d["agents"]["initial_positions"][0])
+    if velocity == "exact":
+        d["sensing"] = {"rate": 100.0, "velocity": "exact"}
+    else:
+        d["sensing"] = {"rate": 100.0, "position_noise": [0.001] * m, "quantization": [0.0005] * m, "delay": 0.01,
+                        "velocity": velocity, **({"cutoff": 10.0} if velocity == "differentiation" else {})}
+    return d
+
+
+@pytest.mark.parametrize("agent, law, velocity, estimate", [
+    ("arm_2link", "ct", "kalman", False), ("arm_2link", "ct", "differentiation", True),
+    ("arm_2link", "smc", "kalman", True), ("arm_2link", "smc", "exact", False),
+    ("arm_6dof", "ct", "differentiation", False), ("arm_6dof", "smc", "kalman", True),
+    ("arm_6dof", "ct", "exact", True)])
+def test_sensed_arms_run_fully_compiled_and_bit_identical(agent, law, velocity, estimate, monkeypatch):
+    """Configuration-dependent agents with sensing: the sensor, the estimator, the model terms
+    at the estimates (M(q^) from the estimate data's sparse M, h, and for sliding mode Mdot(q^,
+    qdot^) by RNE polarisation) and the law all in the compiled sensed step loop, with no reason
+    given; the Python callback runs the same kernels: every array bit-identical."""
+    from formation_mj.simulation import sensed_stage
+
+    sc = formation_mj.scenario_from_dict(_sensed_arm(agent, law, velocity, estimate), base_dir=ROOT / "scenarios")
+    calls = []
+    real = sensed_stage.SensedKernelStage.steps
+    monkeypatch.setattr(sensed_stage.SensedKernelStage, "steps", lambda self, *a: calls.append(1) or real(self, *a))
+    a, b = _both(sc)
+    _assert_identical(a, b)
+    assert a.control_path_reason is None
+    assert calls  # the steps were taken by the compiled sensed loop
+    if velocity != "exact":
+        assert np.abs(a.q_hat - a.q).max() > 1e-4  # the law saw the sensor's estimates
+    else:  # the exact state at each sample (every second step), held in between
+        np.testing.assert_array_equal(a.q_hat[::2], a.q[::2])
+        assert not np.array_equal(a.q_hat[1::2], a.q[1::2])
+
+
+@pytest.mark.parametrize("agent, law, velocity, duration", [("arm_2link", "smc", "differentiation", 2.0),
+                                                            ("arm_6dof", "ct", "kalman", 1.0)])
+def test_sensed_arm_kernels_agree_with_the_numpy_sensor_estimator_model_and_law(agent, law, velocity, duration,
+                                                                                monkeypatch):
+    """The kernel stage of an arm run against the plain-numpy stage (ModelTerms.evaluate at
+    the estimates, numpy's Decomposition, the laws' modules, LAPACK solves; forced by refusing
+    the kernel stage; for arm_6dof that run keeps the Python callback: the old path's compiled
+    qdot_L does not sum in einsum's order at m = 6), an estimate model in both: the same run up
+    to rounding. Measured: at most 7e-14 of each array's scale; 1e-11 leaves a factor 100 for that,
+    while a wrong term (M or Mdot at the true state instead of the estimates, a delay off by one)
+    moves the numbers by the sensor's millimetres. (Sliding mode with the Kalman observer on these
+    arms amplifies rounding a hundredfold every 10 steps, on both paths alike: not comparable.)"""
+    from formation_mj.simulation import sensed_stage
+
+    sc = formation_mj.scenario_from_dict(_sensed_arm(agent, law, velocity, True, duration=duration),
+                                         base_dir=ROOT / "scenarios")
+    a = formation_mj.run(sc)
+    assert a.control_path == "compiled" and a.control_path_reason is None
+    monkeypatch.setattr(sensed_stage, "gap", lambda *args: "refused by the test")
+    b = formation_mj.run(sc)
+    assert "refused by the test" in b.control_path_reason or "numpy's order" in b.control_path_reason
+    for k, v in b.arrays().items():
+        np.testing.assert_allclose(a.arrays()[k], v, rtol=0, atol=1e-11 * max(1.0, np.abs(v).max()), err_msg=k)
+    assert np.abs(a.q_hat - a.q).max() > 1e-4
+
+
+def test_sensed_arms_keep_their_fallbacks_with_a_reason():
+    """What still leaves the compiled sensed loop, each with one line: a law without a kernel
+    (the sensor, estimator and law in Python at each sample, the stages compiled) and the
+    integrated decomposition (the Python callback)."""
+    d = _sensed_arm("arm_2link", "ct", "kalman", False, duration=0.1)
+    d["controller"] = {"kind": "synchronization", "kp": 25.0, "kd": 10.0, "damping": 0.1, "coupling": 1.0,
+                       "neighbours": [[0, 1], [1, 2], [2, 0]]}
+    d["decomposition"] = {"kind": "holonomic"}
+    r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
+    assert r.control_path == "compiled"
+    assert "a law without a compiled kernel" in r.control_path_reason and "\n" not in r.control_path_reason
+    d = _sensed_arm("arm_2link", "smc", "kalman", True, duration=0.1)
+    d["decomposition"] = {"kind": "integrated"}
+    r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
+    assert r.control_path == "python"
+    assert "integrated decomposition" in r.control_path_reason and "\n" not in r.control_path_reason
