@@ -242,6 +242,22 @@ def test_sensed_arms_run_fully_compiled_and_bit_identical(agent, law, velocity, 
         assert not np.array_equal(a.q_hat[1::2], a.q[1::2])
 
 
+def test_a_disturbed_sensed_arm_run_with_sparse_rows_is_bit_identical():
+    """Disturbances the controller is half told of (F^ folded into the law's terms at each
+    sample) and every second row recorded, on sliding-mode arm_2link arms with a Kalman observer."""
+    d = _sensed_arm("arm_2link", "smc", "kalman", True)
+    d["disturbances"] = [{"kind": "sinusoid", "agents": [1], "amplitude": [4.0, 2.5], "omega": [3.0, 5.0]},
+                         {"kind": "random", "sigma": [1.0, 1.0], "bandwidth": 2.0}]
+    d["estimate"]["disturbance"] = 0.5
+    d["output"] = {"log_every": 2}
+    sc = formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios")
+    a, b = _both(sc)
+    _assert_identical(a, b)
+    assert a.control_path_reason is None and a.F is not None
+    quiet = formation_mj.run(dataclasses.replace(sc, disturbances=None))
+    assert np.abs(quiet.T - a.T).max() > 0.1  # the disturbance reached the run
+
+
 @pytest.mark.parametrize("agent, law, velocity, duration", [("arm_2link", "smc", "differentiation", 2.0),
                                                             ("arm_6dof", "ct", "kalman", 1.0)])
 def test_sensed_arm_kernels_agree_with_the_numpy_sensor_estimator_model_and_law(agent, law, velocity, duration,
