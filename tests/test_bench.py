@@ -66,6 +66,9 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
     sens = doc["sensing"]  # scenarios/sensing.toml: the sensed kernel path, compiled and as the Python callback
     assert sens["control_path"]["compiled_s"] == "compiled" and sens["control_path"]["python_s"].startswith("python")
     assert _positive_finite(sens["compiled_ratio"]) and _positive_finite(sens["python_ratio"])
+    arm = sens["arm_2link"]  # and a sensed run of configuration-dependent agents, fully compiled too
+    assert arm["control_path"]["compiled_s"] == "compiled" and arm["steps"] == 100
+    assert _positive_finite(arm["compiled_ratio"]) and _positive_finite(arm["python_ratio"])
     assert {r["key"] for r in doc["summary"]} == set(TARGETS)
     # Quick mode never judges the targets.
     assert all(r["met"] is None for r in doc["summary"])

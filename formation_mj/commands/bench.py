@@ -493,10 +493,20 @@ def bench_memory(cfg: Config) -> dict:
 
 def bench_sensing(cfg: Config) -> dict:
     """scenarios/sensing.toml (4 point masses, a 100 Hz noisy, quantised, delayed sensor, Kalman):
-    the compiled path and the Python callback (``native=False``), each ÷ bare, interleaved."""
+    the compiled path and the Python callback (``native=False``), each ÷ bare, interleaved; and
+    under ``arm_2link`` the same for the arm figure's 3 arm_2link arms (configuration-dependent
+    M(q), ``cfg.arm_steps`` steps) with that scenario's sensor (no target: a figure)."""
     sc = load_scenario(ROOT / "scenarios" / "sensing.toml")
     if cfg.mode == "quick":
         sc = dataclasses.replace(sc, duration=1.0)
+    out = _sensed_ratios(sc, cfg)
+    sensor = read_toml(ROOT / "scenarios" / "sensing.toml")["sensing"]
+    out["arm_2link"] = _sensed_ratios(arm_scenario("arm_2link", cfg.arm_steps, sensing=sensor), cfg)
+    return out
+
+
+def _sensed_ratios(sc, cfg: Config) -> dict:
+    """A sensed run of ``sc`` compiled and on the Python callback, each ÷ bare, interleaved."""
     plant = build_plant(sc)
     nsteps = _nsteps(sc)
     kw = dict(controller=get_controller(sc.controller), params=sc.controller_params, reference=sc.reference,
@@ -526,13 +536,16 @@ ARM_CASES = {"arm_6dof": ("arms_6dof_formation.toml", None),
              "arm_2link": ("arms_sync.toml", {"kind": "computed_torque", "kp": 25.0, "kv": 10.0})}
 
 
-def arm_scenario(agent: str, steps: int):
-    """The arm figure's scenario: 3 ``agent`` arms, computed torque, exact model, ``steps`` steps."""
+def arm_scenario(agent: str, steps: int, sensing: dict | None = None):
+    """The arm figure's scenario: 3 ``agent`` arms, computed torque, exact model, ``steps`` steps
+    (with ``sensing``: that ``[sensing]`` table)."""
     file, controller = ARM_CASES[agent]
     data = read_toml(ROOT / "scenarios" / file)
     data.pop("compare", None)
     if controller is not None:
         data["controller"] = dict(controller)
+    if sensing is not None:
+        data["sensing"] = dict(sensing)
     data["duration"] = steps * data["sim"]["timestep"]
     return scenario_from_dict(data, base_dir=ROOT / "scenarios")
 
@@ -918,11 +931,16 @@ def _render_arms(doc: dict) -> list[str]:
 def _render_sensing(doc: dict) -> list[str]:
     """The sensing section's lines (no target: issue 17 asks that sensed runs take the compiled path)."""
     sens = doc["sensing"]
+    rows = [("compiled", f"{sens['compiled_ratio']:.2f}", sens["control_path"]["compiled_s"]),
+            ("Python callback", f"{sens['python_ratio']:.2f}", sens["control_path"]["python_s"])]
+    arm = sens.get("arm_2link")
+    if arm is not None:
+        rows += [(f"3 x arm_2link ({arm['steps']} steps) compiled", f"{arm['compiled_ratio']:.2f}",
+                  arm["control_path"]["compiled_s"]),
+                 ("3 x arm_2link Python callback", f"{arm['python_ratio']:.2f}", arm["control_path"]["python_s"])]
     return ["", f"sensing (scenarios/sensing.toml, {sens['steps']} steps, 100 Hz sensor, Kalman; "
                 f"{doc['repeats']} repetitions interleaved with bare physics)"] + _table(
-        ("path", "/ bare", "control path"),
-        [("compiled", f"{sens['compiled_ratio']:.2f}", sens["control_path"]["compiled_s"]),
-         ("Python callback", f"{sens['python_ratio']:.2f}", sens["control_path"]["python_s"])])
+        ("path", "/ bare", "control path"), rows)
 
 
 def _render_large(doc: dict) -> list[str]:
