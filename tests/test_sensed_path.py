@@ -117,24 +117,22 @@ def test_reference_chunks_reloaded_mid_run_change_no_number(monkeypatch):
     _assert_identical(a, b)
 
 
-def test_configuration_dependent_agents_holonomic_run_compiled_integrated_keep_python():
+@pytest.mark.parametrize("decomposition", ["holonomic", "integrated"])
+def test_configuration_dependent_agents_run_compiled_under_both_decompositions(decomposition):
     """2-link arms with sensing: under the holonomic decomposition the stages' S is constant
-    (the compiled stages use its phi, the sensed kernels the model terms at the estimates) and
-    the run is compiled and bit-identical; under the integrated one phi(q) changes at every
-    stage and the run keeps the Python callback, saying why."""
+    (the compiled stages use its phi); under the integrated one the compiled callback evaluates
+    the model at each stage's state for phi(q), as the kernel stage does; the sensed kernels
+    take the model terms at the estimates. Compiled, no reason given, bit-identical. (Before:
+    the sensor, estimator and law in Python at each sample, and the integrated runs wholly on
+    the Python callback.)"""
     arm = copy.deepcopy(ARM)
     arm["controller"] = {"kind": "computed_torque", "kp": 25.0, "kv": 10.0, "_replace": True}
     sens = {"rate": 100.0, "position_noise": [0.001, 0.001], "velocity": "kalman"}
-    sc = formation_mj.scenario_from_dict(seed(duration=1.0, sensing=dict(sens), decomposition={"kind": "holonomic"},
+    sc = formation_mj.scenario_from_dict(seed(duration=1.0, sensing=dict(sens), decomposition={"kind": decomposition},
                                               **copy.deepcopy(arm)))
     a, b = _both(sc)
     _assert_identical(a, b)
-    assert a.control_path_reason is None  # (before: the sensor, estimator and law in Python at each sample)
-    sc = formation_mj.scenario_from_dict(seed(duration=0.3, sensing=dict(sens), decomposition={"kind": "integrated"},
-                                              **copy.deepcopy(arm)))
-    r = formation_mj.run(sc)
-    assert r.control_path == "python"
-    assert "integrated decomposition" in r.control_path_reason and "\n" not in r.control_path_reason
+    assert a.control_path_reason is None
 
 
 def test_the_probe_refuses_weights_the_compiled_stages_do_not_sum_like_numpy():
@@ -215,19 +213,26 @@ def _sensed_arm(agent: str, law: str, velocity: str, estimate: bool, duration=No
     return d
 
 
-@pytest.mark.parametrize("agent, law, velocity, estimate", [
-    ("arm_2link", "ct", "kalman", False), ("arm_2link", "ct", "differentiation", True),
-    ("arm_2link", "smc", "kalman", True), ("arm_2link", "smc", "exact", False),
-    ("arm_6dof", "ct", "differentiation", False), ("arm_6dof", "smc", "kalman", True),
-    ("arm_6dof", "ct", "exact", True)])
-def test_sensed_arms_run_fully_compiled_and_bit_identical(agent, law, velocity, estimate, monkeypatch):
+@pytest.mark.parametrize("agent, law, velocity, estimate, decomposition", [
+    ("arm_2link", "ct", "kalman", False, "holonomic"), ("arm_2link", "ct", "differentiation", True, "holonomic"),
+    ("arm_2link", "smc", "kalman", True, "holonomic"), ("arm_2link", "smc", "exact", False, "holonomic"),
+    ("arm_6dof", "ct", "differentiation", False, "holonomic"), ("arm_6dof", "smc", "kalman", True, "holonomic"),
+    ("arm_6dof", "ct", "exact", True, "holonomic"),
+    ("arm_2link", "ct", "differentiation", True, "integrated"), ("arm_2link", "smc", "kalman", False, "integrated"),
+    ("arm_6dof", "smc", "differentiation", True, "integrated"), ("arm_6dof", "ct", "kalman", False, "integrated")])
+def test_sensed_arms_run_fully_compiled_and_bit_identical(agent, law, velocity, estimate, decomposition,
+                                                          monkeypatch):
     """Configuration-dependent agents with sensing: the sensor, the estimator, the model terms
-    at the estimates (M(q^) from the estimate data's sparse M, h, and for sliding mode Mdot(q^,
-    qdot^) by RNE polarisation) and the law all in the compiled sensed step loop, with no reason
-    given; the Python callback runs the same kernels: every array bit-identical."""
+    at the estimates (M(q^) from the estimate data's sparse M, h, and where the law reads it,
+    sliding mode or the integrated decomposition's phidot, Mdot(q^, qdot^) by RNE polarisation)
+    and the law all in the compiled sensed step loop, with no reason given (integrated: phi(q)
+    at every stage from the model evaluated there, in the compiled callback); the Python
+    callback runs the same kernels: every array bit-identical."""
     from formation_mj.simulation import sensed_stage
 
-    sc = formation_mj.scenario_from_dict(_sensed_arm(agent, law, velocity, estimate), base_dir=ROOT / "scenarios")
+    d = _sensed_arm(agent, law, velocity, estimate)
+    d["decomposition"] = {"kind": decomposition}
+    sc = formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios")
     calls = []
     real = sensed_stage.SensedKernelStage.steps
     monkeypatch.setattr(sensed_stage.SensedKernelStage, "steps", lambda self, *a: calls.append(1) or real(self, *a))
@@ -258,27 +263,30 @@ def test_a_disturbed_sensed_arm_run_with_sparse_rows_is_bit_identical():
     assert np.abs(quiet.T - a.T).max() > 0.1  # the disturbance reached the run
 
 
-@pytest.mark.parametrize("agent, law, velocity, duration", [("arm_2link", "smc", "differentiation", 2.0),
-                                                            ("arm_6dof", "ct", "kalman", 1.0)])
+@pytest.mark.parametrize("agent, law, velocity, duration, decomposition", [
+    ("arm_2link", "smc", "differentiation", 2.0, "holonomic"), ("arm_6dof", "ct", "kalman", 1.0, "holonomic"),
+    ("arm_2link", "smc", "differentiation", 2.0, "integrated"), ("arm_6dof", "ct", "kalman", 0.6, "integrated")])
 def test_sensed_arm_kernels_agree_with_the_numpy_sensor_estimator_model_and_law(agent, law, velocity, duration,
-                                                                                monkeypatch):
+                                                                                decomposition, monkeypatch):
     """The kernel stage of an arm run against the plain-numpy stage (ModelTerms.evaluate at
     the estimates, numpy's Decomposition, the laws' modules, LAPACK solves; forced by refusing
-    the kernel stage; for arm_6dof that run keeps the Python callback: the old path's compiled
-    qdot_L does not sum in einsum's order at m = 6), an estimate model in both: the same run up
-    to rounding. Measured: at most 7e-14 of each array's scale; 1e-11 leaves a factor 100 for that,
+    the kernel stage; for arm_6dof, and under the integrated decomposition, that run keeps the
+    Python callback: the old path's compiled qdot_L does not sum in einsum's order at m = 6, and
+    phi(q) at every stage is numpy's), an estimate model in both: the same run up to rounding.
+    Measured: at most 7e-14 of each array's scale (integrated: 2.5e-14); 1e-11 leaves a factor 100 for that,
     while a wrong term (M or Mdot at the true state instead of the estimates, a delay off by one)
     moves the numbers by the sensor's millimetres. (Sliding mode with the Kalman observer on these
     arms amplifies rounding a hundredfold every 10 steps, on both paths alike: not comparable.)"""
     from formation_mj.simulation import sensed_stage
 
-    sc = formation_mj.scenario_from_dict(_sensed_arm(agent, law, velocity, True, duration=duration),
-                                         base_dir=ROOT / "scenarios")
+    d = _sensed_arm(agent, law, velocity, True, duration=duration)
+    d["decomposition"] = {"kind": decomposition}
+    sc = formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios")
     a = formation_mj.run(sc)
     assert a.control_path == "compiled" and a.control_path_reason is None
     monkeypatch.setattr(sensed_stage, "gap", lambda *args: "refused by the test")
     b = formation_mj.run(sc)
-    assert "refused by the test" in b.control_path_reason or "numpy's order" in b.control_path_reason
+    assert any(why in b.control_path_reason for why in ("refused by the test", "numpy's order", "integrated"))
     for k, v in b.arrays().items():
         np.testing.assert_allclose(a.arrays()[k], v, rtol=0, atol=1e-11 * max(1.0, np.abs(v).max()), err_msg=k)
     assert np.abs(a.q_hat - a.q).max() > 1e-4
@@ -286,8 +294,9 @@ def test_sensed_arm_kernels_agree_with_the_numpy_sensor_estimator_model_and_law(
 
 def test_sensed_arms_keep_their_fallbacks_with_a_reason():
     """What still leaves the compiled sensed loop, each with one line: a law without a kernel
-    (the sensor, estimator and law in Python at each sample, the stages compiled) and the
-    integrated decomposition (the Python callback)."""
+    (the sensor, estimator and law in Python at each sample, the stages compiled) and a model
+    whose forward pass may need unbounded memory (contacts on: evaluated in Python), which under
+    the integrated decomposition keeps the Python callback (phi(q) at every stage numpy's)."""
     d = _sensed_arm("arm_2link", "ct", "kalman", False, duration=0.1)
     d["controller"] = {"kind": "synchronization", "kp": 25.0, "kd": 10.0, "damping": 0.1, "coupling": 1.0,
                        "neighbours": [[0, 1], [1, 2], [2, 0]]}
@@ -295,8 +304,11 @@ def test_sensed_arms_keep_their_fallbacks_with_a_reason():
     r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
     assert r.control_path == "compiled"
     assert "a law without a compiled kernel" in r.control_path_reason and "\n" not in r.control_path_reason
-    d = _sensed_arm("arm_2link", "smc", "kalman", True, duration=0.1)
-    d["decomposition"] = {"kind": "integrated"}
-    r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
-    assert r.control_path == "python"
-    assert "integrated decomposition" in r.control_path_reason and "\n" not in r.control_path_reason
+    for decomposition, path, fragment in (("holonomic", "compiled", "an estimate model evaluated in Python"),
+                                          ("integrated", "python", "integrated decomposition")):
+        d = _sensed_arm("arm_2link", "smc", "kalman", True, duration=0.1)
+        d["decomposition"] = {"kind": decomposition}
+        d["sim"]["contacts"] = True
+        r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
+        assert r.control_path == path
+        assert fragment in r.control_path_reason and "\n" not in r.control_path_reason

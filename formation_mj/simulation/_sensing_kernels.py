@@ -11,15 +11,19 @@ Shapes: n agents, m DOFs; the sensor's ring buffer H (delay + 1, n, m); the pre-
 W (K, n, m) (standard normal, from the run's seeded Generator, refilled from Python every K
 samples); the Kalman state X (2, n, m) (q, qdot) and covariance P (3, n, m) (p00, p01, p11).
 
-Configuration-dependent agents (IS[I_CD], the holonomic decomposition: constant phi_W) take
-the model terms at each sample as ``ModelTerms.evaluate`` forms them at the estimates: M(q^)
-gathered from the estimate data's sparse M (MS, through the index MX (n, m, m), as
-``Layout.M_blocks``), h from its qfrc_bias and qfrc_passive, and, where the law reads it
-(IS[I_MDOT]: sliding mode's Mdot_a), Mdot(q^, qdot^) by RNE polarisation into MD[0] (MD[1]
-scratch, RB (8, nv) scratch; EF[4], EF[5] the addresses of ``mj_rne`` and ``mj_comVel``), with
-the kernels of the compiled callback (:func:`formation_mj.simulation._kernels.gather_blocks`,
-:func:`~formation_mj.simulation._kernels.rne_mdot`). Constant-inertia runs pass one-element
-placeholders for MS, MX, MD, RB.
+Configuration-dependent agents (IS[I_CD]) take the model terms at each sample as
+``ModelTerms.evaluate`` forms them at the estimates: M(q^) gathered from the estimate data's
+sparse M (MS, through the index MX (n, m, m), as ``Layout.M_blocks``), h from its qfrc_bias and
+qfrc_passive, and, where the law reads it (IS[I_MDOT]: sliding mode's Mdot_a, the integrated
+decomposition's phidot), Mdot(q^, qdot^) by RNE polarisation into MD[0] (MD[1] scratch, RB
+(8, nv) scratch; EF[4], EF[5] the addresses of ``mj_rne`` and ``mj_comVel``), with the kernels
+of the compiled callback (:func:`formation_mj.simulation._kernels.gather_blocks`,
+:func:`~formation_mj.simulation._kernels.rne_mdot`). Under the holonomic decomposition S keeps
+the constant phi_W of PH[0]; under the integrated one (IS[I_INTEG]) the law's S is that of the
+estimates, phi(q^) and phidot(q^, qdot^) into PH, and the q_L integrators' qdot_L at a stage is
+(S(q) qdot)_L of the true state, phi(q) into MD[3] from the estimate model evaluated there
+(:func:`stage_phi`, as the compiled callback evaluates it; MD[2] its M). Constant-inertia runs
+pass one-element placeholders for MS, MX, MD, RB.
 """
 
 from __future__ import annotations
@@ -173,7 +177,8 @@ def estimate(est, q, qdot, y, first, Y, V, X, P, R, acc, Ts, alpha, q00, q01, q1
 
 # integer state IS and float scalars FS of :func:`boundary`
 I_EST, I_COUNT, I_WNEXT, I_CHUNK, I_HOLD, I_LAW, I_SW, I_DIAG, I_HASF, I_SMC = range(10)
-I_CD, I_MDOT = 11, 12  # configuration-dependent agents (M(q^) at each sample); Mdot(q^, qdot^) too
+# configuration-dependent agents (M(q^) at each sample); Mdot(q^, qdot^) too; the integrated decomposition
+I_CD, I_MDOT, I_INTEG = 11, 12, 13
 F_TS, F_ALPHA, F_Q00, F_Q01, F_Q11, F_BL, F_BELIEF, F_V = range(8)
 # rows of the (16, n, m) estimator block E (E_QL: row 0 the recorded q_L of the true state)
 E_Y, E_YPREV, E_VD, E_ACC, E_QH, E_VH, E_X, E_P, E_R, E_MBUF, E_FH, E_MD, E_QL = (0, 1, 2, 3, 4, 5, 6, 8, 11, 12, 13,
@@ -181,17 +186,39 @@ E_Y, E_YPREV, E_VD, E_ACC, E_QH, E_VH, E_X, E_P, E_R, E_MBUF, E_FH, E_MD, E_QL =
 
 
 @calls_kernels
-def model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv):
+def model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH):
     """M(q^) into M (n, m, m) and its inverse blocks into Minv, Mdot(q^, qdot^) into MD[0]
-    with IS[I_MDOT], from the estimate data whose position and velocity passes just ran (the
-    module docstring); nothing for constant inertia."""
+    with IS[I_MDOT], from the estimate data whose position and velocity passes just ran, and
+    with IS[I_INTEG] the law's phi(q^), phidot into PH (the module docstring); nothing for
+    constant inertia."""
     if IS[I_CD] == 0:
         return
+    m = M.shape[1]
     _kernels.gather_blocks(MS, MX, M)
     if IS[I_MDOT] != 0:
-        _kernels.rne_mdot(EF[4], EF[5], EF[2], EF[3], eqvel, M.shape[1], RB, MD[1], MD[0])
+        _kernels.rne_mdot(EF[4], EF[5], EF[2], EF[3], eqvel, m, RB, MD[1], MD[0])
     for i in range(M.shape[0]):
         _kernels.inverse(M[i], Minv[i])
+    if IS[I_INTEG] != 0:
+        Ms_inv = np.empty((m, m))
+        _kernels.phi_of(M, PH[0], Ms_inv)
+        _kernels.phidot_of(M, MD[0], PH[0], Ms_inv, PH[1])
+
+
+@calls_kernels
+def stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD):
+    """The integrated decomposition's phi(q) = Ms(q)^-1 M_i(q) at the true state (q, qdot)
+    (n, m) into MD[3]: the estimate model's position and velocity passes there (into its data's
+    ``eqpos``, ``eqvel``), M gathered into MD[2], as the compiled callback forms them at a stage."""
+    n, m = q.shape
+    for i in range(n):
+        for a in range(m):
+            eqpos[i * m + a] = q[i, a]
+            eqvel[i * m + a] = qdot[i, a]
+    _call_mj(EF[0], EF[2], EF[3])
+    _call_mj(EF[1], EF[2], EF[3])
+    _kernels.gather_blocks(MS, MX, MD[2])
+    _kernels.phi_of(MD[2], MD[3], np.empty((m, m)))
 
 
 @calls_kernels
@@ -202,7 +229,7 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
     model, data) addresses: the calls ``ModelTerms.evaluate`` makes, into that data's ``eqpos``,
     ``eqvel``; ``bias``, ``passive`` (n, m) its qfrc_bias, qfrc_passive; M(q^), Mdot by
     :func:`model_terms` for configuration-dependent agents), q^_L = sum phi_i q^_i
-    by (3.3) with the constant phi of PH[0], the law kernel on the estimates (T_a, T, s in
+    by (3.3) with the phi of PH[0] (constant, or phi(q^)), the law kernel on the estimates (T_a, T, s in
     OUT[0], OUT[1], OUT[4]; its ctrl into the scratch ``uctrl``, the agents' actuators then
     copied to ``ctrl``: the q_L integrators keep the true qdot_L), and the acceleration the law
     expects into E[E_ACC]. F^ is E[E_FH] when IS[I_HASF]. Sets FS[F_V] (the law's V)."""
@@ -221,7 +248,7 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
             eqvel[i * m + a] = vh[i, a]
     _call_mj(EF[0], EF[2], EF[3])
     _call_mj(EF[1], EF[2], EF[3])
-    model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv)
+    model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH)
     _kernels.average_of(PH[0], qh, qLh)
     has_f = IS[I_HASF] != 0
     Fh, mbuf = E[E_FH], E[E_MBUF]
@@ -242,11 +269,12 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
 def record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, PH, OUT, E, qLd, REC, RS, HAT):
     """Row ``row`` of the Python recorder's blocks (:class:`formation_mj.simulation.recorder.Recorder`):
     REC (K, N, n, m) q, qvel, qa, qa_des, e, edot, ua, T, u (+ s), RS (2, N) t, V and HAT
-    (2, N, n, m) q^, qdot^; qa, qa_dot the true ones (q_L the integrated act[JX[2]], or with
-    IS[I_CD] the holonomic sum phi_i q_i of PH[0]; qdot_L ``qLd``), T_a, T, s, V the held law's."""
+    (2, N, n, m) q^, qdot^; qa, qa_dot the true ones (q_L the integrated act[JX[2]], or for
+    holonomic configuration-dependent agents the sum phi_i q_i of PH[0]; qdot_L ``qLd``), T_a,
+    T, s, V the held law's."""
     n, m = q.shape
     qL = E[E_QL, 0]
-    if IS[I_CD] != 0:
+    if IS[I_CD] != 0 and IS[I_INTEG] == 0:
         rate_L(PH[0], q, qL)  # (the same weighted sum, of positions)
     else:
         for a in range(m):
@@ -282,7 +310,11 @@ def boundary(k, row, t, IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqve
     into ``qLd`` (and the q_L integrators' ctrl), the sample at every IS[I_HOLD]-th step
     (:func:`sample`; the noise chunk W must have a row left: IS[I_WNEXT] < IS[I_CHUNK]) and
     row ``row`` (>= 0) of the recorder (:func:`record`)."""
-    rate_L(PH[0], qdot, qLd)
+    phi = PH[0]
+    if IS[I_INTEG] != 0:  # S(q) of the true state (the estimate model evaluated there, then at q^)
+        stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD)
+        phi = MD[3]
+    rate_L(phi, qdot, qLd)
     for a in range(qLd.shape[0]):
         ctrl[JX[1, a]] = qLd[a]
     if k % IS[I_HOLD] == 0:
@@ -292,7 +324,7 @@ def boundary(k, row, t, IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqve
         record(row, t, IS, FS, q, qdot, act, ctrl, ref, IX, JX, PH, OUT, E, qLd, REC, RS, HAT)
 
 
-I_REFILL = 10  # set by :func:`steps` when it stopped before a sample for want of noise (IS has 13 slots)
+I_REFILL = 10  # set by :func:`steps` when it stopped before a sample for want of noise (IS has 14 slots)
 
 
 @calls_kernels

@@ -26,8 +26,10 @@ costs one Python call per step instead of one per integrator stage (four with RK
 Bit-identity needs the compiled qdot_L to sum in numpy's order: :func:`probe` checks it on
 this run's own weights before the run (``einsum`` is numpy's, its order an implementation
 detail), and the run keeps the Python callback, with the reason, when it does not hold.
-Configuration-dependent agents under the integrated decomposition (phi(q) at every stage, a
-numpy solve) keep the Python callback.
+Configuration-dependent agents under the integrated decomposition need phi(q) of the stage's
+state: on the kernel stage the compiled callback evaluates the estimate model there and forms it
+with the kernels the stage itself calls (:func:`context`); with the numpy stage (phi(q) at every
+stage a numpy solve) the run keeps the Python callback.
 """
 
 from __future__ import annotations
@@ -38,9 +40,10 @@ from . import _kernels, _native
 from .law_stage import PythonStage
 
 
-def gap(plant) -> str | None:
-    """Why a sensed run on ``plant`` cannot take the compiled callback (one line), or None."""
-    if not (plant.constant_M or plant.holonomic):
+def gap(plant, part=None) -> str | None:
+    """Why a sensed run on ``plant`` with the law stage ``part`` cannot take the compiled
+    callback (one line), or None."""
+    if not (plant.constant_M or plant.holonomic or hasattr(part, "steps")):
         return ("runs with sensing of configuration-dependent agents under the integrated decomposition use the "
                 "Python callback (phi(q) at every stage is numpy's)")
     return None
@@ -79,7 +82,24 @@ def context(part: PythonStage, plant, *, refs, dist, hold: int) -> tuple[np.ndar
     if dist is not None:
         keep.update(D0=dist.table.R0, DH=dist.table.RH, applied=d.qfrc_applied, mbuf=np.zeros((n, m)),
                     hbuf=np.zeros((n, m)))
+    if not (plant.constant_M or plant.holonomic):
+        _stage_inertia(plant, keep, scalars)
     return _native.context(keep, scalars, d), keep
+
+
+def _stage_inertia(plant, keep: dict, scalars: dict) -> None:
+    """The integrated decomposition's phi(q) at every stage (kernel stage only, see :func:`gap`):
+    the callback evaluates the estimate model at the stage's state (mj_fwdPosition,
+    mj_fwdVelocity) and forms phi = Ms^-1 M_i from its sparse M into PH[0], as
+    :func:`formation_mj.simulation._sensing_kernels.stage_phi` does (no Mdot: qdot_L reads phi only)."""
+    est, (n, m) = plant.estimate, (plant.layout.n, plant.layout.m)
+    ed = est.data
+    arrays, more = _native.inertia_context(layout=est.layout, data=ed, M=np.zeros((n, m, m)), PH=keep["PH"],
+                                           Ms_inv=np.zeros((m, m)), evaluated=True, holonomic=False, mdot_fns=None,
+                                           qL_pos=None)
+    keep.update(arrays, eqpos=ed.qpos, eqvel=ed.qvel, bias=ed.qfrc_bias, passive=ed.qfrc_passive)
+    scalars.update(more, efp=_native.function_address("mj_fwdPosition"), efv=_native.function_address("mj_fwdVelocity"),
+                   em=est.model._address, ed=ed._address)
 
 
 def _einsum_rate(phi: np.ndarray, qdot: np.ndarray) -> np.ndarray:

@@ -43,8 +43,6 @@ def gap(plant, fast, terms) -> str | None:
     from .step_loop import bounded_memory
 
     layout = plant.layout
-    if not (plant.constant_M or plant.holonomic):
-        return "configuration-dependent agents under the integrated decomposition"
     if fast is None:
         return "a law without a compiled kernel"
     if layout.n_act not in (None, layout.m) or plant.n_z:
@@ -55,7 +53,7 @@ def gap(plant, fast, terms) -> str | None:
         return "an estimate model evaluated in Python"
     if None in (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity")):
         return "mj_fwdPosition / mj_fwdVelocity not found in MuJoCo's library"
-    if not plant.constant_M and fast[0] == _kernels.SMC:  # Mdot(q^, qdot^) by RNE polarisation
+    if not plant.constant_M and (fast[0] == _kernels.SMC or not plant.holonomic):  # Mdot(q^, qdot^) by RNE
         return _native.rne_functions()[1]
     return None
 
@@ -80,29 +78,43 @@ class SensedKernelStage:
         self.IX = np.stack([layout.act_adr, layout.act_dof]).astype(np.int64)
         self.JX = np.stack([np.arange(m), layout.ql_actuators, layout.ql_act]).astype(np.int64)
         self.PH, self.OUT = np.zeros((2, n, m, m)), np.zeros((14, n, m))
-        cd = not plant.constant_M  # configuration-dependent: M(q^) at each sample, the holonomic phi_W
-        self.M = np.array(plant.M0, dtype=float) if cd else np.ascontiguousarray(plant.M0, dtype=float)
-        if cd:
-            self.PH[0] = plant.phi_W
-        else:
-            _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)))
-        self.phi = self.PH[0]
-        self.Minv = np.zeros((n, m, m))
-        diag = not cd and not (self.M * (1.0 - np.eye(m))).any()
-        if not diag:
-            for i in range(n):
-                _kernels.inverse(self.M[i], self.Minv[i])
-        self._terms(terms, cd, cd and law == _kernels.SMC)
+        cd, integ = not plant.constant_M, not (plant.constant_M or plant.holonomic)
+        mdot = cd and (law == _kernels.SMC or integ)
+        self._terms(terms, cd, mdot)
         self._estimator(sensing, n, m, seed)
+        diag = self._inertia(plant, cd, integ)
         self.IS[[sk.I_HOLD, sk.I_LAW, sk.I_SW, sk.I_DIAG, sk.I_SMC]] = (max(1, hold), law, switching, diag,
                                                                       law == _kernels.SMC)
-        self.IS[[sk.I_CD, sk.I_MDOT]] = cd, cd and law == _kernels.SMC
+        self.IS[[sk.I_CD, sk.I_MDOT, sk.I_INTEG]] = cd, mdot, integ
         self.IS[sk.I_HASF] = dist is not None and dist.belief != 0.0
         self.FS[[sk.F_BL, sk.F_BELIEF]] = bl, 0.0 if dist is None else dist.belief
         self.E[sk.E_MD] = np.diagonal(self.M, axis1=1, axis2=2)
         self.HAT = np.zeros((2,) + recorder.q.shape)
         recorder.q_hat, recorder.qvel_hat = self.HAT
         self._warm_up()
+
+    def _inertia(self, plant, cd: bool, integ: bool) -> bool:
+        """M (the constant blocks, or M(q0) until the first sample), its inverse blocks, the
+        law's phi in PH[0] (constant, the holonomic phi_W, or phi(q0) until the first sample)
+        and ``phi``, the one the q_L integrators' qdot_L uses (PH[0], or with ``integ`` phi(q)
+        of the true state in MD[3]). Returns whether every block is diagonal (constant)."""
+        n, m = self.layout.n, self.layout.m
+        self.M = np.array(plant.M0, dtype=float) if cd else np.ascontiguousarray(plant.M0, dtype=float)
+        if cd and not integ:
+            self.PH[0] = plant.phi_W
+        else:
+            _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)))
+        self.phi = self.PH[0]
+        if integ:
+            self.phi = self.MD[3]
+            sk.stage_phi(self.EF, self.q, self.qdot, self.terms_data.qpos, self.terms_data.qvel, self.MS, self.MX,
+                         self.MD)
+        self.Minv = np.zeros((n, m, m))
+        diag = not cd and not (self.M * (1.0 - np.eye(m))).any()
+        if not diag:
+            for i in range(n):
+                _kernels.inverse(self.M[i], self.Minv[i])
+        return diag
 
     def _warm_up(self) -> None:
         """Compiles (or loads from numba's cache) the boundary kernel for this run's argument
@@ -131,12 +143,12 @@ class SensedKernelStage:
         self.MS = ed.M if cd else np.zeros(1)
         self.MX = (np.where(lay.M_present, lay.M_index, -1).astype(np.int64) if cd
                    else np.zeros((1, 1, 1), dtype=np.int64))
-        self.MD = np.zeros((2, n, m, m) if mdot else (2, 1, 1, 1))
+        self.MD = np.zeros((4, n, m, m) if cd else (4, 1, 1, 1))
         self.RB = np.zeros((8, n * m) if mdot else (8, 1))
 
     def _estimator(self, cfg, n: int, m: int, seed: int) -> None:
         """The sensor's ring buffer and noise chunk, the estimator's state and scalars."""
-        self.IS, self.FS = np.zeros(13, dtype=np.int64), np.zeros(8)
+        self.IS, self.FS = np.zeros(14, dtype=np.int64), np.zeros(8)
         self.IS[sk.I_EST] = {"exact": sk.EXACT, "differentiation": sk.DIFFERENTIATION, "kalman": sk.KALMAN}[cfg.velocity]
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5E45]))
         self.H = np.zeros((cfg.delay_samples + 1, n, m))
@@ -168,6 +180,9 @@ class SensedKernelStage:
             self.IS[sk.I_WNEXT] = 0
 
     def __call__(self, m_, d_) -> None:
+        if self.IS[sk.I_INTEG]:  # phi(q) of the stage's state (the compiled callback forms it too)
+            sk.stage_phi(self.EF, self.q, self.qdot, self.terms_data.qpos, self.terms_data.qvel, self.MS, self.MX,
+                         self.MD)
         sk.rate_L(self.phi, self.qdot, self.qLd)
         self.ctrl[self.layout.ql_actuators] = self.qLd
         step, boundary, row = self.clock.take_boundary()

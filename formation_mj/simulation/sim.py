@@ -148,9 +148,6 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
         rec = Recorder(timing.rows, n, m, sliding, layout.n_act)
         if plant.n_z:
             rec.z = np.zeros((timing.rows, plant.n_z))
-        sensed = None if sensing is None else sensed_path.gap(plant)
-        gap = _compiled_gap(native=native, fast=sensing is not None, sensing=sensed,
-                            underactuated=layout.n_act not in (None, m), law=controller.NAME)
         part, hybrid = None, None
         if sensing is not None:  # the sensor, estimator and law on kernels (simulation.sensed_stage)
             part, hybrid = _sensed_kernel_part(plant, timing, controller=controller, params=params, refs=refs,
@@ -158,6 +155,9 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
         if part is None:
             part = PythonStage(plant, controller=controller, params=params, refs=refs, dist=dist, clock=clock,
                                recorder=rec, hold=timing.hold, sensing=sensing, seed=seed)
+        sensed = None if sensing is None else sensed_path.gap(plant, part)
+        gap = _compiled_gap(native=native, fast=sensing is not None, sensing=sensed,
+                            underactuated=layout.n_act not in (None, m), law=controller.NAME)
         if sensing is not None and gap is None:  # the integrator stages compiled (simulation.sensed_path)
             return _sensed_stage(part, plant, refs=refs, dist=dist, hold=timing.hold, reason=hybrid)
         return _Stage(part, callback=part, clock=clock, gap=gap)
