@@ -1,7 +1,7 @@
 """Runs with sensing on the compiled control path.
 
-For constant-inertia agents, and configuration-dependent ones under the holonomic
-decomposition, under a law with a kernel, the stage is the kernel stage of
+For constant-inertia agents, and configuration-dependent ones (either decomposition), under
+a law with a kernel, the stage is the kernel stage of
 :mod:`formation_mj.simulation.sensed_stage`: the boundary of each step is compiled as well, and
 :class:`SensedClock` hands whole chunks of steps to its compiled step loop. What follows is
 the general scheme, and what every other sensed run does (the numpy stage at each boundary).

@@ -1,17 +1,19 @@
 """The law stage of a sensed run on compiled kernels (constant-inertia agents, and
-configuration-dependent ones under the holonomic decomposition; a law with a kernel: computed
+configuration-dependent ones under either decomposition; a law with a kernel: computed
 torque, sliding mode; all three estimators, exact or estimate model, noise, quantisation,
 delay, disturbances).
 
 :class:`SensedKernelStage` is the Python callback of such a run and its reference. At every
 integrator stage it writes the q_L integrators' ctrl, qdot_L = sum phi_i qdot_i of the stage's
 true velocities (:func:`~formation_mj.simulation._sensing_kernels.rate_L`, in the order the compiled
-callback sums it), and F(t) to ``qfrc_applied``. At each sensor sample (a step boundary) it
+callback sums it; under the integrated decomposition phi(q) of the stage's state,
+:func:`~formation_mj.simulation._sensing_kernels.stage_phi`), and F(t) to ``qfrc_applied``. At each sensor sample (a step boundary) it
 calls :func:`~formation_mj.simulation._sensing_kernels.sample`: the sensor (noise pre-drawn from the
 run's seeded Generator, ``CHUNK`` samples at a time: memory bounded at 10 000 agents; a ring
 buffer for the delay), the estimator, the estimate model at the estimates (for
 configuration-dependent agents M(q^), and Mdot(q^, qdot^) where the law reads it, as
-``ModelTerms.evaluate`` forms them; S keeps the constant phi_W), the law kernel and the
+``ModelTerms.evaluate`` forms them; S keeps the constant phi_W, or under the integrated
+decomposition is that of the estimates), the law kernel and the
 acceleration the observer expects; the output is held until the next sample. The
 compiled run (:mod:`formation_mj.simulation.sensed_path`) takes the integrator stages in the
 compiled callback and calls this very stage at each step boundary, so both run the same

@@ -88,9 +88,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             memory; configuration-dependent inertia too; disturbances are read from a table
             sampled in the reference's chunks; with sensing, any law: the integrator stages
             compiled, each step's boundary in the Python stage, see
-            :mod:`formation_mj.simulation.sensed_path`, or, for constant-inertia agents and
-            holonomic configuration-dependent ones under a kernel law, in compiled kernels
-            shared with the Python callback,
+            :mod:`formation_mj.simulation.sensed_path`, or, under a kernel law (fully actuated
+            agents, constant or configuration-dependent inertia), in compiled kernels shared
+            with the Python callback,
             :mod:`formation_mj.simulation.sensed_stage`); the results are the same as the Python
             callback's, bit for bit.
 
