@@ -304,11 +304,39 @@ def test_sensed_arms_keep_their_fallbacks_with_a_reason():
     r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
     assert r.control_path == "compiled"
     assert "a law without a compiled kernel" in r.control_path_reason and "\n" not in r.control_path_reason
-    for decomposition, path, fragment in (("holonomic", "compiled", "an estimate model evaluated in Python"),
+    for decomposition, path, fragment in (("holonomic", "compiled", "evaluated in Python: its forward pass"),
                                           ("integrated", "python", "integrated decomposition")):
         d = _sensed_arm("arm_2link", "smc", "kalman", True, duration=0.1)
         d["decomposition"] = {"kind": decomposition}
         d["sim"]["contacts"] = True
         r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
         assert r.control_path == path
-        assert fragment in r.control_path_reason and "\n" not in r.control_path_reason
+        assert fragment in r.control_path_reason and "contacts" in r.control_path_reason
+        assert "\n" not in r.control_path_reason
+
+
+def test_a_published_robot_with_sensing_says_why_it_keeps_the_python_callback():
+    """dm_control's cheetah (a file nobody here wrote; six limited hinges): the law needs its
+    model at the estimates, evaluated apart, and a forward pass with joint limits may need
+    unbounded memory, so the numpy sensor, estimator and law run; the old path's compiled qdot_L
+    does not sum in numpy's order at m = 6, so the run takes the Python callback. The one-line
+    reason names both; the numbers are the Python callback's."""
+    from test_native_inertia import _cheetah
+
+    d = {"name": "cheetahs", "duration": 0.1,
+         "sim": {"timestep": 0.002, "integrator": "RK4", "control": "continuous", "gravity": [0, 0, -9.81]},
+         "agents": {"model": str(_cheetah()), "count": 3, "lock_joints": ["root*"],
+                    "base_positions": [[0, 0, 0], [0, 1.5, 0], [0, 3, 0]],
+                    "initial_positions": [[0.1, -0.2, 0.1, -0.3, 0.2, -0.1], [0.0, 0.1, -0.1, -0.4, 0.0, 0.1],
+                                          [-0.1, 0.0, 0.2, -0.5, 0.1, 0.0]]},
+         "average": {"kind": "polynomial", "coefficients": [[0.0, 0.2]] * 3 + [[-0.4, 0.2]] + [[0.0, 0.2]] * 2},
+         "formation": {"initial": [[0.1, 0.0, 0.0, 0.0, 0.0, 0.0]] * 2},
+         "controller": {"kind": "computed_torque", "kp": 100.0, "kv": 20.0},
+         "sensing": {"rate": 250.0, "position_noise": [0.001] * 6, "velocity": "kalman"}}
+    sc = formation_mj.scenario_from_dict(d)
+    a, b = _both(sc)
+    assert a.control_path == "python" and "\n" not in a.control_path_reason
+    assert "numpy's order" in a.control_path_reason and "limits" in a.control_path_reason
+    assert a.diverged is None and np.abs(a.q_hat - a.q).max() > 1e-4
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)

@@ -52,7 +52,8 @@ def gap(plant, fast, terms) -> str | None:
     nv = layout.n * layout.m
     plain = type(terms).evaluate is ModelTerms.evaluate and "evaluate" not in vars(terms)
     if not (plain and terms.model.nq == terms.model.nv == nv and bounded_memory(terms.model)):
-        return "an estimate model evaluated in Python"
+        return ("the model at the estimates evaluated in Python: its forward pass may need unbounded memory "
+                "(contacts, limits, equality constraints) or its evaluate is overridden")
     if None in (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity")):
         return "mj_fwdPosition / mj_fwdVelocity not found in MuJoCo's library"
     if not plant.constant_M and (fast[0] == _kernels.SMC or not plant.holonomic):  # Mdot(q^, qdot^) by RNE

@@ -159,8 +159,8 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
         gap = _compiled_gap(native=native, fast=sensing is not None, sensing=sensed,
                             underactuated=layout.n_act not in (None, m), law=controller.NAME)
         if sensing is not None and gap is None:  # the integrator stages compiled (simulation.sensed_path)
-            return _sensed_stage(part, plant, refs=refs, dist=dist, hold=timing.hold, reason=hybrid)
-        return _Stage(part, callback=part, clock=clock, gap=gap)
+            return _sensed_stage(part, plant, refs=refs, dist=dist, hold=timing.hold, why=hybrid)
+        return _Stage(part, callback=part, clock=clock, gap=_numpy_note(gap, hybrid))
     rec = KernelRecorder(timing.rows, n, m, sliding, eager_ua=not plant.constant_M)
     part = KernelStage(plant, fast, refs=refs, dist=dist, clock=clock, recorder=rec, hold=timing.hold)
     # The native callback evaluates an estimate model itself (mj_fwdPosition and
@@ -187,32 +187,40 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
 
 def _sensed_kernel_part(plant, timing, *, controller, params, refs, dist, clock, recorder, sensing, seed):
     """(the kernel stage of a sensed run, None) where :func:`formation_mj.simulation.sensed_stage.gap`
-    allows it, else (None, the reason a compiled run gives: the sample in Python)."""
+    allows it, else (None, its reason: why the sensor, estimator and law are numpy's)."""
     fast = _fast_law(controller, params)
     terms = plant.estimate if plant.estimate is not None else ModelTerms(plant.model, plant.layout)
     why = sensed_stage.gap(plant, fast, terms)
     if why is not None:
-        return None, (f"the sensor, estimator and law run in Python at each sample ({why}); "
-                      "the stages between are compiled")
+        return None, why
     return sensed_stage.SensedKernelStage(plant, fast, terms=terms, refs=refs, dist=dist, clock=clock,
                                           recorder=recorder, hold=timing.hold, sensing=sensing, seed=seed), None
 
 
-def _sensed_stage(part: PythonStage, plant, *, refs, dist, hold: int, reason: str | None = None) -> _Stage:
+def _sensed_stage(part: PythonStage, plant, *, refs, dist, hold: int, why: str | None = None) -> _Stage:
     """A sensed run's stage: the compiled callback for the integrator stages and the Python
     stage ``part`` at each step's boundary (:mod:`formation_mj.simulation.sensed_path`), or ``part``
-    alone with the reason when the compiled callback is unavailable or would not be bit-identical."""
+    alone with the reason when the compiled callback is unavailable or would not be bit-identical.
+    ``why``: why ``part`` is the numpy stage, not the kernel one (None: it is the kernel stage)."""
     ok, gap = _native.available(plant.model, plant.data)
     if not ok:
         _warn_fallback(gap)
-        return _Stage(part, callback=part, clock=part.clock, gap=gap)
+        return _Stage(part, callback=part, clock=part.clock, gap=_numpy_note(gap, why))
     C, keep = sensed_path.context(part, plant, refs=refs, dist=dist, hold=hold)
     gap = sensed_path.probe(C, plant, keep["PH"][0], refs=refs, dist=dist,
                             rate=getattr(part, "rate", sensed_path._einsum_rate))
     if gap is not None:
-        return _Stage(part, callback=part, clock=part.clock, gap=gap)
+        return _Stage(part, callback=part, clock=part.clock, gap=_numpy_note(gap, why))
+    reason = (None if why is None else
+              f"the sensor, estimator and law run in Python at each sample ({why}); the stages between are compiled")
     return _Stage(part, callback=_native.control.ctypes, clock=sensed_path.SensedClock(C, part, refs, dist, keep=keep),
                   gap=reason)
+
+
+def _numpy_note(reason: str | None, why: str | None) -> str | None:
+    """The one-line ``reason`` a sensed run took the Python callback, with ``why`` its sensor,
+    estimator and law are the numpy ones (None: the kernels ran them)."""
+    return reason if reason is None or why is None else f"{reason} (and the sensor, estimator and law are numpy's: {why})"
 
 
 def _native_context(part: KernelStage, plant, *, refs, dist, hold: int, est_fns) -> tuple[np.ndarray, dict]:
