@@ -117,22 +117,22 @@ def test_reference_chunks_reloaded_mid_run_change_no_number(monkeypatch):
     _assert_identical(a, b)
 
 
-def test_configuration_dependent_agents_holonomic_run_compiled_integrated_keep_python():
+@pytest.mark.parametrize("decomposition", ["holonomic", "integrated"])
+def test_configuration_dependent_agents_run_compiled_under_both_decompositions(decomposition):
     """2-link arms with sensing: under the holonomic decomposition the stages' S is constant
-    (the compiled stages use its phi) and the run is compiled and bit-identical; under the
-    integrated one phi(q) changes at every stage and the run keeps the Python callback, saying why."""
+    (the compiled stages use its phi); under the integrated one the compiled callback evaluates
+    the model at each stage's state for phi(q), as the kernel stage does; the sensed kernels
+    take the model terms at the estimates. Compiled, no reason given, bit-identical. (Before:
+    the sensor, estimator and law in Python at each sample, and the integrated runs wholly on
+    the Python callback.)"""
     arm = copy.deepcopy(ARM)
     arm["controller"] = {"kind": "computed_torque", "kp": 25.0, "kv": 10.0, "_replace": True}
     sens = {"rate": 100.0, "position_noise": [0.001, 0.001], "velocity": "kalman"}
-    sc = formation_mj.scenario_from_dict(seed(duration=1.0, sensing=dict(sens), decomposition={"kind": "holonomic"},
+    sc = formation_mj.scenario_from_dict(seed(duration=1.0, sensing=dict(sens), decomposition={"kind": decomposition},
                                               **copy.deepcopy(arm)))
     a, b = _both(sc)
     _assert_identical(a, b)
-    sc = formation_mj.scenario_from_dict(seed(duration=0.3, sensing=dict(sens), decomposition={"kind": "integrated"},
-                                              **copy.deepcopy(arm)))
-    r = formation_mj.run(sc)
-    assert r.control_path == "python"
-    assert "integrated decomposition" in r.control_path_reason and "\n" not in r.control_path_reason
+    assert a.control_path_reason is None
 
 
 def test_the_probe_refuses_weights_the_compiled_stages_do_not_sum_like_numpy():
@@ -195,3 +195,148 @@ def test_a_refused_probe_or_an_unavailable_callback_keeps_the_python_callback(mo
     for r in (b, c):
         for k, v in a.arrays().items():
             np.testing.assert_array_equal(r.arrays()[k], v, err_msg=k)
+
+
+def _sensed_arm(agent: str, law: str, velocity: str, estimate: bool, duration=None) -> dict:
+    """A bundled arm formation (:func:`test_native_inertia._arm`: 3 arm_2link or 3 arm_6dof,
+    holonomic) with a 100 Hz sensor (two 5 ms steps per sample): noisy, quantised and one
+    sample late, or the exact state."""
+    from test_native_inertia import ESTIMATES, _arm
+
+    d = _arm(agent, law, "holonomic", dict(ESTIMATES[agent]) if estimate else None, duration=duration)
+    m = len(d["agents"]["initial_positions"][0])
+    if velocity == "exact":
+        d["sensing"] = {"rate": 100.0, "velocity": "exact"}
+    else:
+        d["sensing"] = {"rate": 100.0, "position_noise": [0.001] * m, "quantization": [0.0005] * m, "delay": 0.01,
+                        "velocity": velocity, **({"cutoff": 10.0} if velocity == "differentiation" else {})}
+    return d
+
+
+@pytest.mark.parametrize("agent, law, velocity, estimate, decomposition", [
+    ("arm_2link", "ct", "kalman", False, "holonomic"), ("arm_2link", "ct", "differentiation", True, "holonomic"),
+    ("arm_2link", "smc", "kalman", True, "holonomic"), ("arm_2link", "smc", "exact", False, "holonomic"),
+    ("arm_6dof", "ct", "differentiation", False, "holonomic"), ("arm_6dof", "smc", "kalman", True, "holonomic"),
+    ("arm_6dof", "ct", "exact", True, "holonomic"),
+    ("arm_2link", "ct", "differentiation", True, "integrated"), ("arm_2link", "smc", "kalman", False, "integrated"),
+    ("arm_6dof", "smc", "differentiation", True, "integrated"), ("arm_6dof", "ct", "kalman", False, "integrated")])
+def test_sensed_arms_run_fully_compiled_and_bit_identical(agent, law, velocity, estimate, decomposition,
+                                                          monkeypatch):
+    """Configuration-dependent agents with sensing: the sensor, the estimator, the model terms
+    at the estimates (M(q^) from the estimate data's sparse M, h, and where the law reads it,
+    sliding mode or the integrated decomposition's phidot, Mdot(q^, qdot^) by RNE polarisation)
+    and the law all in the compiled sensed step loop, with no reason given (integrated: phi(q)
+    at every stage from the model evaluated there, in the compiled callback); the Python
+    callback runs the same kernels: every array bit-identical."""
+    from formation_mj.simulation import sensed_stage
+
+    d = _sensed_arm(agent, law, velocity, estimate)
+    d["decomposition"] = {"kind": decomposition}
+    sc = formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios")
+    calls = []
+    real = sensed_stage.SensedKernelStage.steps
+    monkeypatch.setattr(sensed_stage.SensedKernelStage, "steps", lambda self, *a: calls.append(1) or real(self, *a))
+    a, b = _both(sc)
+    _assert_identical(a, b)
+    assert a.control_path_reason is None
+    assert calls  # the steps were taken by the compiled sensed loop
+    if velocity != "exact":
+        assert np.abs(a.q_hat - a.q).max() > 1e-4  # the law saw the sensor's estimates
+    else:  # the exact state at each sample (every second step), held in between
+        np.testing.assert_array_equal(a.q_hat[::2], a.q[::2])
+        assert not np.array_equal(a.q_hat[1::2], a.q[1::2])
+
+
+def test_a_disturbed_sensed_arm_run_with_sparse_rows_is_bit_identical():
+    """Disturbances the controller is half told of (F^ folded into the law's terms at each
+    sample) and every second row recorded, on sliding-mode arm_2link arms with a Kalman observer."""
+    d = _sensed_arm("arm_2link", "smc", "kalman", True)
+    d["disturbances"] = [{"kind": "sinusoid", "agents": [1], "amplitude": [4.0, 2.5], "omega": [3.0, 5.0]},
+                         {"kind": "random", "sigma": [1.0, 1.0], "bandwidth": 2.0}]
+    d["estimate"]["disturbance"] = 0.5
+    d["output"] = {"log_every": 2}
+    sc = formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios")
+    a, b = _both(sc)
+    _assert_identical(a, b)
+    assert a.control_path_reason is None and a.F is not None
+    quiet = formation_mj.run(dataclasses.replace(sc, disturbances=None))
+    assert np.abs(quiet.T - a.T).max() > 0.1  # the disturbance reached the run
+
+
+@pytest.mark.parametrize("agent, law, velocity, duration, decomposition", [
+    ("arm_2link", "smc", "differentiation", 2.0, "holonomic"), ("arm_6dof", "ct", "kalman", 1.0, "holonomic"),
+    ("arm_2link", "smc", "differentiation", 2.0, "integrated"), ("arm_6dof", "ct", "kalman", 0.6, "integrated")])
+def test_sensed_arm_kernels_agree_with_the_numpy_sensor_estimator_model_and_law(agent, law, velocity, duration,
+                                                                                decomposition, monkeypatch):
+    """The kernel stage of an arm run against the plain-numpy stage (ModelTerms.evaluate at
+    the estimates, numpy's Decomposition, the laws' modules, LAPACK solves; forced by refusing
+    the kernel stage; for arm_6dof, and under the integrated decomposition, that run keeps the
+    Python callback: the old path's compiled qdot_L does not sum in einsum's order at m = 6, and
+    phi(q) at every stage is numpy's), an estimate model in both: the same run up to rounding.
+    Measured: at most 7e-14 of each array's scale (integrated: 2.5e-14); 1e-11 leaves a factor 100 for that,
+    while a wrong term (M or Mdot at the true state instead of the estimates, a delay off by one)
+    moves the numbers by the sensor's millimetres. (Sliding mode with the Kalman observer on these
+    arms amplifies rounding a hundredfold every 10 steps, on both paths alike: not comparable.)"""
+    from formation_mj.simulation import sensed_stage
+
+    d = _sensed_arm(agent, law, velocity, True, duration=duration)
+    d["decomposition"] = {"kind": decomposition}
+    sc = formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios")
+    a = formation_mj.run(sc)
+    assert a.control_path == "compiled" and a.control_path_reason is None
+    monkeypatch.setattr(sensed_stage, "gap", lambda *args: "refused by the test")
+    b = formation_mj.run(sc)
+    assert any(why in b.control_path_reason for why in ("refused by the test", "numpy's order", "integrated"))
+    for k, v in b.arrays().items():
+        np.testing.assert_allclose(a.arrays()[k], v, rtol=0, atol=1e-11 * max(1.0, np.abs(v).max()), err_msg=k)
+    assert np.abs(a.q_hat - a.q).max() > 1e-4
+
+
+def test_sensed_arms_keep_their_fallbacks_with_a_reason():
+    """What still leaves the compiled sensed loop, each with one line: a law without a kernel
+    (the sensor, estimator and law in Python at each sample, the stages compiled) and a model
+    whose forward pass may need unbounded memory (contacts on: evaluated in Python), which under
+    the integrated decomposition keeps the Python callback (phi(q) at every stage numpy's)."""
+    d = _sensed_arm("arm_2link", "ct", "kalman", False, duration=0.1)
+    d["controller"] = {"kind": "synchronization", "kp": 25.0, "kd": 10.0, "damping": 0.1, "coupling": 1.0,
+                       "neighbours": [[0, 1], [1, 2], [2, 0]]}
+    d["decomposition"] = {"kind": "holonomic"}
+    r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
+    assert r.control_path == "compiled"
+    assert "a law without a compiled kernel" in r.control_path_reason and "\n" not in r.control_path_reason
+    for decomposition, path, fragment in (("holonomic", "compiled", "evaluated in Python: its forward pass"),
+                                          ("integrated", "python", "integrated decomposition")):
+        d = _sensed_arm("arm_2link", "smc", "kalman", True, duration=0.1)
+        d["decomposition"] = {"kind": decomposition}
+        d["sim"]["contacts"] = True
+        r = formation_mj.run(formation_mj.scenario_from_dict(d, base_dir=ROOT / "scenarios"))
+        assert r.control_path == path
+        assert fragment in r.control_path_reason and "contacts" in r.control_path_reason
+        assert "\n" not in r.control_path_reason
+
+
+def test_a_published_robot_with_sensing_says_why_it_keeps_the_python_callback():
+    """dm_control's cheetah (a file nobody here wrote; six limited hinges): the law needs its
+    model at the estimates, evaluated apart, and a forward pass with joint limits may need
+    unbounded memory, so the numpy sensor, estimator and law run; the old path's compiled qdot_L
+    does not sum in numpy's order at m = 6, so the run takes the Python callback. The one-line
+    reason names both; the numbers are the Python callback's."""
+    from test_native_inertia import _cheetah
+
+    d = {"name": "cheetahs", "duration": 0.1,
+         "sim": {"timestep": 0.002, "integrator": "RK4", "control": "continuous", "gravity": [0, 0, -9.81]},
+         "agents": {"model": str(_cheetah()), "count": 3, "lock_joints": ["root*"],
+                    "base_positions": [[0, 0, 0], [0, 1.5, 0], [0, 3, 0]],
+                    "initial_positions": [[0.1, -0.2, 0.1, -0.3, 0.2, -0.1], [0.0, 0.1, -0.1, -0.4, 0.0, 0.1],
+                                          [-0.1, 0.0, 0.2, -0.5, 0.1, 0.0]]},
+         "average": {"kind": "polynomial", "coefficients": [[0.0, 0.2]] * 3 + [[-0.4, 0.2]] + [[0.0, 0.2]] * 2},
+         "formation": {"initial": [[0.1, 0.0, 0.0, 0.0, 0.0, 0.0]] * 2},
+         "controller": {"kind": "computed_torque", "kp": 100.0, "kv": 20.0},
+         "sensing": {"rate": 250.0, "position_noise": [0.001] * 6, "velocity": "kalman"}}
+    sc = formation_mj.scenario_from_dict(d)
+    a, b = _both(sc)
+    assert a.control_path == "python" and "\n" not in a.control_path_reason
+    assert "numpy's order" in a.control_path_reason and "limits" in a.control_path_reason
+    assert a.diverged is None and np.abs(a.q_hat - a.q).max() > 1e-4
+    for k, v in a.arrays().items():
+        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)

@@ -1,15 +1,20 @@
-"""The law stage of a sensed run on compiled kernels (constant-inertia agents, a law with a
-kernel: computed torque, sliding mode; all three estimators, exact or estimate model, noise,
-quantisation, delay, disturbances).
+"""The law stage of a sensed run on compiled kernels (constant-inertia agents, and
+configuration-dependent ones under either decomposition; a law with a kernel: computed
+torque, sliding mode; all three estimators, exact or estimate model, noise, quantisation,
+delay, disturbances).
 
 :class:`SensedKernelStage` is the Python callback of such a run and its reference. At every
 integrator stage it writes the q_L integrators' ctrl, qdot_L = sum phi_i qdot_i of the stage's
 true velocities (:func:`~formation_mj.simulation._sensing_kernels.rate_L`, in the order the compiled
-callback sums it), and F(t) to ``qfrc_applied``. At each sensor sample (a step boundary) it
+callback sums it; under the integrated decomposition phi(q) of the stage's state,
+:func:`~formation_mj.simulation._sensing_kernels.stage_phi`), and F(t) to ``qfrc_applied``. At each sensor sample (a step boundary) it
 calls :func:`~formation_mj.simulation._sensing_kernels.sample`: the sensor (noise pre-drawn from the
 run's seeded Generator, ``CHUNK`` samples at a time: memory bounded at 10 000 agents; a ring
-buffer for the delay), the estimator, the estimate model at the estimates, the law kernel
-and the acceleration the observer expects; the output is held until the next sample. The
+buffer for the delay), the estimator, the estimate model at the estimates (for
+configuration-dependent agents M(q^), and Mdot(q^, qdot^) where the law reads it, as
+``ModelTerms.evaluate`` forms them; S keeps the constant phi_W, or under the integrated
+decomposition is that of the estimates), the law kernel and the
+acceleration the observer expects; the output is held until the next sample. The
 compiled run (:mod:`formation_mj.simulation.sensed_path`) takes the integrator stages in the
 compiled callback and calls this very stage at each step boundary, so both run the same
 kernels on the same values: bit-identical. Shapes: n agents, m DOFs.
@@ -40,8 +45,6 @@ def gap(plant, fast, terms) -> str | None:
     from .step_loop import bounded_memory
 
     layout = plant.layout
-    if not plant.constant_M:
-        return "configuration-dependent agents"
     if fast is None:
         return "a law without a compiled kernel"
     if layout.n_act not in (None, layout.m) or plant.n_z:
@@ -49,9 +52,12 @@ def gap(plant, fast, terms) -> str | None:
     nv = layout.n * layout.m
     plain = type(terms).evaluate is ModelTerms.evaluate and "evaluate" not in vars(terms)
     if not (plain and terms.model.nq == terms.model.nv == nv and bounded_memory(terms.model)):
-        return "an estimate model evaluated in Python"
+        return ("the model at the estimates evaluated in Python: its forward pass may need unbounded memory "
+                "(contacts, limits, equality constraints) or its evaluate is overridden")
     if None in (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity")):
         return "mj_fwdPosition / mj_fwdVelocity not found in MuJoCo's library"
+    if not plant.constant_M and (fast[0] == _kernels.SMC or not plant.holonomic):  # Mdot(q^, qdot^) by RNE
+        return _native.rne_functions()[1]
     return None
 
 
@@ -75,24 +81,43 @@ class SensedKernelStage:
         self.IX = np.stack([layout.act_adr, layout.act_dof]).astype(np.int64)
         self.JX = np.stack([np.arange(m), layout.ql_actuators, layout.ql_act]).astype(np.int64)
         self.PH, self.OUT = np.zeros((2, n, m, m)), np.zeros((14, n, m))
-        self.M = np.ascontiguousarray(plant.M0, dtype=float)
-        _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)))
-        self.phi = self.PH[0]
-        self.Minv = np.zeros((n, m, m))
-        diag = not (self.M * (1.0 - np.eye(m))).any()
-        if not diag:
-            for i in range(n):
-                _kernels.inverse(self.M[i], self.Minv[i])
-        self._terms(terms)
+        cd, integ = not plant.constant_M, not (plant.constant_M or plant.holonomic)
+        mdot = cd and (law == _kernels.SMC or integ)
+        self._terms(terms, cd, mdot)
         self._estimator(sensing, n, m, seed)
+        diag = self._inertia(plant, cd, integ)
         self.IS[[sk.I_HOLD, sk.I_LAW, sk.I_SW, sk.I_DIAG, sk.I_SMC]] = (max(1, hold), law, switching, diag,
                                                                       law == _kernels.SMC)
+        self.IS[[sk.I_CD, sk.I_MDOT, sk.I_INTEG]] = cd, mdot, integ
         self.IS[sk.I_HASF] = dist is not None and dist.belief != 0.0
         self.FS[[sk.F_BL, sk.F_BELIEF]] = bl, 0.0 if dist is None else dist.belief
         self.E[sk.E_MD] = np.diagonal(self.M, axis1=1, axis2=2)
         self.HAT = np.zeros((2,) + recorder.q.shape)
         recorder.q_hat, recorder.qvel_hat = self.HAT
         self._warm_up()
+
+    def _inertia(self, plant, cd: bool, integ: bool) -> bool:
+        """M (the constant blocks, or M(q0) until the first sample), its inverse blocks, the
+        law's phi in PH[0] (constant, the holonomic phi_W, or phi(q0) until the first sample)
+        and ``phi``, the one the q_L integrators' qdot_L uses (PH[0], or with ``integ`` phi(q)
+        of the true state in MD[3]). Returns whether every block is diagonal (constant)."""
+        n, m = self.layout.n, self.layout.m
+        self.M = np.array(plant.M0, dtype=float) if cd else np.ascontiguousarray(plant.M0, dtype=float)
+        if cd and not integ:
+            self.PH[0] = plant.phi_W
+        else:
+            _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)))
+        self.phi = self.PH[0]
+        if integ:
+            self.phi = self.MD[3]
+            sk.stage_phi(self.EF, self.q, self.qdot, self.terms_data.qpos, self.terms_data.qvel, self.MS, self.MX,
+                         self.MD)
+        self.Minv = np.zeros((n, m, m))
+        diag = not cd and not (self.M * (1.0 - np.eye(m))).any()
+        if not diag:
+            for i in range(n):
+                _kernels.inverse(self.M[i], self.Minv[i])
+        return diag
 
     def _warm_up(self) -> None:
         """Compiles (or loads from numba's cache) the boundary kernel for this run's argument
@@ -103,20 +128,30 @@ class SensedKernelStage:
         IS[sk.I_HOLD] = 2
         sk.boundary(1, -1, 0.0, IS, self.FS, self.q, self.qdot, self.act, self.ctrl, self.H, self.W, self.NZ,
                     self.E, self.EF, self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive,
-                    self.refs.R0[0], self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.qLd,
+                    self.refs.R0[0], self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.MS, self.MX,
+                    self.MD, self.RB, self.qLd,
                     self.qLh, self.uctrl, self.work, self.rec.block, self.rec.scalars, self.HAT)
 
-    def _terms(self, terms) -> None:
-        """The estimate model's data, evaluated in place by the sample kernel."""
+    def _terms(self, terms, cd: bool, mdot: bool) -> None:
+        """The estimate model's data, evaluated in place by the sample kernel; with ``cd``
+        (configuration-dependent agents) its sparse M and the index of the blocks in it, with
+        ``mdot`` the RNE functions and scratch of Mdot (one-element placeholders otherwise)."""
         n, m = self.layout.n, self.layout.m
         ed = self.terms_data = terms.data
+        rne = _native.rne_functions()[0] if mdot else (0, 0)
         self.EF = np.array([_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity"),
-                            terms.model._address, ed._address], dtype=np.int64)
+                            terms.model._address, ed._address, *rne], dtype=np.int64)
         self.bias, self.passive = ed.qfrc_bias.reshape(n, m), ed.qfrc_passive.reshape(n, m)
+        lay = terms.layout
+        self.MS = ed.M if cd else np.zeros(1)
+        self.MX = (np.where(lay.M_present, lay.M_index, -1).astype(np.int64) if cd
+                   else np.zeros((1, 1, 1), dtype=np.int64))
+        self.MD = np.zeros((4, n, m, m) if cd else (4, 1, 1, 1))
+        self.RB = np.zeros((8, n * m) if mdot else (8, 1))
 
     def _estimator(self, cfg, n: int, m: int, seed: int) -> None:
         """The sensor's ring buffer and noise chunk, the estimator's state and scalars."""
-        self.IS, self.FS = np.zeros(11, dtype=np.int64), np.zeros(8)
+        self.IS, self.FS = np.zeros(14, dtype=np.int64), np.zeros(8)
         self.IS[sk.I_EST] = {"exact": sk.EXACT, "differentiation": sk.DIFFERENTIATION, "kalman": sk.KALMAN}[cfg.velocity]
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5E45]))
         self.H = np.zeros((cfg.delay_samples + 1, n, m))
@@ -148,6 +183,9 @@ class SensedKernelStage:
             self.IS[sk.I_WNEXT] = 0
 
     def __call__(self, m_, d_) -> None:
+        if self.IS[sk.I_INTEG]:  # phi(q) of the stage's state (the compiled callback forms it too)
+            sk.stage_phi(self.EF, self.q, self.qdot, self.terms_data.qpos, self.terms_data.qvel, self.MS, self.MX,
+                         self.MD)
         sk.rate_L(self.phi, self.qdot, self.qLd)
         self.ctrl[self.layout.ql_actuators] = self.qLd
         step, boundary, row = self.clock.take_boundary()
@@ -164,8 +202,8 @@ class SensedKernelStage:
             self.refill()
         sk.boundary(step, row, t, self.IS, self.FS, self.q, self.qdot, self.act, self.ctrl, self.H, self.W, self.NZ,
                     self.E, self.EF, self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive, ref,
-                    self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.qLd, self.qLh, self.uctrl,
-                    self.work, self.rec.block, self.rec.scalars, self.HAT)
+                    self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.MS, self.MX, self.MD, self.RB,
+                    self.qLd, self.qLh, self.uctrl, self.work, self.rec.block, self.rec.scalars, self.HAT)
 
     def steps(self, loop_args: tuple, base: int, T0, R0, D0) -> int:
         """:func:`~formation_mj.simulation._sensing_kernels.steps` over ``loop_args`` (those of
@@ -176,8 +214,8 @@ class SensedKernelStage:
             k = sk.steps(*loop_args[:4], k0, k1, *loop_args[6:], base, T0, R0, D0, self.IS, self.FS, self.q,
                          self.qdot, self.ctrl, self.H, self.W, self.NZ, self.E, self.EF, self.terms_data.qpos,
                          self.terms_data.qvel, self.bias, self.passive, self.PL, self.IX, self.JX, self.PH, self.OUT,
-                         self.M, self.Minv, self.qLd, self.qLh, self.uctrl, self.work, self.rec.block,
-                         self.rec.scalars, self.HAT)
+                         self.M, self.Minv, self.MS, self.MX, self.MD, self.RB, self.qLd, self.qLh, self.uctrl,
+                         self.work, self.rec.block, self.rec.scalars, self.HAT)
             if not self.IS[sk.I_REFILL]:
                 return k
             self.refill()
