@@ -196,3 +196,36 @@ def test_an_arena_too_small_for_a_crowded_scene_is_one_line_with_the_size_that_r
     size = re.search(r'sim\.memory = "([0-9]+)M"', err).group(1)
     result = formation_mj.run(scenario_from_dict(_crowd(200, f"{size}M")))
     assert int(size) >= 4 and result.diverged is None and result.collisions["steps"] > 0
+
+
+def test_mujoco_warnings_of_a_run_are_reported_not_written_to_the_working_directory(tmp_path, monkeypatch, capfd):
+    """100 spheres packed on a floor with a 1 MiB arena: MuJoCo's contact arena fills at t = 0
+    (in the forward pass before the first step) and it drops contacts. With no handler MuJoCo
+    prints that and appends it to MUJOCO_LOG.TXT in the working directory (a file outside the
+    output folder, as it did here once); the run keeps each kind once, with its time, and the
+    summary and the JSON report it with what to change."""
+    import json
+
+    from formation_mj.mujoco_warnings import distinct
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "crowd.toml").write_text(dumps(_crowd(100, "1M")))
+    code = main(["run", "crowd.toml", "--out", "out", "--no-rerun", "--no-plot"])
+    captured = capfd.readouterr()
+    assert code == 0
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert "WARNING" not in captured.out + captured.err  # MuJoCo's own printing
+    warned = [line for line in captured.out.splitlines() if "MuJoCo warned" in line]
+    assert warned and any("Too many contacts" in w and "at t = 0 s" in w and "raise sim.memory" in w for w in warned)
+    metrics = json.loads((tmp_path / "out" / "crowd.json").read_text())
+    found = metrics.get("metrics", metrics)["mujoco_warnings"]
+    assert any(w.startswith("Too many contacts") for w in found) and len(found) == len(warned)
+    assert distinct(["Too many contacts (ncon = 5) Time = 0.0100.", "Too many contacts (ncon = 9) Time = 0.0200.",
+                     "WARNING: other"]) == ("Too many contacts (ncon = 5) (at t = 0.01 s), 2 times", "other")
+
+
+def test_a_run_without_mujoco_warnings_reports_none():
+    import formation_mj
+
+    result = formation_mj.run(scenario_from_dict(_crowd(4, None)))  # (touching, but the arena holds the contacts)
+    assert result.collisions["steps"] > 0 and result.mujoco_warnings == ()

@@ -57,10 +57,10 @@ def test_ci_also_tests_the_compiled_path_on_the_oldest_supported_mujoco():
 
 def test_generated_outputs_are_ignored_and_not_tracked():
     ignore = (ROOT / ".gitignore").read_text().split()
-    for pattern in ("runs/", "*.rrd", "*.mp4", "*.npz"):
+    for pattern in ("runs/", "*.rrd", "*.mp4", "*.npz", "MUJOCO_LOG.TXT"):
         assert pattern in ignore
     tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
-    assert not [f for f in tracked if re.search(r"\.(rrd|mp4|npz)$|(^|/)runs/", f)]
+    assert not [f for f in tracked if re.search(r"\.(rrd|mp4|npz)$|(^|/)runs/|(^|/)MUJOCO_LOG\.TXT$", f)]
 
 
 def test_no_merge_conflict_markers_are_committed():

@@ -45,6 +45,7 @@ import numpy as np
 
 from ..model.bundled import scenario_path
 from ..errors import FormationError, ScenarioError
+from ..mujoco_warnings import captured
 
 DEFAULTS = {"duration": 5.0, "force": 10.0, "bandwidth": 2.0, "sines": 8, "noise": 0.0}
 KEYS = tuple(DEFAULTS)
@@ -164,13 +165,8 @@ def run_experiment(scenario, exp: Experiment):
     data = mujoco.MjData(model)
     data.qpos[lay.qpos_adr.ravel()] = np.asarray(scenario.agents.initial_positions, float).ravel()
     data.qvel[lay.dof_adr.ravel()] = np.asarray(scenario.agents.initial_velocities, float).ravel()
-    warnings = []  # MuJoCo's warnings go here, not to MUJOCO_LOG.TXT in the working directory
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(warnings.append)
-    try:
+    with captured():  # MuJoCo's warnings go here, not to MUJOCO_LOG.TXT in the working directory
         return _experiment(scenario, exp, plant, data, ctrl, t, steps)
-    finally:
-        mujoco.set_mju_user_warning(previous)
 
 
 def _experiment(scenario, exp, plant, data, ctrl, t, steps):

@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 
 from ..errors import ModelError
+from ..mujoco_warnings import captured
 from .robots import AS_PUBLISHED, Adaptation, adapt, is_force_motor, transmission_name
 
 ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
@@ -258,15 +259,11 @@ def _parse(path: Path, adaptation: Adaptation):
     if "<mujoco" not in text:
         raise ModelError(path, "not an MJCF file (no <mujoco> element)")
     _check_referenced_files(path, text)
-    warnings = []  # MuJoCo's parser warnings: here, not in MUJOCO_LOG.TXT of the working directory
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(warnings.append)
-    try:
-        spec = mujoco.MjSpec.from_file(str(path))
-    except Exception as exc:  # mujoco raises ValueError with a multi-line message
-        raise ModelError(path, f"not valid MJCF: {_first_line(exc)}") from None
-    finally:
-        mujoco.set_mju_user_warning(previous)
+    with captured() as warnings:  # MuJoCo's parser warnings: here, not in MUJOCO_LOG.TXT of the working directory
+        try:
+            spec = mujoco.MjSpec.from_file(str(path))
+        except Exception as exc:  # mujoco raises ValueError with a multi-line message
+            raise ModelError(path, f"not valid MJCF: {_first_line(exc)}") from None
     for w in warnings:
         if "nan" in w.lower():
             raise ModelError(path, "a number in the file is NaN (MuJoCo: "

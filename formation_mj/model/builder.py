@@ -30,6 +30,7 @@ import numpy as np
 
 from .agents import AgentInfo, compile_spec, inspect_agent, parse_agent, root_body
 from ..errors import ModelError
+from ..mujoco_warnings import captured
 from ..maths.obstacles import add_to_spec as _add_obstacles
 from .robots import AS_PUBLISHED, Adaptation
 
@@ -431,13 +432,8 @@ def _attach_group(spec: mujoco.MjSpec, group: mujoco.MjSpec) -> None:
     for agent files with keyframes, that they "will not be namespaced correctly" (they are:
     agent{i}/KEY, as when attached directly): those messages are dropped, any other is passed
     on as a Python warning."""
-    messages = []
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(messages.append)
-    try:
+    with captured() as messages:
         spec.attach(group, frame=spec.worldbody.add_frame(), prefix="")
-    finally:
-        mujoco.set_mju_user_warning(previous)
     for msg in messages:
         if not any(notice in msg for notice in _GROUP_NOTICES):
             warnings.warn(msg.strip(), stacklevel=3)

@@ -12,6 +12,7 @@ from ..model.builder import Layout
 from ..controllers import state_count
 from ..maths.decomposition import average_position, weights_phi
 from ..model.terms import ModelTerms
+from ..mujoco_warnings import captured
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +77,7 @@ class PlantState:
         run) and, under the holonomic decomposition of configuration-dependent agents
         (``holonomic``), of the law's S.
     constant_M: the law's inertia blocks are constant (its model's layout says so).
+    warnings: MuJoCo's warnings of the forward pass at t = 0 (e.g. a full contact arena).
     """
 
     model: mujoco.MjModel
@@ -90,6 +92,7 @@ class PlantState:
     holonomic: bool
     constant_M: bool
     n_z: int
+    warnings: tuple = ()
 
 
 def start(model: mujoco.MjModel, layout: Layout, *, q0, v0, estimate: ModelTerms | None, decomposition: str,
@@ -104,10 +107,12 @@ def start(model: mujoco.MjModel, layout: Layout, *, q0, v0, estimate: ModelTerms
     if estimate is None and not layout.constant_inertia:
         estimate = ModelTerms(model, layout)
     plant_terms = ModelTerms(model, layout) if direct else None
-    mujoco.mj_fwdPosition(model, d)
-    mujoco.mj_fwdVelocity(model, d)
-    # (the exact model's M(q0) is in the plant's data, just computed: no second MjData for it)
-    M0 = plant_terms.read_from(d).M if direct else layout.M_blocks(d) if exact else estimate.evaluate(d.qpos, d.qvel).M
+    with captured() as warned:  # (collisions at t = 0 may warn: kept, not written to MUJOCO_LOG.TXT)
+        mujoco.mj_fwdPosition(model, d)
+        mujoco.mj_fwdVelocity(model, d)
+        # (the exact model's M(q0) is in the plant's data, just computed: no second MjData for it)
+        M0 = (plant_terms.read_from(d).M if direct else layout.M_blocks(d) if exact
+              else estimate.evaluate(d.qpos, d.qvel).M)
     d.act[layout.ql_act] = average_position(M0, d.qpos.reshape(n, m))
     phi_W = weights_phi(M0.copy())
     if n_z:
@@ -116,4 +121,4 @@ def start(model: mujoco.MjModel, layout: Layout, *, q0, v0, estimate: ModelTerms
     return PlantState(model=model, layout=layout, data=d, direct=direct, estimate=estimate, plant_terms=plant_terms,
                       exact=exact, M0=M0, phi_W=phi_W,
                       holonomic=decomposition == "holonomic" and not layout.constant_inertia,
-                      constant_M=source.layout.constant_inertia, n_z=n_z)
+                      constant_M=source.layout.constant_inertia, n_z=n_z, warnings=tuple(warned))

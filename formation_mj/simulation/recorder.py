@@ -36,6 +36,9 @@ class Result:
         z: (N, k) the controller's own states (laws with ``STATES`` only, else None).
         collisions: with MuJoCo contacts on, {"steps": steps with a contact between two
             agents, "pairs": [[i, j], ...] the agent pairs that touched, "first_time"}.
+        mujoco_warnings: MuJoCo's warnings that did not stop the run, one line per kind
+            (:func:`formation_mj.mujoco_warnings.distinct`), e.g. a contact arena too small
+            for the contacts of a step (some were then dropped); empty when there were none.
         diverged: None, or (time, reason) when the run stopped early (arrays are truncated to
             the last valid step).
         interrupted: None, or the time at which Ctrl-C stopped the run (``simulate`` with
@@ -72,6 +75,7 @@ class Result:
         self.interrupted = interrupted
         self.wall_time = wall_time
         self.collisions = collisions
+        self.mujoco_warnings = ()
         self.control_path = control_path
         self.control_path_reason = control_path_reason
 

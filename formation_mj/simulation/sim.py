@@ -43,6 +43,7 @@ from .recorder import Derivation, KernelRecorder, Physical, Recorder, Result
 from .sources import DisturbanceSource, ReferenceTable
 from .step_loop import StepLoop, bounded_memory as _bounded_memory
 from ..model.terms import ModelTerms
+from ..mujoco_warnings import distinct
 
 _ReferenceTable = ReferenceTable  # (the name tests patch: one class)
 
@@ -271,6 +272,7 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
     if dist is not None:
         result.F = dist.disturbances.sample(result.t)
     result.collisions = loop.collisions
+    result.mujoco_warnings = distinct(plant.warnings + tuple(loop.notes))
     result.diverged = loop.diverged
     result.interrupted = loop.interrupted
     result.control_path = "python" if stage.clock.context is None else "compiled"

@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from . import _kernels, _native
+from ..mujoco_warnings import captured
 
 BAD_WARNINGS = {
     mujoco.mjtWarning.mjWARN_BADQACC: "bad qacc (MuJoCo's instability warning)",
@@ -55,7 +56,7 @@ class StepLoop:
         self.loop = None
         if self.C is not None and bounded_memory(model) and not getattr(clock, "steps_in_python", False):
             self.loop = _native.loop_layout(data)
-        self.warnings, self.reset = [], False
+        self.warnings, self.notes, self.reset = [], [], False
 
     @property
     def collisions(self) -> dict | None:
@@ -67,15 +68,14 @@ class StepLoop:
 
     def run(self) -> "StepLoop":
         previous = mujoco.get_mjcb_control()
-        previous_warning = mujoco.get_mju_user_warning()
         self.start = _time.perf_counter()
         _native.install_context(self.C)
         mujoco.set_mjcb_control(self.callback)
-        # MuJoCo's own warnings (instability) are kept for the divergence reason instead of being
-        # printed and appended to MUJOCO_LOG.TXT in the user's working directory.
-        mujoco.set_mju_user_warning(self.warnings.append)
+        # MuJoCo's own warnings are kept: an instability one for the divergence reason, the others
+        # (a full contact arena, ...) in ``notes``, not printed nor appended to MUJOCO_LOG.TXT
         try:
-            self._steps()
+            with captured(self.warnings):
+                self._steps()
         except KeyboardInterrupt:
             if not self.catch_interrupt:
                 raise
@@ -83,7 +83,6 @@ class StepLoop:
             self.interrupted = float(self.scalars[0, self.rows - 1])
         finally:
             mujoco.set_mjcb_control(previous)
-            mujoco.set_mju_user_warning(previous_warning)
             _native.install_context(None)
         return self
 
@@ -135,11 +134,16 @@ class StepLoop:
             C[S["miss"]] = 0  # MuJoCo reset the data after a bad state: a divergence (below)
             self.reset = True
         if k == end:  # no event
-            self.warnings.clear()  # harmless ones only (the instability counters did not move)
+            self._keep_warnings()  # harmless ones only (the instability counters did not move)
             if self.progress is not None:
                 self.progress(k, nsteps)
             return k, "chunk"
         return k, "event"
+
+    def _keep_warnings(self) -> None:
+        """Moves the warnings that did not stop the run to ``notes`` (the run reports them)."""
+        self.notes.extend(self.warnings)
+        self.warnings.clear()
 
     def _after_step(self, k: int) -> bool:
         """Checks step k: True when the run diverged there (``diverged`` and ``rows`` set)."""
@@ -157,7 +161,7 @@ class StepLoop:
             self.rows = k // self.timing.log_every + 1  # the rows recorded at steps <= k
             return True
         if warnings:
-            warnings.clear()  # a harmless warning (e.g. contact buffer full): keep going
+            self._keep_warnings()  # a harmless warning (e.g. contact buffer full): keep going
         if self.geom_agent is not None and d.ncon:
             count_collisions(d, self.geom_agent, self.collided, self.times[k + 1])
         if self.progress is not None and k % 250 == 0 and self.loop is None:

@@ -101,6 +101,8 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
                                             if w.any() else None)
     if result.collisions is not None:
         out["collisions"] = dict(result.collisions)
+    if getattr(result, "mujoco_warnings", ()):
+        out["mujoco_warnings"] = list(result.mujoco_warnings)
     if scenario is not None and planar_positions(scenario):
         dmin = min_agent_distance(result.q)
         if np.isfinite(dmin).all():
@@ -297,6 +299,9 @@ def _extra_rows(metrics: dict) -> list[str]:
     col = metrics.get("collisions")
     if col is not None:
         out.append(f"  {'contact steps':<24} {col['steps']} ({len(col['pairs'])} agent pairs touched)")
+    for w in metrics.get("mujoco_warnings", ()):  # e.g. contacts dropped: the physics is not the model's
+        hint = ": raise sim.memory" if "arena" in w.lower() else ""
+        out.append(f"  {'MuJoCo warned':<24} {w}{hint}")
     sat = metrics.get("saturated_fraction")
     if sat and max(sat) > 0:
         worst = int(np.argmax(sat))
