@@ -3,6 +3,8 @@ sampled control, determinism."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -223,6 +225,28 @@ def test_control_callback_is_restored_even_on_error(extra):
         assert mujoco.get_mjcb_control() is sentinel
     finally:
         mujoco.set_mjcb_control(None)
+
+
+def test_the_first_run_of_a_process_works_with_a_python_control_callback_installed():
+    """The compiled path's one-time probes compile small models, and MuJoCo's compiler runs a
+    forward pass: through a Python mjcb_control the bindings cannot hand it the model under
+    construction ("engine error: Python exception raised"). A fresh process (nothing probed
+    yet) with the caller's callback installed runs, compiled, and gets its callback back."""
+    import subprocess
+    import sys
+
+    script = (
+        "import mujoco, formation_mj\n"
+        "from conftest import seed\n"
+        "def mine(m, d):\n    pass\n"
+        "mujoco.set_mjcb_control(mine)\n"
+        "r = formation_mj.run(formation_mj.scenario_from_dict(seed(duration=0.2)))\n"
+        "assert mujoco.get_mjcb_control() is mine\n"
+        "print(r.control_path)\n")
+    out = subprocess.run([sys.executable, "-c", script], cwd=Path(__file__).parent, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1] == "compiled"
 
 
 @pytest.mark.parametrize("sim", [{}, {"control": "sampled", "control_period": 0.05}])

@@ -51,6 +51,7 @@ import mujoco
 import numpy as np
 
 from . import _kernels
+from ..model.agents import no_control_callback
 from ._kernels import SLOTS, control  # noqa: F401  (one source file, see there)
 
 S = {name: i for i, name in enumerate(SLOTS)}
@@ -101,8 +102,9 @@ def time_word() -> tuple[int | None, str | None]:
     found). Probed once per process on two mjData of different models."""
     if _kernels.CONTROL_ERROR is not None:
         return None, _kernels.CONTROL_ERROR
-    datas = [mujoco.MjData(mujoco.MjModel.from_xml_string(_PROBE_XML)),
-             mujoco.MjData(mujoco.MjModel.from_xml_string("<mujoco/>"))]
+    with no_control_callback():  # (the compiler runs a forward pass: not through a caller's callback)
+        datas = [mujoco.MjData(mujoco.MjModel.from_xml_string(_PROBE_XML)),
+                 mujoco.MjData(mujoco.MjModel.from_xml_string("<mujoco/>"))]
     ends = [_struct_bytes(d) for d in datas]
     if not ends[0] or ends[0] != ends[1]:
         return None, (f"mujoco {mujoco.__version__}: the bindings expose no fixed-size mjData array "
