@@ -193,6 +193,40 @@ def test_runs_are_bit_identical():
         np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
 
 
+def test_a_plant_run_again_in_its_reset_data_gives_the_runs_of_a_new_plant():
+    """A plant keeps the MjData of its last run (reset) for the next one: after a run of other
+    gains and initial state, after a run that diverged and after a run that raised, a run gives
+    bit for bit the arrays it gives on a newly built plant (whose data is new)."""
+    base = formation_mj.scenario_from_dict(seed(duration=2.0))
+    other = formation_mj.scenario_from_dict(seed(duration=1.0, controller={"kind": "computed_torque", "kp": 3.0,
+                                                                           "kv": 1.0}))
+    wild = formation_mj.scenario_from_dict(seed(duration=1.0))
+    p = wild.controller_params  # unstable at dt = 0.01 (the scenario check refuses such gains)
+    object.__setattr__(wild, "controller_params", type(p)(**{**p.__dict__, "kp": p.kp * 1e6, "kv": p.kv * 1e3}))
+    fresh = formation_mj.run(base, plant=formation_mj.build_plant(base))
+    plant = formation_mj.build_plant(base)
+    assert formation_mj.run(wild, plant=plant).diverged is not None
+    broken = formation_mj.scenario_from_dict(seed(duration=1.0))
+
+    class Broken:
+        def sample(self, times, out=None):
+            raise RuntimeError("boom")
+
+        __call__ = sample
+
+    object.__setattr__(broken, "reference", Broken())
+    for first in (other, wild, broken):
+        if first is broken:
+            with pytest.raises(RuntimeError, match="boom"):
+                formation_mj.run(first, plant=plant)
+        else:
+            formation_mj.run(first, plant=plant)
+        again = formation_mj.run(base, plant=plant)
+        for k, v in fresh.arrays().items():
+            np.testing.assert_array_equal(again.arrays()[k], v, err_msg=k)
+    assert len(plant._spare) == 1  # one data, kept between the runs
+
+
 @pytest.mark.parametrize("extra", [{}, {"estimate": {"masses": [40, 20, 30, 10]}},
                                    {"disturbances": [{"kind": "constant", "force": [3.0, -1.0]}]},
                                    {"sensing": {"rate": 100.0, "velocity": "exact"}}],

@@ -502,8 +502,9 @@ def _scenario(job: Job):
 
 #: Plants built in this process, by everything their build can read (a sweep's runs mostly
 #: share one model). Only the last one is kept: a plant of a large group is big, and the memory
-#: check counts one run per worker. A run never changes its plant's model (it simulates in its
-#: own MjData); tests/test_sweep.py checks a reused plant gives the fresh one's arrays bit for bit.
+#: check counts one run per worker. A run never changes its plant's model (it simulates in the
+#: plant's MjData, reset before and after: Plant.scratch); tests/test_sweep.py checks a reused
+#: plant gives the fresh one's arrays bit for bit.
 _PLANTS: dict = {}
 _PLANTS_KEPT = 1
 

@@ -96,10 +96,14 @@ class PlantState:
 
 
 def start(model: mujoco.MjModel, layout: Layout, *, q0, v0, estimate: ModelTerms | None, decomposition: str,
-          controller, params, n_z: int) -> PlantState:
-    """The plant at t = 0 (see :class:`PlantState`)."""
+          controller, params, n_z: int, data: mujoco.MjData | None = None) -> PlantState:
+    """The plant at t = 0 (see :class:`PlantState`), in ``data`` (reset here) or a new MjData."""
     n, m = layout.n, layout.m
-    d = mujoco.MjData(model)
+    if data is None:
+        d = mujoco.MjData(model)
+    else:
+        d = data
+        mujoco.mj_resetData(model, d)
     d.qpos[layout.qpos_adr.ravel()] = np.asarray(q0, dtype=float).ravel()
     d.qvel[layout.dof_adr.ravel()] = np.asarray(v0, dtype=float).ravel()
     exact = estimate is None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import re
 
@@ -23,6 +24,19 @@ class Plant:
     model: mujoco.MjModel
     layout: Layout
     info: object
+    _spare: list = dataclasses.field(default_factory=list, repr=False, compare=False)
+
+    @contextlib.contextmanager
+    def scratch(self):
+        """An MjData of the model for the block, reset afterwards and kept for the next block
+        (a run, the recording's kinematics): the bindings take ~1.5 ms to make one, MuJoCo
+        ~10 us to reset one. Blocks running at once (threads) each get their own."""
+        d = self._spare.pop() if self._spare else mujoco.MjData(self.model)
+        try:
+            yield d
+        finally:
+            mujoco.mj_resetData(self.model, d)
+            self._spare.append(d)
 
     def ctrl_range(self) -> np.ndarray:
         """(n, k, 2) ctrl range of each agent's actuators (agent file order), +-inf if unlimited."""
@@ -90,26 +104,27 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_
 
 
 def _simulate(scenario: Scenario, plant: Plant, *, progress, catch_interrupt: bool) -> Result:
-    return simulate(
-        plant.model, plant.layout,
-        controller=controllers.get(scenario.controller),
-        params=scenario.controller_params,
-        reference=scenario.reference,
-        estimate=build_estimate(scenario),
-        q0=scenario.agents.initial_positions,
-        v0=scenario.agents.initial_velocities,
-        duration=scenario.duration,
-        control=scenario.sim.control,
-        control_period=scenario.sim.control_period,
-        progress=progress,
-        catch_interrupt=catch_interrupt,
-        log_every=scenario.output.log_every,
-        disturbances=scenario.disturbances,
-        disturbance_belief=scenario.estimate.disturbance,
-        sensing=scenario.sensing,
-        seed=scenario.seed,
-        decomposition=scenario.decomposition,
-    )
+    with plant.scratch() as data:
+        return simulate(
+            plant.model, plant.layout, data=data,
+            controller=controllers.get(scenario.controller),
+            params=scenario.controller_params,
+            reference=scenario.reference,
+            estimate=build_estimate(scenario),
+            q0=scenario.agents.initial_positions,
+            v0=scenario.agents.initial_velocities,
+            duration=scenario.duration,
+            control=scenario.sim.control,
+            control_period=scenario.sim.control_period,
+            progress=progress,
+            catch_interrupt=catch_interrupt,
+            log_every=scenario.output.log_every,
+            disturbances=scenario.disturbances,
+            disturbance_belief=scenario.estimate.disturbance,
+            sensing=scenario.sensing,
+            seed=scenario.seed,
+            decomposition=scenario.decomposition,
+        )
 
 
 def mujoco_stopped(scenario: Scenario, model: mujoco.MjModel, exc: Exception) -> Exception:

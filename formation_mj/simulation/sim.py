@@ -53,7 +53,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
              control: str = "continuous", control_period: float | None = None,
              progress=None, catch_interrupt: bool = False, log_every: int = 1,
              native: bool = True, disturbances=None, disturbance_belief: float = 0.0, sensing=None,
-             seed: int = 0, decomposition: str = "holonomic") -> Result:
+             seed: int = 0, decomposition: str = "holonomic", data: mujoco.MjData | None = None) -> Result:
     """Runs one closed-loop simulation.
 
     Args:
@@ -84,6 +84,9 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             q_L = sum phi_i q_i) or ``"integrated"`` (the report's S(q), q_L integrated from
             qdot_L); see :mod:`formation_mj.maths.decomposition`. Constant-inertia agents have one
             decomposition and ignore it.
+        data: an MjData of ``model`` to run in, reset first (the run is the same as in a new
+            one, which is made when None: making one costs ~1.5 ms in the bindings, resetting
+            ~10 us). The Result holds nothing of it.
         native: allow the compiled C callback (:mod:`formation_mj.simulation._native`) where it applies
             (a kernel law, the exact model or an estimate whose forward pass needs bounded
             memory; configuration-dependent inertia too; disturbances are read from a table
@@ -107,7 +110,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
     n_z = plant_mod.check_states(controller, params, layout)
     timing = plant_mod.check_log_every(timing, log_every)
     plant = plant_mod.start(model, layout, q0=q0, v0=v0, estimate=estimate, decomposition=decomposition,
-                            controller=controller, params=params, n_z=n_z)
+                            controller=controller, params=params, n_z=n_z, data=data)
     n, m = layout.n, layout.m
     refs = _ReferenceTable(reference, timing.dt, timing.nsteps, (3, n, m))
     dist = (DisturbanceSource(disturbances, belief=disturbance_belief, refs=refs, data=plant.data,
