@@ -192,6 +192,20 @@ def _cheetah() -> Path:
     return Path(spec.submodule_search_locations[0]) / "suite" / "cheetah.xml"
 
 
+def cheetah_scenario(duration: float, controller: dict, **extra) -> dict:
+    """Three dm_control cheetahs side by side, their planar root locked (six limited hinges
+    each), a slow ramp of the average and a small formation offset."""
+    return {"name": "cheetahs", "duration": duration,
+            "sim": {"timestep": 0.002, "integrator": "RK4", "control": "continuous", "gravity": [0, 0, -9.81]},
+            "agents": {"model": str(_cheetah()), "count": 3, "lock_joints": ["root*"],
+                       "base_positions": [[0, 0, 0], [0, 1.5, 0], [0, 3, 0]],
+                       "initial_positions": [[0.1, -0.2, 0.1, -0.3, 0.2, -0.1], [0.0, 0.1, -0.1, -0.4, 0.0, 0.1],
+                                             [-0.1, 0.0, 0.2, -0.5, 0.1, 0.0]]},
+            "average": {"kind": "polynomial", "coefficients": [[0.0, 0.2]] * 3 + [[-0.4, 0.2]] + [[0.0, 0.2]] * 2},
+            "formation": {"initial": [[0.1, 0.0, 0.0, 0.0, 0.0, 0.0]] * 2},
+            "controller": controller, **extra}
+
+
 @pytest.mark.parametrize("law", ["ct", "smc"])
 def test_a_published_robot_runs_compiled_where_it_can_and_says_why_not(law, monkeypatch):
     """dm_control's cheetah (a file nobody here wrote), its planar root locked: six limited
@@ -200,15 +214,7 @@ def test_a_published_robot_runs_compiled_where_it_can_and_says_why_not(law, monk
     sliding mode needs the plant model evaluated apart, whose forward pass with joint limits is
     not bounded, so it takes the Python callback and says so. Either way the numbers are the
     Python callback's."""
-    d = {"name": "cheetahs", "duration": 0.5,
-         "sim": {"timestep": 0.002, "integrator": "RK4", "control": "continuous", "gravity": [0, 0, -9.81]},
-         "agents": {"model": str(_cheetah()), "count": 3, "lock_joints": ["root*"],
-                    "base_positions": [[0, 0, 0], [0, 1.5, 0], [0, 3, 0]],
-                    "initial_positions": [[0.1, -0.2, 0.1, -0.3, 0.2, -0.1], [0.0, 0.1, -0.1, -0.4, 0.0, 0.1],
-                                          [-0.1, 0.0, 0.2, -0.5, 0.1, 0.0]]},
-         "average": {"kind": "polynomial", "coefficients": [[0.0, 0.2]] * 3 + [[-0.4, 0.2]] + [[0.0, 0.2]] * 2},
-         "formation": {"initial": [[0.1, 0.0, 0.0, 0.0, 0.0, 0.0]] * 2},
-         "controller": {"kind": "computed_torque", "kp": 100.0, "kv": 20.0} if law == "ct" else dict(SMC)}
+    d = cheetah_scenario(0.5, {"kind": "computed_torque", "kp": 100.0, "kv": 20.0} if law == "ct" else dict(SMC))
     sc = formation_mj.scenario_from_dict(d)
     a, b, steps = _both(sc, monkeypatch)
     assert steps == 0  # the compiled step loop needs bounded memory: limits rule it out

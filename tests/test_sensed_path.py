@@ -321,18 +321,10 @@ def test_a_published_robot_with_sensing_says_why_it_keeps_the_python_callback():
     unbounded memory, so the numpy sensor, estimator and law run; the old path's compiled qdot_L
     does not sum in numpy's order at m = 6, so the run takes the Python callback. The one-line
     reason names both; the numbers are the Python callback's."""
-    from test_native_inertia import _cheetah
+    from test_native_inertia import cheetah_scenario
 
-    d = {"name": "cheetahs", "duration": 0.1,
-         "sim": {"timestep": 0.002, "integrator": "RK4", "control": "continuous", "gravity": [0, 0, -9.81]},
-         "agents": {"model": str(_cheetah()), "count": 3, "lock_joints": ["root*"],
-                    "base_positions": [[0, 0, 0], [0, 1.5, 0], [0, 3, 0]],
-                    "initial_positions": [[0.1, -0.2, 0.1, -0.3, 0.2, -0.1], [0.0, 0.1, -0.1, -0.4, 0.0, 0.1],
-                                          [-0.1, 0.0, 0.2, -0.5, 0.1, 0.0]]},
-         "average": {"kind": "polynomial", "coefficients": [[0.0, 0.2]] * 3 + [[-0.4, 0.2]] + [[0.0, 0.2]] * 2},
-         "formation": {"initial": [[0.1, 0.0, 0.0, 0.0, 0.0, 0.0]] * 2},
-         "controller": {"kind": "computed_torque", "kp": 100.0, "kv": 20.0},
-         "sensing": {"rate": 250.0, "position_noise": [0.001] * 6, "velocity": "kalman"}}
+    d = cheetah_scenario(0.1, {"kind": "computed_torque", "kp": 100.0, "kv": 20.0},
+                         sensing={"rate": 250.0, "position_noise": [0.001] * 6, "velocity": "kalman"})
     sc = formation_mj.scenario_from_dict(d)
     a, b = _both(sc)
     assert a.control_path == "python" and "\n" not in a.control_path_reason

@@ -205,11 +205,11 @@ def model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH):
         _kernels.phidot_of(M, MD[0], PH[0], Ms_inv, PH[1])
 
 
-@calls_kernels
-def stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD):
-    """The integrated decomposition's phi(q) = Ms(q)^-1 M_i(q) at the true state (q, qdot)
-    (n, m) into MD[3]: the estimate model's position and velocity passes there (into its data's
-    ``eqpos``, ``eqvel``), M gathered into MD[2], as the compiled callback forms them at a stage."""
+@njit(cache=True, inline="always")
+def forward_at(EF, q, qdot, eqpos, eqvel):
+    """The estimate model's position and velocity passes at (q, qdot) (n, m): the state into
+    its data's ``eqpos``, ``eqvel``, then mj_fwdPosition and mj_fwdVelocity (EF = (their
+    addresses, model, data)), as ``ModelTerms.evaluate`` calls them."""
     n, m = q.shape
     for i in range(n):
         for a in range(m):
@@ -217,6 +217,15 @@ def stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD):
             eqvel[i * m + a] = qdot[i, a]
     _call_mj(EF[0], EF[2], EF[3])
     _call_mj(EF[1], EF[2], EF[3])
+
+
+@calls_kernels
+def stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD):
+    """The integrated decomposition's phi(q) = Ms(q)^-1 M_i(q) at the true state (q, qdot)
+    (n, m) into MD[3]: the estimate model's position and velocity passes there (into its data's
+    ``eqpos``, ``eqvel``), M gathered into MD[2], as the compiled callback forms them at a stage."""
+    m = q.shape[1]
+    forward_at(EF, q, qdot, eqpos, eqvel)
     _kernels.gather_blocks(MS, MX, MD[2])
     _kernels.phi_of(MD[2], MD[3], np.empty((m, m)))
 
@@ -242,12 +251,7 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
     estimate(est, q, qdot, E[E_Y], first, E[E_YPREV], E[E_VD], E[E_X:E_X + 2], E[E_P:E_P + 3], E[E_R], E[E_ACC],
              FS[F_TS], FS[F_ALPHA], FS[F_Q00], FS[F_Q01], FS[F_Q11], qh, vh)
     n, m = q.shape
-    for i in range(n):
-        for a in range(m):
-            eqpos[i * m + a] = qh[i, a]
-            eqvel[i * m + a] = vh[i, a]
-    _call_mj(EF[0], EF[2], EF[3])
-    _call_mj(EF[1], EF[2], EF[3])
+    forward_at(EF, qh, vh, eqpos, eqvel)
     model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH)
     _kernels.average_of(PH[0], qh, qLh)
     has_f = IS[I_HASF] != 0
