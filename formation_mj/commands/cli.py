@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
+from .. import __version__, compile_notice
 from ..errors import FormationError
 from ..outputs import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, EXIT_WRITE_FAILED  # noqa: F401
 from ..outputs import OutputSet, error as _error, json_safe as _json_safe  # noqa: F401
@@ -92,13 +92,26 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+@contextlib.contextmanager
+def _compile_notices(quiet: bool):
+    """A line on stderr when numba compiles kernels for long (the first run on a machine)."""
+    remove = None if quiet else compile_notice.listen(compile_notice.console(sys.stderr))
+    try:
+        yield
+    finally:
+        if remove is not None:
+            remove()
+
+
 def main(argv=None) -> int:
     try:
         with _sigterm_as_sigint():
             args = _parser().parse_args(argv)  # (imports the commands: Ctrl-C may come here already)
-            code = {"run": cmd_run, "validate": cmd_validate, "list": cmd_list, "info": cmd_info,
-                    "view": cmd_view, "compare": cmd_compare, "sweep": cmd_sweep,
-                    "tune": cmd_tune, "identify": cmd_identify}[args.command](args)
+            command = {"run": cmd_run, "validate": cmd_validate, "list": cmd_list, "info": cmd_info,
+                       "view": cmd_view, "compare": cmd_compare, "sweep": cmd_sweep,
+                       "tune": cmd_tune, "identify": cmd_identify}[args.command]
+            with _compile_notices(quiet=getattr(args, "quiet", False)):
+                code = command(args)
             sys.stdout.flush()  # here, where a closed pipe can still be handled
             return code
     except FormationError as exc:
@@ -187,12 +200,10 @@ def cmd_run(args) -> int:
         from ..sinks.video import check_gl
 
         check_gl()
-    from ..simulation import _kernels
+    with compile_notice.compiling("the control kernels"):  # (the first run on a machine: a minute or so)
+        from ..simulation import _native
 
-    took = _kernels.warm_up()
-    if took > 0.5 and not args.quiet:
-        print(f"compiled the control kernels in {took:.1f} s (once: numba caches them for later runs)",
-              file=sys.stderr)
+        _native.warm_up()
     status = EXIT_OK
     for sc, video in zip(scenarios, video_wanted):
         code = _run_one(sc, out, video=video, rerun=sc.output.rerun and not args.no_rerun, quiet=args.quiet,

@@ -37,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _kernels, _native
+from ..compile_notice import compiling
 from .law_stage import PythonStage
 
 
@@ -163,8 +164,9 @@ class SensedClock(_native.NativeClock):
         if loop is None:
             return
         d = self.data
-        self.step_loop(loop["fn"], self.model._address, d._address, self.context, 0, 0, 1, d.qpos, d.qvel, d.act, 1e8,
-                       loop["ints"], np.zeros(1, dtype=np.int64), 0, -1)
+        with compiling("the sensed step loop"):
+            self.step_loop(loop["fn"], self.model._address, d._address, self.context, 0, 0, 1, d.qpos, d.qvel, d.act,
+                           1e8, loop["ints"], np.zeros(1, dtype=np.int64), 0, -1)
 
     def before_step(self, k: int, row: int) -> None:
         super().before_step(k, row)

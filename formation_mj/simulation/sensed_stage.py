@@ -26,6 +26,7 @@ import numpy as np
 
 from . import _kernels, _native
 from . import _sensing_kernels as sk
+from ..compile_notice import compiling
 
 #: noise samples drawn at a time (each (n, m)), fewer for large groups: about 8 MB at most
 CHUNK = 256
@@ -126,11 +127,12 @@ class SensedKernelStage:
         ctrl, with the qdot_L of the initial state that the first stage writes anyway."""
         IS = self.IS.copy()
         IS[sk.I_HOLD] = 2
-        sk.boundary(1, -1, 0.0, IS, self.FS, self.q, self.qdot, self.act, self.ctrl, self.H, self.W, self.NZ,
-                    self.E, self.EF, self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive,
-                    self.refs.R0[0], self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.MS, self.MX,
-                    self.MD, self.RB, self.qLd,
-                    self.qLh, self.uctrl, self.work, self.rec.block, self.rec.scalars, self.HAT)
+        with compiling("the sensing kernels"):  # (the first sensed run on a machine: half a minute or so)
+            sk.boundary(1, -1, 0.0, IS, self.FS, self.q, self.qdot, self.act, self.ctrl, self.H, self.W, self.NZ,
+                        self.E, self.EF, self.terms_data.qpos, self.terms_data.qvel, self.bias, self.passive,
+                        self.refs.R0[0], self.PL, self.IX, self.JX, self.PH, self.OUT, self.M, self.Minv, self.MS,
+                        self.MX, self.MD, self.RB, self.qLd, self.qLh, self.uctrl, self.work, self.rec.block,
+                        self.rec.scalars, self.HAT)
 
     def _terms(self, terms, cd: bool, mdot: bool) -> None:
         """The estimate model's data, evaluated in place by the sample kernel; with ``cd``

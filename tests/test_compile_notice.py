@@ -1,0 +1,82 @@
+"""Notices of numba compiling: said on the console only when a block takes long."""
+
+from __future__ import annotations
+
+import io
+import threading
+
+from formation_mj import compile_notice
+
+
+class _Stream(io.StringIO):
+    """A stream that sets ``written`` at its first write."""
+
+    def __init__(self):
+        super().__init__()
+        self.written = threading.Event()
+
+    def write(self, s):
+        n = super().write(s)
+        self.written.set()
+        return n
+
+
+def test_a_long_block_is_announced_while_it_runs_and_timed_at_its_end():
+    stream = _Stream()
+    remove = compile_notice.listen(compile_notice.console(stream, after=0.0))
+    try:
+        with compile_notice.compiling("the test kernels"):
+            assert stream.written.wait(60)  # the notice comes while the block still runs (bound: 2 loaded cores)
+            during = stream.getvalue()
+    finally:
+        remove()
+    lines = stream.getvalue().splitlines()
+    assert during.startswith("compiling the test kernels (once on this machine")
+    assert len(lines) == 2 and lines[1].startswith("compiled the test kernels in ") and lines[1].endswith(" s")
+
+
+def test_a_quick_block_says_nothing_and_without_a_listener_nothing_is_written():
+    stream = _Stream()
+    remove = compile_notice.listen(compile_notice.console(stream, after=3600.0))
+    try:
+        with compile_notice.compiling("the cached kernels"):
+            pass
+    finally:
+        remove()
+    with compile_notice.compiling("unheard"):  # no listener left: nothing to call
+        pass
+    assert stream.getvalue() == "" and compile_notice._LISTENERS == []
+
+
+def test_the_run_command_announces_a_long_compile_on_stderr(tmp_path, monkeypatch, capsys):
+    """The CLI listens for the whole command (not with --quiet); the kernels are cached here,
+    so the warm-up is made slow instead."""
+    from formation_mj.commands.cli import main
+    from formation_mj.simulation import _native
+
+    gate = threading.Event()
+    monkeypatch.setattr(_native, "warm_up", lambda: gate.wait(60))
+    monkeypatch.setattr(compile_notice, "console", _console_opening(gate))
+    monkeypatch.chdir(tmp_path)
+    code = main(["run", "seed_ch6_ct", "--set", "duration=0.1", "--out", "out", "--no-rerun", "--no-plot"])
+    err = capsys.readouterr().err
+    assert code == 0 and "compiling the control kernels" in err and "compiled the control kernels in" in err
+    assert compile_notice._LISTENERS == []
+
+
+def _console_opening(gate):
+    """compile_notice.console with no delay, which opens ``gate`` once it has said its line."""
+    real = compile_notice.console
+
+    def console(stream, *, after=2.0):
+        class Opening(io.TextIOBase):
+            def write(self, s):
+                stream.write(s)
+                if s.startswith("compiling"):
+                    gate.set()
+                return len(s)
+
+        return real(Opening(), after=0.0)
+
+    return console
+
