@@ -60,6 +60,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -109,6 +110,31 @@ def visual_rows(t: np.ndarray, rate_hz: float = VISUAL_RATE_HZ) -> np.ndarray:
 def time_ns(t: np.ndarray) -> np.ndarray:
     """Seconds -> the ``sim_time`` values, nearest nanosecond (timedelta64[ns])."""
     return np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+# -- component arrays built in arrow --------------------------------------------------------------
+# rerun's archetypes take a pyarrow array of a component's own arrow type as it is (the
+# ComponentBatchLike interface; the types are asked of rerun, ``Component.arrow_type()``); its
+# generic converters would walk line strips one by one and repack colours in Python. The values
+# are the ones rerun's converters produce (float32 points, 0xRRGGBBAA colours, alpha 255).
+def _colors(rgb) -> pa.Array:
+    """(K, 3) RGB (0-255) -> K packed colours (rerun's ``Color``: 0xRRGGBBAA, alpha 255)."""
+    c = np.asarray(rgb, dtype=np.uint32).reshape(-1, 3)
+    return pa.array((c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | 0xFF, type=rr.components.Color.arrow_type())
+
+
+def _strips(pts: np.ndarray) -> pa.Array:
+    """(S, L, 3) points -> S line strips of L points each (rerun's ``LineStrip3D``, float32)."""
+    S, L = pts.shape[:2]
+    kind = rr.components.LineStrip3D.arrow_type()
+    flat = pa.array(np.ascontiguousarray(pts, dtype=np.float32).reshape(-1))
+    points = pa.FixedSizeListArray.from_arrays(flat, type=kind.value_type)
+    return pa.ListArray.from_arrays(pa.array(np.arange(0, S * L + 1, L, dtype=np.int32)), points, type=kind)
+
+
+def _rows_of(descriptor, batch, n_rows: int, per_row: int) -> rr.ComponentColumn:
+    """A column of ``n_rows`` rows of ``per_row`` instances each, from a component batch."""
+    return rr.ComponentColumn(descriptor, batch, offsets=np.arange(0, n_rows * per_row + 1, per_row, dtype=np.int32))
 
 
 def write_recording(path, scenario, plant, result) -> None:
@@ -170,6 +196,25 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     if standalone:
         rec.send_recording_name(scenario.name)
 
+    # The time series first: they are most of the file's bytes, and rerun encodes and writes
+    # them on its own threads while the visual frames below are computed. The blueprint goes
+    # last, for the same reason (building it is Python work that overlaps the encoding).
+    threshold = float(scenario.metrics.threshold)
+    series = series_layout(result, names)
+    log_series = _log_error_layout(result, threshold)
+    _log_scalar_groups(rec, series + log_series, ns)
+    from .metrics import min_agent_distance, planar_positions
+
+    distances = n > 1 and planar_positions(scenario)
+    if distances:
+        dmin = min_agent_distance(result.q)
+        if np.isfinite(dmin).all():
+            path = entity_path("contacts", "min_distance")
+            rec.log(path, rr.SeriesLines(names=["min agent distance"], colors=[(200, 40, 40)], widths=[1.5]),
+                    static=True, strict=True)
+            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
+                             columns=rr.Scalars.columns(scalars=dmin), strict=True)
+
     # Positions of the agents' root bodies at the visual frames, actual and desired.
     d = mujoco.MjData(model)
     roots = np.array([b[0] for b in layout.body_ids], dtype=int)
@@ -180,21 +225,6 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
 
     rel, rel_des = shape.group_frame(result, qd, rows)
     _, scale = _xyt_scale(pos, pos_des, float(t[-1] - t[0]) if len(t) > 1 else 0.0)
-    threshold = float(scenario.metrics.threshold)
-    series = series_layout(result, names)
-    log_series = _log_error_layout(result, threshold)
-    if standalone:
-        from .. import controllers
-        from .metrics import planar_positions
-
-        z = getattr(result, "z", None)
-        law = controllers.get(scenario.controller)
-        fields = tuple(law.FIELDS) if hasattr(law, "recorded_fields") else ()
-        rec.send_blueprint(_blueprint(result.s is not None, pos, pos_des, t, scale,
-                                      distances=n > 1 and planar_positions(scenario), rel=rel, rel_des=rel_des,
-                                      series=series + log_series, m=m,
-                                      states=z is not None and z.shape[1] <= MAX_STATE_SERIES, fields=fields),
-                           make_active=True, make_default=True)
     for origin in ("/world", "/xyt", "/formation"):
         rec.log(origin, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
 
@@ -202,18 +232,18 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     _log_paths(rec, n, pos, pos_des, t[rows], vns, scale)
     _log_agents(rec, n, pos, vns)
     _log_formation(rec, n, rel, rel_des, vns)
-    _log_scalar_groups(rec, series + log_series, ns)
     _log_fields(rec, scenario, result, rows, vns)
-    from .metrics import min_agent_distance, planar_positions
+    if standalone:
+        from .. import controllers
 
-    if n > 1 and planar_positions(scenario):
-        dmin = min_agent_distance(result.q)
-        if np.isfinite(dmin).all():
-            path = entity_path("contacts", "min_distance")
-            rec.log(path, rr.SeriesLines(names=["min agent distance"], colors=[(200, 40, 40)], widths=[1.5]),
-                    static=True, strict=True)
-            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
-                             columns=rr.Scalars.columns(scalars=dmin), strict=True)
+        z = getattr(result, "z", None)
+        law = controllers.get(scenario.controller)
+        fields = tuple(law.FIELDS) if hasattr(law, "recorded_fields") else ()
+        rec.send_blueprint(_blueprint(result.s is not None, pos, pos_des, t, scale,
+                                      distances=distances, rel=rel, rel_des=rel_des,
+                                      series=series + log_series, m=m,
+                                      states=z is not None and z.shape[1] <= MAX_STATE_SERIES, fields=fields),
+                           make_active=True, make_default=True)
 
 
 # -- desired positions ------------------------------------------------------------------------
@@ -384,14 +414,16 @@ def _xyt_scale(pos, pos_des, duration: float):
 
 
 def _log_paths(rec, n, pos, pos_des, tv, vns, scale) -> None:
-    colors = _agent_colors(n)
-    light = (colors.astype(np.float32) * 0.5 + 127.5).astype(np.uint8)
-    labels = [f"agent{i}" for i in range(n)]
+    rgb = _agent_colors(n)
+    colors = _colors(rgb)
+    light = _colors((rgb.astype(np.float32) * 0.5 + 127.5).astype(np.uint8))
+    labels = _agent_labels(n)
     show = n <= MAX_LABELLED_AGENTS
     F = len(tv)
-    rec.log("/world/trails", rr.LineStrips3D(pos.transpose(1, 0, 2), colors=colors, radii=rr.Radius.ui_points(1.5),
-                                             labels=labels, show_labels=False), static=True, strict=True)
-    rec.log("/world/desired_trails", rr.LineStrips3D(pos_des.transpose(1, 0, 2), colors=light,
+    rec.log("/world/trails", rr.LineStrips3D(_strips(pos.transpose(1, 0, 2)), colors=colors,
+                                             radii=rr.Radius.ui_points(1.5), labels=labels, show_labels=False),
+            static=True, strict=True)
+    rec.log("/world/desired_trails", rr.LineStrips3D(_strips(pos_des.transpose(1, 0, 2)), colors=light,
                                                      radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
     rec.log("/world/desired", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0), labels=labels,
                                                       show_labels=False), static=True, strict=True)
@@ -403,10 +435,10 @@ def _log_paths(rec, n, pos, pos_des, tv, vns, scale) -> None:
     z = (tv * scale).astype(np.float32)
     xyt = np.concatenate([pos[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
     xyt_des = np.concatenate([pos_des[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
-    rec.log("/xyt/trajectories", rr.LineStrips3D(xyt.transpose(1, 0, 2), colors=colors,
+    rec.log("/xyt/trajectories", rr.LineStrips3D(_strips(xyt.transpose(1, 0, 2)), colors=colors,
                                                  radii=rr.Radius.ui_points(2.0), labels=labels, show_labels=False),
             static=True, strict=True)
-    rec.log("/xyt/desired", rr.LineStrips3D(xyt_des.transpose(1, 0, 2), colors=light,
+    rec.log("/xyt/desired", rr.LineStrips3D(_strips(xyt_des.transpose(1, 0, 2)), colors=light,
                                             radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
     rec.log("/xyt/now", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(5.0), labels=labels,
                                                 show_labels=show), static=True, strict=True)
@@ -427,7 +459,7 @@ def _log_agents(rec, n, pos, vns) -> None:
     not on the middle of their trails); ``world/group``: the group's centroid as a transform
     (with a point at its origin) that the 3-D view's eye tracks."""
     F = len(vns)
-    colors = _agent_colors(n)
+    colors = _colors(_agent_colors(n))
     index = [rr.TimeColumn(TIMELINE, duration=vns)]
     rec.log("/world/agents", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(4.0),
                                                      labels=_agent_labels(n), show_labels=n <= MAX_LABELLED_AGENTS),
@@ -436,7 +468,7 @@ def _log_agents(rec, n, pos, vns) -> None:
                      columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition(np.full(F, n)), strict=True)
     centroid = pos.astype(np.float64).mean(axis=1).astype(np.float32)
     rec.log("/world/group/centre", rr.Points3D([[0.0, 0.0, 0.0]], radii=rr.Radius.ui_points(2.0),
-                                               colors=[(90, 90, 90)]), static=True, strict=True)
+                                               colors=_colors([(90, 90, 90)])), static=True, strict=True)
     rec.send_columns("/world/group", indexes=index, columns=rr.Transform3D.columns(translation=centroid),
                      strict=True)
 
@@ -446,8 +478,9 @@ def _log_formation(rec, n, rel, rel_des, vns) -> None:
     desired slot q_i^d - q_L^d (``formation/desired``), and the links joining neighbours, actual
     (``formation/links``) and desired (``formation/desired_links``); one row per visual frame."""
     F = len(vns)
-    colors = _agent_colors(n)
-    light = (colors.astype(np.float32) * 0.45 + 140).astype(np.uint8)
+    rgb = _agent_colors(n)
+    colors = _colors(rgb)
+    light = _colors((rgb.astype(np.float32) * 0.45 + 140).astype(np.uint8))
     index = [rr.TimeColumn(TIMELINE, duration=vns)]
     labels = _agent_labels(n)
     show = n <= MAX_LABELLED_AGENTS
@@ -465,15 +498,14 @@ def _log_formation(rec, n, rel, rel_des, vns) -> None:
                      .partition(lengths))
     if n < 2:
         return
+    descriptor = rr.LineStrips3D.descriptor_strips()
     for ent, pts, color, width in (("/formation/links", rel, (60, 60, 60), 1.5),
                                    ("/formation/desired_links", rel_des, (170, 170, 170), 1.0)):
-        rec.log(ent, rr.LineStrips3D.from_fields(colors=[color], radii=rr.Radius.ui_points(width)),
+        rec.log(ent, rr.LineStrips3D.from_fields(colors=_colors([color]), radii=rr.Radius.ui_points(width)),
                 static=True, strict=True)
-        # one strip per frame, the chain 0-1-...-(n-1): as one (F, n, 3) array, which rerun
-        # converts in one piece (a list of F strips is converted strip by strip: ~0.1 s for the seed)
-        strips = np.ascontiguousarray(pts, dtype=np.float32)
+        # one strip per frame, the chain 0-1-...-(n-1)
         rec.send_columns(ent, indexes=index, strict=True,
-                         columns=rr.LineStrips3D.columns(strips=strips).partition(np.ones(F, dtype=int)))
+                         columns=[_rows_of(descriptor, rr.components.LineStrip3DBatch(_strips(pts)), F, 1)])
 
 
 def _log_error_layout(result, threshold: float):
@@ -491,18 +523,18 @@ def _log_error_layout(result, threshold: float):
 
 def _log_scalar_groups(rec, groups, ns) -> None:
     index = [rr.TimeColumn(TIMELINE, duration=ns)]  # one time column for every series (it is converted once)
+    descriptor = rr.Scalars.descriptor_scalars()
     for path, values, labels in groups:
         K = len(labels)
-        # (K, 3) uint8 and (K,) float32 arrays: rerun converts them in one piece (lists element by element)
         colors = PALETTE[np.arange(K) % len(PALETTE)] if K > 1 else np.array([(20, 20, 20)], dtype=np.uint8)
         widths = np.full(K, 1.5, dtype=np.float32)
         if labels[-1].startswith("settling threshold"):
             colors[-1], widths[-1] = (0, 0, 0), 1.0
-        rec.log(path, rr.SeriesLines(names=labels, colors=colors, widths=widths), static=True, strict=True)
-        # (N, K) values: rerun partitions a 2-D array into N rows of K by its shape
+        rec.log(path, rr.SeriesLines(names=labels, colors=_colors(colors), widths=widths), static=True, strict=True)
+        # (N, K) values: N rows of K scalars, float64 (rerun's Scalar), as one flat arrow array
+        flat = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
         rec.send_columns(path, indexes=index, strict=True,
-                         columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)
-                                                    .reshape(values.shape[0], K)))
+                         columns=[_rows_of(descriptor, rr.components.ScalarBatch(pa.array(flat)), len(values), K)])
 
 
 # -- time series ------------------------------------------------------------------------------
