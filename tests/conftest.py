@@ -116,3 +116,71 @@ def tensor_frames(table, column: str) -> list[dict]:
     """The tensors logged in ``column`` of a table from :func:`read_recording`, one per logged
     frame (rows where the entity was not logged are left out): dicts with "shape" and "buffer"."""
     return [x[0] if isinstance(x, list) else x for x in table.column(column).to_pylist() if x is not None]
+
+
+def recording_contents(path, *, store: str = "recording") -> dict:
+    """Every value a written .rrd stores, read with rerun's own chunk reader (``rr.chunk.RrdReader``):
+    entity -> (component, arrow type, component type, archetype) -> the rows over all chunks of
+    ``store`` ("recording" or "blueprint"), each (index values, or None when static; value), sorted.
+    It does not depend on how rerun cut the data into chunks. Left out: the write's wall-clock
+    stamps (``log_time``, ``RecordingInfo:start_time``). In the blueprint store the views' and
+    containers' ids (random UUIDs) are renamed by a walk of the container tree from the viewport."""
+    import rerun as rr
+
+    reader = rr.chunk.RrdReader(path)
+    stores = reader.recordings() if store == "recording" else reader.blueprints()
+    assert len(stores) == 1, stores
+    out: dict = {}
+    for chunk in reader.stream(store=stores[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        kinds = {f.name: (f.metadata or {}).get(b"rerun:kind") for f in batch.schema}
+        times = [batch.column(name).cast("int64").to_pylist() for name, kind in kinds.items()
+                 if kind == b"index" and name != "log_time"]
+        entity = out.setdefault(batch.schema.metadata[b"rerun:entity_path"].decode(), {})
+        for name, kind in kinds.items():
+            if kind != b"data" or name == "RecordingInfo:start_time":
+                continue
+            field = batch.schema.field(name)
+            meta = field.metadata or {}
+            key = (name, str(field.type), meta.get(b"rerun:component_type"), meta.get(b"rerun:archetype"))
+            values = batch.column(name).to_pylist()
+            entity.setdefault(key, []).extend((tuple(t[r] for t in times) if times else None, v)
+                                              for r, v in enumerate(values) if v is not None)
+    for components in out.values():
+        for rows in components.values():
+            rows.sort(key=lambda row: (row[0] is not None, row[0] or (), repr(row[1])))
+    return _renamed_blueprint_ids(out) if store == "blueprint" else out
+
+
+def _renamed_blueprint_ids(contents: dict) -> dict:
+    import re
+    import uuid
+
+    pattern = re.compile(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
+
+    def values(entity, component):
+        return [v for key, rows in contents.get(entity, {}).items() if key[0] == component for _, v in rows]
+
+    names: dict = {}
+    queue = [str(uuid.UUID(bytes=bytes(v[0] if isinstance(v[0], list) else v)))
+             for v in values("/viewport", "ViewportBlueprint:root_container")]
+    while queue:
+        u = queue.pop(0)
+        if u not in names:
+            names[u] = f"id{len(names)}"
+            queue += [pattern.search(item).group(0) for v in values(f"/container/{u}", "ContainerBlueprint:contents")
+                      for item in v]
+    assert set(pattern.findall(repr(contents))) <= set(names), "an id outside the container tree"
+
+    def rename(v):
+        if isinstance(v, str):
+            return pattern.sub(lambda m: names[m.group(0)], v)
+        if isinstance(v, (list, tuple)):
+            if len(v) == 16 and all(isinstance(x, int) and 0 <= x < 256 for x in v):  # an id as 16 bytes
+                u = str(uuid.UUID(bytes=bytes(v)))
+                if u in names:
+                    return names[u]
+            return type(v)(rename(x) for x in v)
+        return v
+
+    return {rename(e): {k: rename(rows) for k, rows in comps.items()} for e, comps in contents.items()}

@@ -7,6 +7,7 @@ DataFusion DataFrame); the blueprint store is read with ``rr.chunk.RrdReader``.
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 import formation_mj
+from conftest import read_recording, recording_contents
 from formation_mj.sinks import recording as R
 from formation_mj.sinks.viewer import rerun_executable
 
@@ -519,3 +521,62 @@ def test_log_error_lines_are_generic_over_error_series():
 
     assert [(nm, kind) for nm, _, kind in shape.error_series(WithPhysical)] == [("e", "decomposed"),
                                                                                 ("e_q", "agents")]
+
+
+# -- the stored content against the writer before its speed-up ---------------------------------
+#: The commit whose recording.py is the reference: the rrd write was made faster after it
+#: (arrow-built component arrays, the order of the sends), with the stored content unchanged.
+#: A change that means to alter what a recording stores moves this to its own parent commit.
+REFERENCE_COMMIT = "7247ca5"
+
+
+@pytest.fixture(scope="module")
+def reference_writer(tmp_path_factory):
+    """formation_mj/sinks/recording.py as of REFERENCE_COMMIT, imported from git as a module of the
+    package (so its relative imports resolve to today's helpers)."""
+    proc = subprocess.run(["git", "show", f"{REFERENCE_COMMIT}:formation_mj/sinks/recording.py"], cwd=ROOT,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"no git history with {REFERENCE_COMMIT} here: {proc.stderr.strip()}")
+    path = tmp_path_factory.mktemp("reference") / "recording_reference.py"
+    path.write_text(proc.stdout)
+    spec = importlib.util.spec_from_file_location("formation_mj.sinks._recording_reference", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def more_runs(tmp_path_factory):
+    """Runs with what the fixture ``runs`` lacks: arm geoms (capsules, cylinders, meshes as boxes)
+    and a law's recorded fields (tensors) and points."""
+    tmp = tmp_path_factory.mktemp("recording_more")
+    return {"arms": _make(tmp / "arms.rrd", ROOT / "scenarios" / "arms_6dof_formation.toml", ["duration=0.3"]),
+            "pheromones": _make(tmp / "pheromones.rrd", ROOT / "scenarios" / "pheromones_uav.toml", ["duration=2"])}
+
+
+def _assert_same_tables(got, want, what):
+    clock = ("rerun_segment_id", "log_time")  # the recording's id and the wall clock of the write
+    names = sorted(c for c in got.column_names if c not in clock)
+    assert names == sorted(c for c in want.column_names if c not in clock), what
+    assert got.num_rows == want.num_rows, what
+    for name in names:
+        assert got.column(name).equals(want.column(name)), (what, name)
+
+
+@pytest.mark.parametrize("name", ["ct", "smc", "offset", "arms", "pheromones"])
+def test_content_equals_the_reference_writer(runs, more_runs, reference_writer, tmp_path, name):
+    """The recording stores what REFERENCE_COMMIT's writer stored for the same run: every temporal
+    and static column as rerun's dataframe API reads it, and every chunk row of the recording and
+    blueprint stores (values, arrow types, component types, archetypes)."""
+    run = {**runs, **more_runs}[name]
+    ref = tmp_path / "reference.rrd"
+    reference_writer.write_recording(ref, run["scenario"], run["plant"], run["result"])
+    for index in ("sim_time", None):
+        _assert_same_tables(read_recording(run["path"], ["/**"], index=index),
+                            read_recording(ref, ["/**"], index=index), (name, index))
+    for store in ("recording", "blueprint"):
+        got, want = recording_contents(run["path"], store=store), recording_contents(ref, store=store)
+        assert sorted(got) == sorted(want), (name, store)
+        for entity in want:
+            assert got[entity] == want[entity], (name, store, entity)
