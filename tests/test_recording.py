@@ -568,7 +568,7 @@ def _assert_same_tables(got, want, what):
 def test_content_equals_the_reference_writer(runs, more_runs, reference_writer, tmp_path, name):
     """The recording stores what REFERENCE_COMMIT's writer stored for the same run: every temporal
     and static column as rerun's dataframe API reads it, and every chunk row of the recording and
-    blueprint stores (values, arrow types, component types, archetypes)."""
+    blueprint stores, bit for bit (values, arrow types, component types, archetypes)."""
     run = {**runs, **more_runs}[name]
     ref = tmp_path / "reference.rrd"
     reference_writer.write_recording(ref, run["scenario"], run["plant"], run["result"])
@@ -578,5 +578,6 @@ def test_content_equals_the_reference_writer(runs, more_runs, reference_writer, 
     for store in ("recording", "blueprint"):
         got, want = recording_contents(run["path"], store=store), recording_contents(ref, store=store)
         assert sorted(got) == sorted(want), (name, store)
-        for entity in want:
-            assert got[entity] == want[entity], (name, store, entity)
+        for entity in want:  # compared as repr: bit for bit (-0.0 is not 0.0, and nan is nan)
+            assert ({repr(k): repr(rows) for k, rows in got[entity].items()}
+                    == {repr(k): repr(rows) for k, rows in want[entity].items()}), (name, store, entity)

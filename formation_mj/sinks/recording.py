@@ -364,7 +364,8 @@ def _log_bodies(rec, model, layout, poses, vns) -> None:
         for kind, g in table.items():
             k1 = c0 + len(g["ids"])
             R = xmat[:, c0:k1]
-            centres = xpos[:, c0:k1] + np.einsum("fkab,kb->fka", R, g["offset"])
+            # (zero offsets, as on spheres and boxes: einsum's sum is +0 there, so x + 0.0 is the same)
+            centres = xpos[:, c0:k1] + (np.einsum("fkab,kb->fka", R, g["offset"]) if g["offset"].any() else 0.0)
             quats = mat_to_quat_xyzw(R)
             kk = k1 - c0
             centres = centres.reshape(-1, 3).astype(np.float32)
@@ -383,22 +384,40 @@ def _log_bodies(rec, model, layout, poses, vns) -> None:
 
 
 def mat_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) in rerun's (x, y, z, w) order."""
-    m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
-    m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
-    m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) in rerun's (x, y, z, w) order.
+
+    Shepperd's method: from the largest of 4 w², 4 x², 4 y², 4 z², each matrix's quaternion
+    computed only in the branch it takes (the same operations as evaluating all four and picking)."""
+    shape = R.shape[:-2]
+    M = R.reshape(-1, 3, 3)
+    m00, m11, m22 = M[:, 0, 0], M[:, 1, 1], M[:, 2, 2]
     sq = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
     best = np.argmax(sq, axis=0)
     r = 0.5 * np.sqrt(np.maximum(np.take_along_axis(sq, best[None], 0)[0], 1e-300))
     f = 0.25 / r
-    cand = np.stack([
-        np.stack([(m21 - m12) * f, (m02 - m20) * f, (m10 - m01) * f, r], -1),  # w largest
-        np.stack([r, (m01 + m10) * f, (m02 + m20) * f, (m21 - m12) * f], -1),  # x largest
-        np.stack([(m01 + m10) * f, r, (m12 + m21) * f, (m02 - m20) * f], -1),  # y largest
-        np.stack([(m02 + m20) * f, (m12 + m21) * f, r, (m10 - m01) * f], -1),  # z largest
-    ])
-    q = np.take_along_axis(cand, best[None, ..., None], 0)[0]
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.empty((len(M), 4))
+    for branch in range(4):
+        rows = best == branch
+        if not rows.any():
+            continue
+        if rows.all():
+            rows = slice(None)
+        q[rows] = _quat_branch(branch, M[rows], f[rows], r[rows])
+    return (q / np.linalg.norm(q, axis=-1, keepdims=True)).reshape(*shape, 4)
+
+
+def _quat_branch(branch: int, M: np.ndarray, f: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The (x, y, z, w) of matrices M (K, 3, 3) whose largest square is ``branch`` (0: w, 1: x,
+    2: y, 3: z), r = the largest component, f = 1 / (4 r)."""
+    m01, m02, m10 = M[:, 0, 1], M[:, 0, 2], M[:, 1, 0]
+    m12, m20, m21 = M[:, 1, 2], M[:, 2, 0], M[:, 2, 1]
+    if branch == 0:
+        return np.stack([(m21 - m12) * f, (m02 - m20) * f, (m10 - m01) * f, r], -1)
+    if branch == 1:
+        return np.stack([r, (m01 + m10) * f, (m02 + m20) * f, (m21 - m12) * f], -1)
+    if branch == 2:
+        return np.stack([(m01 + m10) * f, r, (m12 + m21) * f, (m02 - m20) * f], -1)
+    return np.stack([(m02 + m20) * f, (m12 + m21) * f, r, (m10 - m01) * f], -1)
 
 
 # -- trails, desired markers and the fig. 6.4 view ----------------------------------------------
