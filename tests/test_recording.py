@@ -581,3 +581,22 @@ def test_content_equals_the_reference_writer(runs, more_runs, reference_writer, 
         for entity in want:  # compared as repr: bit for bit (-0.0 is not 0.0, and nan is nan)
             assert ({repr(k): repr(rows) for k, rows in got[entity].items()}
                     == {repr(k): repr(rows) for k, rows in want[entity].items()}), (name, store, entity)
+
+
+def test_prefixed_run_equals_the_reference_writer(runs, reference_writer, tmp_path):
+    """``log_run`` under a prefix (what ``formation-mj compare`` writes, one run per prefix)
+    stores what REFERENCE_COMMIT's ``log_run`` stored, bit for bit."""
+    run = runs["smc"]
+    paths = {}
+    for name, module in (("new", R), ("reference", reference_writer)):
+        paths[name] = tmp_path / f"{name}.rrd"
+        rec = rr.RecordingStream(R.APPLICATION_ID)
+        rec.save(str(paths[name]))
+        module.log_run(rec, run["scenario"], run["plant"], run["result"], prefix="/smc")
+        rec.flush()
+        rec.disconnect()
+    got, want = (recording_contents(paths[k]) for k in ("new", "reference"))
+    assert "/smc/errors/e_L" in got and sorted(got) == sorted(want)
+    for entity in want:
+        assert ({repr(k): repr(rows) for k, rows in got[entity].items()}
+                == {repr(k): repr(rows) for k, rows in want[entity].items()}), entity

@@ -137,6 +137,39 @@ def _rows_of(descriptor, batch, n_rows: int, per_row: int) -> rr.ComponentColumn
     return rr.ComponentColumn(descriptor, batch, offsets=np.arange(0, n_rows * per_row + 1, per_row, dtype=np.int32))
 
 
+class _Batch:
+    """Component columns of several entities on one time index, sent with one
+    ``rr.send_record_batch``: rerun makes one chunk per entity from each column's ``rerun:*``
+    metadata (entity path, component, archetype, component type), as ``send_columns`` would for
+    each entity, without a call per entity (~60 us each). ``times`` (timedelta64[ns]): the
+    ``sim_time`` of each row."""
+
+    def __init__(self, times):
+        self._times = pa.array(times, pa.duration("ns"))
+        self._columns = []  # (entity path, descriptor, list array: the instances of each row)
+
+    def add_rows(self, path: str, descriptor, values: pa.Array, per_row: int) -> None:
+        """``values`` (rows x per_row instances, flat) as rows of ``per_row`` instances each."""
+        offsets = pa.array(np.arange(0, len(values) + 1, per_row, dtype=np.int32))
+        self._columns.append((path, descriptor, pa.ListArray.from_arrays(offsets, values)))
+
+    def send(self, rec) -> None:
+        if not self._columns:
+            return
+        prefix = ""
+        if isinstance(rec, _Prefixed):  # (the entity paths are in the columns' metadata)
+            rec, prefix = rec._rec, rec._prefix
+        fields = [pa.field(TIMELINE, pa.duration("ns"), nullable=False)]
+        for path, d, column in self._columns:
+            meta = {b"rerun:kind": b"data", b"rerun:entity_path": (prefix + path).encode(),
+                    b"rerun:component": d.component.encode()}
+            meta.update({key: value.encode() for key, value in ((b"rerun:archetype", d.archetype),
+                                                                (b"rerun:component_type", d.component_type)) if value})
+            fields.append(pa.field(f"{prefix}{path}:{d.component}", column.type, metadata=meta))
+        batch = pa.RecordBatch.from_arrays([self._times] + [c for _, _, c in self._columns], schema=pa.schema(fields))
+        rec.send_record_batch(batch, index=TIMELINE)
+
+
 def write_recording(path, scenario, plant, result) -> None:
     """Writes the run as a Rerun recording at ``path`` (overwritten).
 
@@ -541,7 +574,10 @@ def _log_error_layout(result, threshold: float):
 
 
 def _log_scalar_groups(rec, groups, ns) -> None:
-    index = [rr.TimeColumn(TIMELINE, duration=ns)]  # one time column for every series (it is converted once)
+    """The time series: each entity's static ``SeriesLines`` logged (rerun's batcher thread makes
+    their chunks), and every entity's ``Scalars`` (all N steps) in one record batch on the one
+    ``sim_time`` index (one call instead of one ``send_columns`` per entity)."""
+    columns = _Batch(ns)
     descriptor = rr.Scalars.descriptor_scalars()
     for path, values, labels in groups:
         K = len(labels)
@@ -551,9 +587,8 @@ def _log_scalar_groups(rec, groups, ns) -> None:
             colors[-1], widths[-1] = (0, 0, 0), 1.0
         rec.log(path, rr.SeriesLines(names=labels, colors=_colors(colors), widths=widths), static=True, strict=True)
         # (N, K) values: N rows of K scalars, float64 (rerun's Scalar), as one flat arrow array
-        flat = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-        rec.send_columns(path, indexes=index, strict=True,
-                         columns=[_rows_of(descriptor, rr.components.ScalarBatch(pa.array(flat)), len(values), K)])
+        columns.add_rows(path, descriptor, pa.array(np.ascontiguousarray(values, dtype=np.float64).reshape(-1)), K)
+    columns.send(rec)
 
 
 # -- time series ------------------------------------------------------------------------------
