@@ -753,12 +753,15 @@ def _eye(center, extent, direction, *, up=(0, 0, 1), tracking=None):
                              tracking_entity=tracking)
 
 
+_NO_LEGEND = rrb.PlotLegend(visible=False)  # (one archetype shared by the panels: the same stored value)
+
+
 def _panel(name, origin, contents, series):
     """A time-series panel of the entities ``contents`` (absolute paths), its legend in the title."""
     labels = [lab for path, _, labs in series if path in contents for lab in labs]
     include = [f"+ {p}" for p in contents]
     return rrb.TimeSeriesView(origin=origin, contents=include, name=name + title_legend(labels),
-                              plot_legend=rrb.PlotLegend(visible=False))
+                              plot_legend=_NO_LEGEND)
 
 
 def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *, rel=None, rel_des=None,
@@ -772,7 +775,8 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *
     xyt_ext = max(ext, z_hi)
 
     # The group, tracked: framed by its own spread about its centroid, not by the whole path.
-    spread = pos.astype(np.float64) - pos.astype(np.float64).mean(axis=1, keepdims=True)
+    pos64 = pos.astype(np.float64)
+    spread = pos64 - pos64.mean(axis=1, keepdims=True)
     group_ext = max(2.0 * shape.frame_extent(spread, 0.5), 1.0)
     # The view's origin is the group's frame (/world/group, translated to the centroid at every
     # frame), so an eye fixed in it moves with the group.
@@ -804,7 +808,7 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *
                         for k, lab in enumerate(labels[:-1]))
         name = f"log10 max|{p.rsplit('/', 1)[-1]}|: {key}, black threshold {labels[-1].rsplit(' ', 1)[-1]}"
         panels.append(rrb.TimeSeriesView(origin="/log_errors", contents=[f"+ {p}"], name=name,
-                                         plot_legend=rrb.PlotLegend(visible=False)))
+                                         plot_legend=_NO_LEGEND))
     panels += [_panel("Errors e_L", "/errors", ["/errors/e_L"], series),
                _panel("Errors e_E", "/errors", e_E, series)]
     if sliding:
@@ -818,7 +822,7 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *
                          [p for p in paths if p.startswith("/physical/e_q")], series))
     if distances:
         panels.append(rrb.TimeSeriesView(origin="/contacts", name="Min agent distance",
-                                         plot_legend=rrb.PlotLegend(visible=False)))
+                                         plot_legend=_NO_LEGEND))
     if states:
         panels.append(rrb.TimeSeriesView(origin="/controller", name="Controller states z"))
     for name in fields:
