@@ -132,9 +132,10 @@ def _strips(pts: np.ndarray) -> pa.Array:
     return pa.ListArray.from_arrays(pa.array(np.arange(0, S * L + 1, L, dtype=np.int32)), points, type=kind)
 
 
-def _rows_of(descriptor, batch, n_rows: int, per_row: int) -> rr.ComponentColumn:
-    """A column of ``n_rows`` rows of ``per_row`` instances each, from a component batch."""
-    return rr.ComponentColumn(descriptor, batch, offsets=np.arange(0, n_rows * per_row + 1, per_row, dtype=np.int32))
+def _vec3(xyz: np.ndarray, component=rr.components.Position3D) -> pa.Array:
+    """(..., 3) -> rerun's 3-vector component ``component`` (Position3D, Translation3D; float32)."""
+    flat = pa.array(np.ascontiguousarray(xyz, dtype=np.float32).reshape(-1))
+    return pa.FixedSizeListArray.from_arrays(flat, type=component.arrow_type())
 
 
 class _Batch:
@@ -262,9 +263,11 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
         rec.log(origin, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
 
     _log_bodies(rec, model, layout, poses, vns)
-    _log_paths(rec, n, pos, pos_des, t[rows], vns, scale)
-    _log_agents(rec, n, pos, vns)
-    _log_formation(rec, n, rel, rel_des, vns)
+    frames = _Batch(vns)  # the per-frame columns of the entities below, sent in one call
+    _log_paths(rec, frames, n, pos, pos_des, t[rows], scale)
+    _log_agents(rec, frames, n, pos)
+    _log_formation(rec, frames, n, rel, rel_des)
+    frames.send(rec)
     _log_fields(rec, scenario, result, rows, vns)
     if standalone:
         from .. import controllers
@@ -465,7 +468,7 @@ def _xyt_scale(pos, pos_des, duration: float):
     return extent, scale
 
 
-def _log_paths(rec, n, pos, pos_des, tv, vns, scale) -> None:
+def _log_paths(rec, frames: _Batch, n, pos, pos_des, tv, scale) -> None:
     rgb = _agent_colors(n)
     colors = _colors(rgb)
     light = _colors((rgb.astype(np.float32) * 0.5 + 127.5).astype(np.uint8))
@@ -479,10 +482,8 @@ def _log_paths(rec, n, pos, pos_des, tv, vns, scale) -> None:
                                                      radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
     rec.log("/world/desired", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0), labels=labels,
                                                       show_labels=False), static=True, strict=True)
-    index = [rr.TimeColumn(TIMELINE, duration=vns)]
-    lengths = np.full(F, n)
-    rec.send_columns("/world/desired", indexes=index,
-                     columns=rr.Points3D.columns(positions=pos_des.reshape(-1, 3)).partition(lengths), strict=True)
+    positions = rr.Points3D.descriptor_positions()
+    frames.add_rows("/world/desired", positions, _vec3(pos_des), n)
 
     z = (tv * scale).astype(np.float32)
     xyt = np.concatenate([pos[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
@@ -494,8 +495,7 @@ def _log_paths(rec, n, pos, pos_des, tv, vns, scale) -> None:
                                             radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
     rec.log("/xyt/now", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(5.0), labels=labels,
                                                 show_labels=show), static=True, strict=True)
-    rec.send_columns("/xyt/now", indexes=index,
-                     columns=rr.Points3D.columns(positions=xyt.reshape(-1, 3)).partition(lengths), strict=True)
+    frames.add_rows("/xyt/now", positions, _vec3(xyt), n)
 
 
 # -- agents' labels, the tracked group, the formation view -------------------------------------
@@ -506,34 +506,29 @@ def _agent_labels(n: int) -> list[str]:
     return [f"agent{i}" for i in range(n)]
 
 
-def _log_agents(rec, n, pos, vns) -> None:
+def _log_agents(rec, frames: _Batch, n, pos) -> None:
     """``world/agents``: a labelled point on each agent's root body (labels sit on the agents,
     not on the middle of their trails); ``world/group``: the group's centroid as a transform
     (with a point at its origin) that the 3-D view's eye tracks."""
-    F = len(vns)
     colors = _colors(_agent_colors(n))
-    index = [rr.TimeColumn(TIMELINE, duration=vns)]
     rec.log("/world/agents", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(4.0),
                                                      labels=_agent_labels(n), show_labels=n <= MAX_LABELLED_AGENTS),
             static=True, strict=True)
-    rec.send_columns("/world/agents", indexes=index,
-                     columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition(np.full(F, n)), strict=True)
+    frames.add_rows("/world/agents", rr.Points3D.descriptor_positions(), _vec3(pos), n)
     centroid = pos.astype(np.float64).mean(axis=1).astype(np.float32)
     rec.log("/world/group/centre", rr.Points3D([[0.0, 0.0, 0.0]], radii=rr.Radius.ui_points(2.0),
                                                colors=_colors([(90, 90, 90)])), static=True, strict=True)
-    rec.send_columns("/world/group", indexes=index, columns=rr.Transform3D.columns(translation=centroid),
-                     strict=True)
+    frames.add_rows("/world/group", rr.Transform3D.descriptor_translation(),
+                    _vec3(centroid, rr.components.Translation3D), 1)
 
 
-def _log_formation(rec, n, rel, rel_des, vns) -> None:
+def _log_formation(rec, frames: _Batch, n, rel, rel_des) -> None:
     """The formation view (``formation/``): each agent at q_i - q_L (``formation/agents``), its
     desired slot q_i^d - q_L^d (``formation/desired``), and the links joining neighbours, actual
     (``formation/links``) and desired (``formation/desired_links``); one row per visual frame."""
-    F = len(vns)
     rgb = _agent_colors(n)
     colors = _colors(rgb)
     light = _colors((rgb.astype(np.float32) * 0.45 + 140).astype(np.uint8))
-    index = [rr.TimeColumn(TIMELINE, duration=vns)]
     labels = _agent_labels(n)
     show = n <= MAX_LABELLED_AGENTS
     r = 7.0 if show else 4.0  # many agents: smaller dots, so neighbours stay apart
@@ -542,12 +537,9 @@ def _log_formation(rec, n, rel, rel_des, vns) -> None:
     rec.log("/formation/desired", rr.Points3D.from_fields(colors=light, radii=rr.Radius.ui_points(1.6 * r),
                                                           labels=[f"{x} desired" for x in labels], show_labels=False),
             static=True, strict=True)
-    lengths = np.full(F, n)
-    rec.send_columns("/formation/agents", indexes=index, strict=True,
-                     columns=rr.Points3D.columns(positions=rel.reshape(-1, 3).astype(np.float32)).partition(lengths))
-    rec.send_columns("/formation/desired", indexes=index, strict=True,
-                     columns=rr.Points3D.columns(positions=rel_des.reshape(-1, 3).astype(np.float32))
-                     .partition(lengths))
+    positions = rr.Points3D.descriptor_positions()
+    frames.add_rows("/formation/agents", positions, _vec3(rel), n)
+    frames.add_rows("/formation/desired", positions, _vec3(rel_des), n)
     if n < 2:
         return
     descriptor = rr.LineStrips3D.descriptor_strips()
@@ -555,9 +547,7 @@ def _log_formation(rec, n, rel, rel_des, vns) -> None:
                                    ("/formation/desired_links", rel_des, (170, 170, 170), 1.0)):
         rec.log(ent, rr.LineStrips3D.from_fields(colors=_colors([color]), radii=rr.Radius.ui_points(width)),
                 static=True, strict=True)
-        # one strip per frame, the chain 0-1-...-(n-1)
-        rec.send_columns(ent, indexes=index, strict=True,
-                         columns=[_rows_of(descriptor, rr.components.LineStrip3DBatch(_strips(pts)), F, 1)])
+        frames.add_rows(ent, descriptor, _strips(pts), 1)  # one strip per frame, the chain 0-1-...-(n-1)
 
 
 def _log_error_layout(result, threshold: float):
