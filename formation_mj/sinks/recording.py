@@ -269,6 +269,7 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     _log_formation(rec, frames, n, rel, rel_des)
     frames.send(rec)
     _log_fields(rec, scenario, result, rows, vns)
+    rec.flush(timeout_sec=0.0)  # (starts the batcher on the static rows above, without waiting for it)
     if standalone:
         from .. import controllers
 
