@@ -565,11 +565,16 @@ def _log_error_layout(result, threshold: float):
 
 
 def _log_scalar_groups(rec, groups, ns) -> None:
-    """The time series: each entity's static ``SeriesLines`` logged (rerun's batcher thread makes
-    their chunks), and every entity's ``Scalars`` (all N steps) in one record batch on the one
-    ``sim_time`` index (one call instead of one ``send_columns`` per entity)."""
+    """The time series: every entity's ``Scalars`` (all N steps) in one record batch on the one
+    ``sim_time`` index (one call instead of one ``send_columns`` per entity), sent before their
+    static ``SeriesLines`` are logged so that rerun starts encoding the bulk of the file sooner."""
     columns = _Batch(ns)
     descriptor = rr.Scalars.descriptor_scalars()
+    for path, values, labels in groups:
+        # (N, K) values: N rows of K scalars, float64 (rerun's Scalar), as one flat arrow array
+        columns.add_rows(path, descriptor, pa.array(np.ascontiguousarray(values, dtype=np.float64).reshape(-1)),
+                         len(labels))
+    columns.send(rec)
     for path, values, labels in groups:
         K = len(labels)
         colors = PALETTE[np.arange(K) % len(PALETTE)] if K > 1 else np.array([(20, 20, 20)], dtype=np.uint8)
@@ -577,9 +582,6 @@ def _log_scalar_groups(rec, groups, ns) -> None:
         if labels[-1].startswith("settling threshold"):
             colors[-1], widths[-1] = (0, 0, 0), 1.0
         rec.log(path, rr.SeriesLines(names=labels, colors=_colors(colors), widths=widths), static=True, strict=True)
-        # (N, K) values: N rows of K scalars, float64 (rerun's Scalar), as one flat arrow array
-        columns.add_rows(path, descriptor, pa.array(np.ascontiguousarray(values, dtype=np.float64).reshape(-1)), K)
-    columns.send(rec)
 
 
 # -- time series ------------------------------------------------------------------------------
