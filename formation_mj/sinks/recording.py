@@ -27,8 +27,8 @@
 * trails (static line strips of each agent's root-body path and of its desired path),
   the desired positions as markers (``world/desired``, one row per visual frame) and, in the
   fig. 6.4 view, the trajectories, the desired trajectories and the current points;
-* the time series as ``Scalars``, one entity per scalar, each sent with one ``send_columns``
-  call holding every step: ``errors/e_L/x``, ``errors/e_E[j]/x`` (E rows 1-based, components
+* the time series as ``Scalars``, every step of every entity (see :func:`series_layout`), sent
+  as record batches on the ``sim_time`` index: ``errors/e_L/x``, ``errors/e_E[j]/x`` (E rows 1-based, components
   named by the DOF joint names), ``sliding/s_L/x``, ``sliding/s_E[j]/x``,
   ``inputs/T_a/T_L/x``, ``inputs/T_a/T_E[j]/x``, ``inputs/T/agent{i}/x`` (agent prefixes of the
   composed model, 0-based) and ``lyapunov/V``. Their ``SeriesLines`` styling (name, colour) is
@@ -48,6 +48,14 @@ estimate's when the scenario has one): q^d_i - q^d_{i+1} = q_E^d_i exactly, and 
 average of q^d is q_L^d. For constant-inertia agents S is built once; otherwise at each visual
 frame from M(q_k). The markers are the root-body positions of the plant at q^d (``mj_kinematics``),
 so only the positional DOFs matter (x, y for the planar bodies, whose hinge only turns them).
+
+Write order and speed. rerun compresses and writes the file on its own thread; the series (most
+of the bytes) are sent first, the blueprint (~45 chunks of Python-built archetypes) last, so that
+the two overlap. Line strips, colours, positions and scalars are built as arrow arrays of
+rerun's own component types (``Component.arrow_type()``), which rerun takes as they are; the
+per-frame columns of several entities on one index go in one ``send_record_batch`` (one chunk
+per entity, as ``send_columns`` makes). tests/test_recording.py compares the stored content, bit
+for bit, with the writer before these changes.
 
 Memory. Only numpy arrays proportional to (visual frames x agents x geoms) are built, in
 blocks of frames for the body poses; no per-step or per-agent Python objects.
