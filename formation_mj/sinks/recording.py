@@ -239,17 +239,12 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
         rec.send_recording_name(scenario.name)
 
     # The time series first: they are most of the file's bytes, and rerun encodes and writes
-    # them on its own threads while the visual frames below are computed. Of them the inputs and
-    # V first: every run stores them as it steps, while e, T_a, ... may be derived on first
-    # access (Result), and rerun encodes these meanwhile. The blueprint goes last, for the same
-    # reason (building it is Python work that overlaps the encoding).
-    stored = stored_series(result, names, summaries=n > MAX_SERIES_AGENTS)
-    _log_scalar_groups(rec, stored, ns)
+    # them on its own threads while the visual frames below are computed. The blueprint goes
+    # last, for the same reason (building it is Python work that overlaps the encoding).
     threshold = float(scenario.metrics.threshold)
     series = series_layout(result, names)
     log_series = _log_error_layout(result, threshold)
-    sent = {path for path, _, _ in stored}
-    _log_scalar_groups(rec, [g for g in series + log_series if g[0] not in sent], ns)
+    _log_scalar_groups(rec, series + log_series, ns)
     from .metrics import min_agent_distance, planar_positions
 
     distances = n > 1 and planar_positions(scenario)
@@ -625,7 +620,8 @@ def series_layout(result, names, *, summaries: bool | None = None):
         return arr[:, first:last].reshape(N, -1), labels
 
     def summary(label, arr):
-        return _summary(label, arr, names)
+        vals = np.concatenate([np.abs(arr).max(axis=1), np.sqrt(np.mean(arr ** 2, axis=1))], axis=1)
+        return vals, [f"max |{label}.{k}|" for k in names] + [f"rms {label}.{k}" for k in names]
 
     out = []
     groups = [("errors", "e", result.e)] + ([("sliding", "s", result.s)] if result.s is not None else [])
@@ -645,29 +641,16 @@ def series_layout(result, names, *, summaries: bool | None = None):
         else:
             out.append((entity_path("physical", sym), arr.reshape(N, -1),
                         [f"agent{i}.{names[k]}" for i in range(n) for k in range(m)]))
-    out += stored_series(result, names, summaries=summaries)
+    if summaries:
+        out.append((entity_path("inputs", "T_summary"), *summary("T_i", result.T)))
+    else:
+        out.append((entity_path("inputs", "T"), result.T.reshape(N, -1),
+                    [f"agent{i}.{names[k]}" for i in range(n) for k in range(m)]))
+    out.append((entity_path("lyapunov", "V"), result.V.reshape(N, 1), ["V"]))
     z = getattr(result, "z", None)
     if z is not None and z.shape[1] <= MAX_STATE_SERIES:  # a law's few own states (the FRP's s: z[0])
         out.append((entity_path("controller", "z"), z, [f"z[{j}]" for j in range(z.shape[1])]))
     return out
-
-
-def stored_series(result, names, *, summaries: bool):
-    """The entities of :func:`series_layout` that come from arrays every run stores as it steps
-    (no derived array is computed): ``inputs/T`` (or ``inputs/T_summary``) and ``lyapunov/V``."""
-    N, n, m = result.T.shape
-    if summaries:
-        inputs = (entity_path("inputs", "T_summary"), *_summary("T_i", result.T, names))
-    else:
-        inputs = (entity_path("inputs", "T"), result.T.reshape(N, -1),
-                  [f"agent{i}.{names[k]}" for i in range(n) for k in range(m)])
-    return [inputs, (entity_path("lyapunov", "V"), result.V.reshape(N, 1), ["V"])]
-
-
-def _summary(label: str, arr: np.ndarray, names):
-    """Max abs and RMS over the agents (axis 1) of arr (N, n, m), per DOF: values (N, 2m), labels."""
-    vals = np.concatenate([np.abs(arr).max(axis=1), np.sqrt(np.mean(arr ** 2, axis=1))], axis=1)
-    return vals, [f"max |{label}.{k}|" for k in names] + [f"rms {label}.{k}" for k in names]
 
 
 MAX_SERIES_AGENTS = 32
