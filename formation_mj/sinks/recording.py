@@ -28,8 +28,8 @@
   the desired positions as markers (``world/desired``, one row per visual frame) and, in the
   fig. 6.4 view, the trajectories, the desired trajectories and the current points;
 * the time series as ``Scalars``, every step of every entity (see :func:`series_layout`), sent
-  as record batches on the ``sim_time`` index: ``errors/e_L/x``, ``errors/e_E[j]/x`` (E rows 1-based, components
-  named by the DOF joint names), ``sliding/s_L/x``, ``sliding/s_E[j]/x``,
+  as record batches on the ``sim_time`` index: ``errors/e_L/x``, ``errors/e_E[j]/x`` (E rows
+  1-based, components named by the DOF joint names), ``sliding/s_L/x``, ``sliding/s_E[j]/x``,
   ``inputs/T_a/T_L/x``, ``inputs/T_a/T_E[j]/x``, ``inputs/T/agent{i}/x`` (agent prefixes of the
   composed model, 0-based) and ``lyapunov/V``. Their ``SeriesLines`` styling (name, colour) is
   static. Rerun's ``Scalar`` component is float64, so the stored values are the result's
