@@ -27,9 +27,9 @@
 * trails (static line strips of each agent's root-body path and of its desired path),
   the desired positions as markers (``world/desired``, one row per visual frame) and, in the
   fig. 6.4 view, the trajectories, the desired trajectories and the current points;
-* the time series as ``Scalars``, one entity per scalar, each sent with one ``send_columns``
-  call holding every step: ``errors/e_L/x``, ``errors/e_E[j]/x`` (E rows 1-based, components
-  named by the DOF joint names), ``sliding/s_L/x``, ``sliding/s_E[j]/x``,
+* the time series as ``Scalars``, every step of every entity (see :func:`series_layout`), sent
+  as record batches on the ``sim_time`` index: ``errors/e_L/x``, ``errors/e_E[j]/x`` (E rows
+  1-based, components named by the DOF joint names), ``sliding/s_L/x``, ``sliding/s_E[j]/x``,
   ``inputs/T_a/T_L/x``, ``inputs/T_a/T_E[j]/x``, ``inputs/T/agent{i}/x`` (agent prefixes of the
   composed model, 0-based) and ``lyapunov/V``. Their ``SeriesLines`` styling (name, colour) is
   static. Rerun's ``Scalar`` component is float64, so the stored values are the result's
@@ -49,6 +49,14 @@ average of q^d is q_L^d. For constant-inertia agents S is built once; otherwise 
 frame from M(q_k). The markers are the root-body positions of the plant at q^d (``mj_kinematics``),
 so only the positional DOFs matter (x, y for the planar bodies, whose hinge only turns them).
 
+Write order and speed. rerun compresses and writes the file on its own thread; the series (most
+of the bytes) are sent first, the blueprint (~45 chunks of Python-built archetypes) last, so that
+the two overlap. Line strips, colours, positions and scalars are built as arrow arrays of
+rerun's own component types (``Component.arrow_type()``), which rerun takes as they are; the
+per-frame columns of several entities on one index go in one ``send_record_batch`` (one chunk
+per entity, as ``send_columns`` makes). tests/test_recording.py compares the stored content, bit
+for bit, with the writer before these changes.
+
 Memory. Only numpy arrays proportional to (visual frames x agents x geoms) are built, in
 blocks of frames for the body poses; no per-step or per-agent Python objects.
 """
@@ -60,6 +68,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -109,6 +118,65 @@ def visual_rows(t: np.ndarray, rate_hz: float = VISUAL_RATE_HZ) -> np.ndarray:
 def time_ns(t: np.ndarray) -> np.ndarray:
     """Seconds -> the ``sim_time`` values, nearest nanosecond (timedelta64[ns])."""
     return np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+# -- component arrays built in arrow --------------------------------------------------------------
+# rerun's archetypes take a pyarrow array of a component's own arrow type as it is (the
+# ComponentBatchLike interface; the types are asked of rerun, ``Component.arrow_type()``); its
+# generic converters would walk line strips one by one and repack colours in Python. The values
+# are the ones rerun's converters produce (float32 points, 0xRRGGBBAA colours, alpha 255).
+def _colors(rgb) -> pa.Array:
+    """(K, 3) RGB (0-255) -> K packed colours (rerun's ``Color``: 0xRRGGBBAA, alpha 255)."""
+    c = np.asarray(rgb, dtype=np.uint32).reshape(-1, 3)
+    return pa.array((c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | 0xFF, type=rr.components.Color.arrow_type())
+
+
+def _strips(pts: np.ndarray) -> pa.Array:
+    """(S, L, 3) points -> S line strips of L points each (rerun's ``LineStrip3D``, float32)."""
+    S, L = pts.shape[:2]
+    kind = rr.components.LineStrip3D.arrow_type()
+    flat = pa.array(np.ascontiguousarray(pts, dtype=np.float32).reshape(-1))
+    points = pa.FixedSizeListArray.from_arrays(flat, type=kind.value_type)
+    return pa.ListArray.from_arrays(pa.array(np.arange(0, S * L + 1, L, dtype=np.int32)), points, type=kind)
+
+
+def _vec3(xyz: np.ndarray, component=rr.components.Position3D) -> pa.Array:
+    """(..., 3) -> rerun's 3-vector component ``component`` (Position3D, Translation3D; float32)."""
+    flat = pa.array(np.ascontiguousarray(xyz, dtype=np.float32).reshape(-1))
+    return pa.FixedSizeListArray.from_arrays(flat, type=component.arrow_type())
+
+
+class _Batch:
+    """Component columns of several entities on one time index, sent with one
+    ``rr.send_record_batch``: rerun makes one chunk per entity from each column's ``rerun:*``
+    metadata (entity path, component, archetype, component type), as ``send_columns`` would for
+    each entity, without a call per entity (~60 us each). ``times`` (timedelta64[ns]): the
+    ``sim_time`` of each row."""
+
+    def __init__(self, times):
+        self._times = pa.array(times, pa.duration("ns"))
+        self._columns = []  # (entity path, descriptor, list array: the instances of each row)
+
+    def add_rows(self, path: str, descriptor, values: pa.Array, per_row: int) -> None:
+        """``values`` (rows x per_row instances, flat) as rows of ``per_row`` instances each."""
+        offsets = pa.array(np.arange(0, len(values) + 1, per_row, dtype=np.int32))
+        self._columns.append((path, descriptor, pa.ListArray.from_arrays(offsets, values)))
+
+    def send(self, rec) -> None:
+        if not self._columns:
+            return
+        prefix = ""
+        if isinstance(rec, _Prefixed):  # (the entity paths are in the columns' metadata)
+            rec, prefix = rec._rec, rec._prefix
+        fields = [pa.field(TIMELINE, pa.duration("ns"), nullable=False)]
+        for path, d, column in self._columns:
+            meta = {b"rerun:kind": b"data", b"rerun:entity_path": (prefix + path).encode(),
+                    b"rerun:component": d.component.encode()}
+            meta.update({key: value.encode() for key, value in ((b"rerun:archetype", d.archetype),
+                                                                (b"rerun:component_type", d.component_type)) if value})
+            fields.append(pa.field(f"{prefix}{path}:{d.component}", column.type, metadata=meta))
+        batch = pa.RecordBatch.from_arrays([self._times] + [c for _, _, c in self._columns], schema=pa.schema(fields))
+        rec.send_record_batch(batch, index=TIMELINE)
 
 
 def write_recording(path, scenario, plant, result) -> None:
@@ -170,6 +238,25 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     if standalone:
         rec.send_recording_name(scenario.name)
 
+    # The time series first: they are most of the file's bytes, and rerun encodes and writes
+    # them on its own threads while the visual frames below are computed. The blueprint goes
+    # last, for the same reason (building it is Python work that overlaps the encoding).
+    threshold = float(scenario.metrics.threshold)
+    series = series_layout(result, names)
+    log_series = _log_error_layout(result, threshold)
+    _log_scalar_groups(rec, series + log_series, ns)
+    from .metrics import min_agent_distance, planar_positions
+
+    distances = n > 1 and planar_positions(scenario)
+    if distances:
+        dmin = min_agent_distance(result.q)
+        if np.isfinite(dmin).all():
+            path = entity_path("contacts", "min_distance")
+            rec.log(path, rr.SeriesLines(names=["min agent distance"], colors=[(200, 40, 40)], widths=[1.5]),
+                    static=True, strict=True)
+            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
+                             columns=rr.Scalars.columns(scalars=dmin), strict=True)
+
     # Positions of the agents' root bodies at the visual frames, actual and desired.
     d = mujoco.MjData(model)
     roots = np.array([b[0] for b in layout.body_ids], dtype=int)
@@ -180,40 +267,28 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
 
     rel, rel_des = shape.group_frame(result, qd, rows)
     _, scale = _xyt_scale(pos, pos_des, float(t[-1] - t[0]) if len(t) > 1 else 0.0)
-    threshold = float(scenario.metrics.threshold)
-    series = series_layout(result, names)
-    log_series = _log_error_layout(result, threshold)
+    for origin in ("/world", "/xyt", "/formation"):
+        rec.log(origin, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
+
+    _log_bodies(rec, model, layout, poses, vns)
+    frames = _Batch(vns)  # the per-frame columns of the entities below, sent in one call
+    _log_paths(rec, frames, n, pos, pos_des, t[rows], scale)
+    _log_agents(rec, frames, n, pos)
+    _log_formation(rec, frames, n, rel, rel_des)
+    frames.send(rec)
+    _log_fields(rec, scenario, result, rows, vns)
+    rec.flush(timeout_sec=0.0)  # (starts the batcher on the static rows above, without waiting for it)
     if standalone:
         from .. import controllers
-        from .metrics import planar_positions
 
         z = getattr(result, "z", None)
         law = controllers.get(scenario.controller)
         fields = tuple(law.FIELDS) if hasattr(law, "recorded_fields") else ()
         rec.send_blueprint(_blueprint(result.s is not None, pos, pos_des, t, scale,
-                                      distances=n > 1 and planar_positions(scenario), rel=rel, rel_des=rel_des,
+                                      distances=distances, rel=rel, rel_des=rel_des,
                                       series=series + log_series, m=m,
                                       states=z is not None and z.shape[1] <= MAX_STATE_SERIES, fields=fields),
                            make_active=True, make_default=True)
-    for origin in ("/world", "/xyt", "/formation"):
-        rec.log(origin, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)
-
-    _log_bodies(rec, model, layout, poses, vns)
-    _log_paths(rec, n, pos, pos_des, t[rows], vns, scale)
-    _log_agents(rec, n, pos, vns)
-    _log_formation(rec, n, rel, rel_des, vns)
-    _log_scalar_groups(rec, series + log_series, ns)
-    _log_fields(rec, scenario, result, rows, vns)
-    from .metrics import min_agent_distance, planar_positions
-
-    if n > 1 and planar_positions(scenario):
-        dmin = min_agent_distance(result.q)
-        if np.isfinite(dmin).all():
-            path = entity_path("contacts", "min_distance")
-            rec.log(path, rr.SeriesLines(names=["min agent distance"], colors=[(200, 40, 40)], widths=[1.5]),
-                    static=True, strict=True)
-            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
-                             columns=rr.Scalars.columns(scalars=dmin), strict=True)
 
 
 # -- desired positions ------------------------------------------------------------------------
@@ -334,7 +409,8 @@ def _log_bodies(rec, model, layout, poses, vns) -> None:
         for kind, g in table.items():
             k1 = c0 + len(g["ids"])
             R = xmat[:, c0:k1]
-            centres = xpos[:, c0:k1] + np.einsum("fkab,kb->fka", R, g["offset"])
+            # (zero offsets, as on spheres and boxes: einsum's sum is +0 there, so x + 0.0 is the same)
+            centres = xpos[:, c0:k1] + (np.einsum("fkab,kb->fka", R, g["offset"]) if g["offset"].any() else 0.0)
             quats = mat_to_quat_xyzw(R)
             kk = k1 - c0
             centres = centres.reshape(-1, 3).astype(np.float32)
@@ -353,22 +429,40 @@ def _log_bodies(rec, model, layout, poses, vns) -> None:
 
 
 def mat_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) in rerun's (x, y, z, w) order."""
-    m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
-    m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
-    m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) in rerun's (x, y, z, w) order.
+
+    Shepperd's method: from the largest of 4 w², 4 x², 4 y², 4 z², each matrix's quaternion
+    computed only in the branch it takes (the same operations as evaluating all four and picking)."""
+    shape = R.shape[:-2]
+    M = R.reshape(-1, 3, 3)
+    m00, m11, m22 = M[:, 0, 0], M[:, 1, 1], M[:, 2, 2]
     sq = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
     best = np.argmax(sq, axis=0)
     r = 0.5 * np.sqrt(np.maximum(np.take_along_axis(sq, best[None], 0)[0], 1e-300))
     f = 0.25 / r
-    cand = np.stack([
-        np.stack([(m21 - m12) * f, (m02 - m20) * f, (m10 - m01) * f, r], -1),  # w largest
-        np.stack([r, (m01 + m10) * f, (m02 + m20) * f, (m21 - m12) * f], -1),  # x largest
-        np.stack([(m01 + m10) * f, r, (m12 + m21) * f, (m02 - m20) * f], -1),  # y largest
-        np.stack([(m02 + m20) * f, (m12 + m21) * f, r, (m10 - m01) * f], -1),  # z largest
-    ])
-    q = np.take_along_axis(cand, best[None, ..., None], 0)[0]
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.empty((len(M), 4))
+    for branch in range(4):
+        rows = best == branch
+        if not rows.any():
+            continue
+        if rows.all():
+            rows = slice(None)
+        q[rows] = _quat_branch(branch, M[rows], f[rows], r[rows])
+    return (q / np.linalg.norm(q, axis=-1, keepdims=True)).reshape(*shape, 4)
+
+
+def _quat_branch(branch: int, M: np.ndarray, f: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The (x, y, z, w) of matrices M (K, 3, 3) whose largest square is ``branch`` (0: w, 1: x,
+    2: y, 3: z), r = the largest component, f = 1 / (4 r)."""
+    m01, m02, m10 = M[:, 0, 1], M[:, 0, 2], M[:, 1, 0]
+    m12, m20, m21 = M[:, 1, 2], M[:, 2, 0], M[:, 2, 1]
+    if branch == 0:
+        return np.stack([(m21 - m12) * f, (m02 - m20) * f, (m10 - m01) * f, r], -1)
+    if branch == 1:
+        return np.stack([r, (m01 + m10) * f, (m02 + m20) * f, (m21 - m12) * f], -1)
+    if branch == 2:
+        return np.stack([(m01 + m10) * f, r, (m12 + m21) * f, (m02 - m20) * f], -1)
+    return np.stack([(m02 + m20) * f, (m12 + m21) * f, r, (m10 - m01) * f], -1)
 
 
 # -- trails, desired markers and the fig. 6.4 view ----------------------------------------------
@@ -383,35 +477,34 @@ def _xyt_scale(pos, pos_des, duration: float):
     return extent, scale
 
 
-def _log_paths(rec, n, pos, pos_des, tv, vns, scale) -> None:
-    colors = _agent_colors(n)
-    light = (colors.astype(np.float32) * 0.5 + 127.5).astype(np.uint8)
-    labels = [f"agent{i}" for i in range(n)]
+def _log_paths(rec, frames: _Batch, n, pos, pos_des, tv, scale) -> None:
+    rgb = _agent_colors(n)
+    colors = _colors(rgb)
+    light = _colors((rgb.astype(np.float32) * 0.5 + 127.5).astype(np.uint8))
+    labels = _agent_labels(n)
     show = n <= MAX_LABELLED_AGENTS
     F = len(tv)
-    rec.log("/world/trails", rr.LineStrips3D(pos.transpose(1, 0, 2), colors=colors, radii=rr.Radius.ui_points(1.5),
-                                             labels=labels, show_labels=False), static=True, strict=True)
-    rec.log("/world/desired_trails", rr.LineStrips3D(pos_des.transpose(1, 0, 2), colors=light,
+    rec.log("/world/trails", rr.LineStrips3D(_strips(pos.transpose(1, 0, 2)), colors=colors,
+                                             radii=rr.Radius.ui_points(1.5), labels=labels, show_labels=False),
+            static=True, strict=True)
+    rec.log("/world/desired_trails", rr.LineStrips3D(_strips(pos_des.transpose(1, 0, 2)), colors=light,
                                                      radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
     rec.log("/world/desired", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0), labels=labels,
                                                       show_labels=False), static=True, strict=True)
-    index = [rr.TimeColumn(TIMELINE, duration=vns)]
-    lengths = np.full(F, n)
-    rec.send_columns("/world/desired", indexes=index,
-                     columns=rr.Points3D.columns(positions=pos_des.reshape(-1, 3)).partition(lengths), strict=True)
+    positions = rr.Points3D.descriptor_positions()
+    frames.add_rows("/world/desired", positions, _vec3(pos_des), n)
 
     z = (tv * scale).astype(np.float32)
     xyt = np.concatenate([pos[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
     xyt_des = np.concatenate([pos_des[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
-    rec.log("/xyt/trajectories", rr.LineStrips3D(xyt.transpose(1, 0, 2), colors=colors,
+    rec.log("/xyt/trajectories", rr.LineStrips3D(_strips(xyt.transpose(1, 0, 2)), colors=colors,
                                                  radii=rr.Radius.ui_points(2.0), labels=labels, show_labels=False),
             static=True, strict=True)
-    rec.log("/xyt/desired", rr.LineStrips3D(xyt_des.transpose(1, 0, 2), colors=light,
+    rec.log("/xyt/desired", rr.LineStrips3D(_strips(xyt_des.transpose(1, 0, 2)), colors=light,
                                             radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
     rec.log("/xyt/now", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(5.0), labels=labels,
                                                 show_labels=show), static=True, strict=True)
-    rec.send_columns("/xyt/now", indexes=index,
-                     columns=rr.Points3D.columns(positions=xyt.reshape(-1, 3)).partition(lengths), strict=True)
+    frames.add_rows("/xyt/now", positions, _vec3(xyt), n)
 
 
 # -- agents' labels, the tracked group, the formation view -------------------------------------
@@ -422,33 +515,29 @@ def _agent_labels(n: int) -> list[str]:
     return [f"agent{i}" for i in range(n)]
 
 
-def _log_agents(rec, n, pos, vns) -> None:
+def _log_agents(rec, frames: _Batch, n, pos) -> None:
     """``world/agents``: a labelled point on each agent's root body (labels sit on the agents,
     not on the middle of their trails); ``world/group``: the group's centroid as a transform
     (with a point at its origin) that the 3-D view's eye tracks."""
-    F = len(vns)
-    colors = _agent_colors(n)
-    index = [rr.TimeColumn(TIMELINE, duration=vns)]
+    colors = _colors(_agent_colors(n))
     rec.log("/world/agents", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(4.0),
                                                      labels=_agent_labels(n), show_labels=n <= MAX_LABELLED_AGENTS),
             static=True, strict=True)
-    rec.send_columns("/world/agents", indexes=index,
-                     columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition(np.full(F, n)), strict=True)
+    frames.add_rows("/world/agents", rr.Points3D.descriptor_positions(), _vec3(pos), n)
     centroid = pos.astype(np.float64).mean(axis=1).astype(np.float32)
     rec.log("/world/group/centre", rr.Points3D([[0.0, 0.0, 0.0]], radii=rr.Radius.ui_points(2.0),
-                                               colors=[(90, 90, 90)]), static=True, strict=True)
-    rec.send_columns("/world/group", indexes=index, columns=rr.Transform3D.columns(translation=centroid),
-                     strict=True)
+                                               colors=_colors([(90, 90, 90)])), static=True, strict=True)
+    frames.add_rows("/world/group", rr.Transform3D.descriptor_translation(),
+                    _vec3(centroid, rr.components.Translation3D), 1)
 
 
-def _log_formation(rec, n, rel, rel_des, vns) -> None:
+def _log_formation(rec, frames: _Batch, n, rel, rel_des) -> None:
     """The formation view (``formation/``): each agent at q_i - q_L (``formation/agents``), its
     desired slot q_i^d - q_L^d (``formation/desired``), and the links joining neighbours, actual
     (``formation/links``) and desired (``formation/desired_links``); one row per visual frame."""
-    F = len(vns)
-    colors = _agent_colors(n)
-    light = (colors.astype(np.float32) * 0.45 + 140).astype(np.uint8)
-    index = [rr.TimeColumn(TIMELINE, duration=vns)]
+    rgb = _agent_colors(n)
+    colors = _colors(rgb)
+    light = _colors((rgb.astype(np.float32) * 0.45 + 140).astype(np.uint8))
     labels = _agent_labels(n)
     show = n <= MAX_LABELLED_AGENTS
     r = 7.0 if show else 4.0  # many agents: smaller dots, so neighbours stay apart
@@ -457,23 +546,17 @@ def _log_formation(rec, n, rel, rel_des, vns) -> None:
     rec.log("/formation/desired", rr.Points3D.from_fields(colors=light, radii=rr.Radius.ui_points(1.6 * r),
                                                           labels=[f"{x} desired" for x in labels], show_labels=False),
             static=True, strict=True)
-    lengths = np.full(F, n)
-    rec.send_columns("/formation/agents", indexes=index, strict=True,
-                     columns=rr.Points3D.columns(positions=rel.reshape(-1, 3).astype(np.float32)).partition(lengths))
-    rec.send_columns("/formation/desired", indexes=index, strict=True,
-                     columns=rr.Points3D.columns(positions=rel_des.reshape(-1, 3).astype(np.float32))
-                     .partition(lengths))
+    positions = rr.Points3D.descriptor_positions()
+    frames.add_rows("/formation/agents", positions, _vec3(rel), n)
+    frames.add_rows("/formation/desired", positions, _vec3(rel_des), n)
     if n < 2:
         return
+    descriptor = rr.LineStrips3D.descriptor_strips()
     for ent, pts, color, width in (("/formation/links", rel, (60, 60, 60), 1.5),
                                    ("/formation/desired_links", rel_des, (170, 170, 170), 1.0)):
-        rec.log(ent, rr.LineStrips3D.from_fields(colors=[color], radii=rr.Radius.ui_points(width)),
+        rec.log(ent, rr.LineStrips3D.from_fields(colors=_colors([color]), radii=rr.Radius.ui_points(width)),
                 static=True, strict=True)
-        # one strip per frame, the chain 0-1-...-(n-1): as one (F, n, 3) array, which rerun
-        # converts in one piece (a list of F strips is converted strip by strip: ~0.1 s for the seed)
-        strips = np.ascontiguousarray(pts, dtype=np.float32)
-        rec.send_columns(ent, indexes=index, strict=True,
-                         columns=rr.LineStrips3D.columns(strips=strips).partition(np.ones(F, dtype=int)))
+        frames.add_rows(ent, descriptor, _strips(pts), 1)  # one strip per frame, the chain 0-1-...-(n-1)
 
 
 def _log_error_layout(result, threshold: float):
@@ -490,19 +573,23 @@ def _log_error_layout(result, threshold: float):
 
 
 def _log_scalar_groups(rec, groups, ns) -> None:
-    index = [rr.TimeColumn(TIMELINE, duration=ns)]  # one time column for every series (it is converted once)
+    """The time series: every entity's ``Scalars`` (all N steps) in one record batch on the one
+    ``sim_time`` index (one call instead of one ``send_columns`` per entity), sent before their
+    static ``SeriesLines`` are logged so that rerun starts encoding the bulk of the file sooner."""
+    columns = _Batch(ns)
+    descriptor = rr.Scalars.descriptor_scalars()
+    for path, values, labels in groups:
+        # (N, K) values: N rows of K scalars, float64 (rerun's Scalar), as one flat arrow array
+        columns.add_rows(path, descriptor, pa.array(np.ascontiguousarray(values, dtype=np.float64).reshape(-1)),
+                         len(labels))
+    columns.send(rec)
     for path, values, labels in groups:
         K = len(labels)
-        # (K, 3) uint8 and (K,) float32 arrays: rerun converts them in one piece (lists element by element)
         colors = PALETTE[np.arange(K) % len(PALETTE)] if K > 1 else np.array([(20, 20, 20)], dtype=np.uint8)
         widths = np.full(K, 1.5, dtype=np.float32)
         if labels[-1].startswith("settling threshold"):
             colors[-1], widths[-1] = (0, 0, 0), 1.0
-        rec.log(path, rr.SeriesLines(names=labels, colors=colors, widths=widths), static=True, strict=True)
-        # (N, K) values: rerun partitions a 2-D array into N rows of K by its shape
-        rec.send_columns(path, indexes=index, strict=True,
-                         columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)
-                                                    .reshape(values.shape[0], K)))
+        rec.log(path, rr.SeriesLines(names=labels, colors=_colors(colors), widths=widths), static=True, strict=True)
 
 
 # -- time series ------------------------------------------------------------------------------
@@ -667,12 +754,15 @@ def _eye(center, extent, direction, *, up=(0, 0, 1), tracking=None):
                              tracking_entity=tracking)
 
 
+_NO_LEGEND = rrb.PlotLegend(visible=False)  # (one archetype shared by the panels: the same stored value)
+
+
 def _panel(name, origin, contents, series):
     """A time-series panel of the entities ``contents`` (absolute paths), its legend in the title."""
     labels = [lab for path, _, labs in series if path in contents for lab in labs]
     include = [f"+ {p}" for p in contents]
     return rrb.TimeSeriesView(origin=origin, contents=include, name=name + title_legend(labels),
-                              plot_legend=rrb.PlotLegend(visible=False))
+                              plot_legend=_NO_LEGEND)
 
 
 def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *, rel=None, rel_des=None,
@@ -686,7 +776,8 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *
     xyt_ext = max(ext, z_hi)
 
     # The group, tracked: framed by its own spread about its centroid, not by the whole path.
-    spread = pos.astype(np.float64) - pos.astype(np.float64).mean(axis=1, keepdims=True)
+    pos64 = pos.astype(np.float64)
+    spread = pos64 - pos64.mean(axis=1, keepdims=True)
     group_ext = max(2.0 * shape.frame_extent(spread, 0.5), 1.0)
     # The view's origin is the group's frame (/world/group, translated to the centroid at every
     # frame), so an eye fixed in it moves with the group.
@@ -718,7 +809,7 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *
                         for k, lab in enumerate(labels[:-1]))
         name = f"log10 max|{p.rsplit('/', 1)[-1]}|: {key}, black threshold {labels[-1].rsplit(' ', 1)[-1]}"
         panels.append(rrb.TimeSeriesView(origin="/log_errors", contents=[f"+ {p}"], name=name,
-                                         plot_legend=rrb.PlotLegend(visible=False)))
+                                         plot_legend=_NO_LEGEND))
     panels += [_panel("Errors e_L", "/errors", ["/errors/e_L"], series),
                _panel("Errors e_E", "/errors", e_E, series)]
     if sliding:
@@ -732,7 +823,7 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *
                          [p for p in paths if p.startswith("/physical/e_q")], series))
     if distances:
         panels.append(rrb.TimeSeriesView(origin="/contacts", name="Min agent distance",
-                                         plot_legend=rrb.PlotLegend(visible=False)))
+                                         plot_legend=_NO_LEGEND))
     if states:
         panels.append(rrb.TimeSeriesView(origin="/controller", name="Controller states z"))
     for name in fields:
