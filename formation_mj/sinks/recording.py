@@ -14,8 +14,9 @@
   instance of every agent (``world/bodies/ellipsoids`` for spheres and ellipsoids,
   ``.../boxes`` (mesh geoms as their bounding box), ``.../capsules``, ``.../cylinders``).
   Sizes, colours (``geom_rgba``, or the material's) and labels are static; poses (centres and
-  quaternions) are computed with ``mj_kinematics`` on a private MjData and sent as whole columns
-  with ``send_columns``, one row per visual frame, partitioned per frame. Planes, height fields,
+  quaternions) are computed with ``mj_kinematics`` on the plant's spare MjData
+  (``Plant.scratch``) and sent as whole columns with ``send_columns``, one row per visual
+  frame, partitioned per frame. Planes, height fields,
   SDFs, geoms of group >= 3 and invisible (alpha 0) geoms are not drawn;
 * the formation view's entities (``formation/agents`` at q_i - q_L, ``formation/desired`` at
   q_i^d - q_L^d, ``formation/links`` and ``formation/desired_links``: the neighbour chain; see
@@ -258,12 +259,12 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
                              columns=rr.Scalars.columns(scalars=dmin), strict=True)
 
     # Positions of the agents' root bodies at the visual frames, actual and desired.
-    d = mujoco.MjData(model)
     roots = np.array([b[0] for b in layout.body_ids], dtype=int)
     qd = _desired_q(scenario, plant, result, rows)
     pos = np.empty((len(rows), len(roots), 3), dtype=np.float32)
-    poses = _body_poses(model, layout, d, result.q, rows, roots, pos)  # fills pos in the same pass
-    pos_des = _root_positions(model, d, roots, qd)
+    with plant.scratch() as d:  # (the plant's kept MjData: making one costs ~1.5 ms in the bindings)
+        poses = _body_poses(model, layout, d, result.q, rows, roots, pos)  # fills pos in the same pass
+        pos_des = _root_positions(model, d, roots, qd)
 
     rel, rel_des = shape.group_frame(result, qd, rows)
     _, scale = _xyt_scale(pos, pos_des, float(t[-1] - t[0]) if len(t) > 1 else 0.0)
