@@ -269,3 +269,28 @@ def test_qvel_des_reuses_the_reference_sample_and_equals_a_fresh_one():
         np.testing.assert_array_equal(r.qa_des, pos)
         np.testing.assert_array_equal(r.qvel_des, desired_configuration(phys.phi, vel))
         np.testing.assert_array_equal(r.edot_q, r.qvel - desired_configuration(phys.phi, vel))
+
+
+@pytest.mark.parametrize("log_every, duration", [(1, 2.0), (3, 60.0), (7, 70.0)])
+def test_the_reference_rows_kept_by_the_run_are_a_fresh_sample_of_them(log_every, duration, monkeypatch):
+    """A small run's table keeps q_a^d and qdot_a^d of each recorded step as it samples its
+    chunks, and qa_des / qvel_des are read from there: the values of sampling the reference
+    again chunk by chunk, bit for bit, also with rows every 3rd or 7th step across chunk ends
+    (4096 steps a chunk here, not a multiple of either), and those of a run that keeps nothing."""
+    from conftest import seed
+    from formation_mj.simulation.recorder import sample_rows
+    from formation_mj.simulation.sources import ReferenceTable
+
+    sc = scenario_from_dict(seed(duration=duration, output={"log_every": log_every}), base_dir=ROOT / "scenarios")
+    plant = formation_mj.build_plant(sc)
+    r = formation_mj.run(sc, plant=plant)
+    phys = r._derive
+    assert phys.inner.kept is not None and (log_every == 1 or len(r.t) * log_every > phys.chunk == 4096)
+    pos, vel = sample_rows(phys.reference, phys.times, phys.chunk, phys.log_every, len(r.t))
+    np.testing.assert_array_equal(r.qa_des, pos)
+    np.testing.assert_array_equal(phys.inner.velocity(len(r.t)), vel)
+    monkeypatch.setattr(ReferenceTable, "KEPT_BYTES", 0)  # a large run keeps nothing and samples again
+    again = formation_mj.run(sc, plant=plant)
+    assert again._derive.inner.kept is None
+    for k in ("qa_des", "e", "edot", "q_des", "qvel_des", "e_q", "edot_q"):
+        np.testing.assert_array_equal(getattr(again, k), getattr(r, k), err_msg=k)

@@ -185,9 +185,10 @@ class Derivation:
     the run's reference table sampled them (same calls on the same time arrays)."""
 
     def __init__(self, *, reference, times: np.ndarray, chunk: int, log_every: int, scalars: np.ndarray, m: int,
-                 phi: np.ndarray | None, act_dof: np.ndarray, ctrl_gain: np.ndarray):
+                 phi: np.ndarray | None, act_dof: np.ndarray, ctrl_gain: np.ndarray, kept=None):
         self.names = {"qa", "qa_des", "e", "edot", "u"} | ({"ua"} if phi is not None else set())
         self.reference, self.times, self.chunk, self.log_every = reference, times, chunk, log_every
+        self.kept = kept  # (q_a^d, qdot_a^d) of every recorded row, as the run's table sampled them, or None
         self.qL, self.qLd = scalars[2:2 + m].T, scalars[2 + m:2 + 2 * m].T
         self.phi, self.act_dof, self.ctrl_gain = phi, act_dof, ctrl_gain
         self._vel = None
@@ -202,7 +203,10 @@ class Derivation:
         return out
 
     def _sample(self, rows: int):
-        """q_a^d and qdot_a^d at the recorded rows, (rows, n, m) each."""
+        """q_a^d and qdot_a^d at the recorded rows, (rows, n, m) each: the ones the run's table
+        kept, else sampled again."""
+        if self.kept is not None:
+            return self.kept[0][:rows].copy(), self.kept[1][:rows].copy()
         return sample_rows(self.reference, self.times, self.chunk, self.log_every, rows)
 
     def velocity(self, rows: int) -> np.ndarray:

@@ -113,6 +113,7 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
                             controller=controller, params=params, n_z=n_z, data=data)
     n, m = layout.n, layout.m
     refs = _ReferenceTable(reference, timing.dt, timing.nsteps, (3, n, m))
+    refs.keep_rows(timing.log_every, timing.rows)  # (a small run's q_a^d rows, for its derived errors)
     dist = (DisturbanceSource(disturbances, belief=disturbance_belief, refs=refs, data=plant.data,
                               nsteps=timing.nsteps, n=n, m=m) if disturbances else None)
     stage = _law_stage(plant, timing, controller=controller, params=params, refs=refs, dist=dist, native=native,
@@ -265,6 +266,7 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
     """The run's :class:`Result` from the recorder's rows and the loop's outcome."""
     if isinstance(stage.part, KernelStage):
         derive = Derivation(reference=reference, times=refs.times, chunk=refs.chunk, log_every=timing.log_every,
+                            kept=refs.kept,
                             scalars=stage.rec.scalars, m=plant.layout.m,
                             phi=stage.part.PH[0].copy() if plant.constant_M else None,
                             act_dof=plant.layout.act_dof, ctrl_gain=plant.layout.ctrl_gain)

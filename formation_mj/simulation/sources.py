@@ -21,9 +21,11 @@ class ReferenceTable:
     """
 
     TABLE_BYTES = 4 << 20
+    KEPT_BYTES = 4 << 20
 
     def __init__(self, reference, dt: float, nsteps: int, shape: tuple, chunk: int | None = None):
         self.reference = reference
+        self.kept, self.keep_every = None, 0
         self.dt = dt
         if chunk is None:
             per_step = 2 * 8 * int(np.prod(shape))
@@ -52,6 +54,21 @@ class ReferenceTable:
         self.reference.sample(T0[:L0], out=self.R0[:L0])
         if L0 > 1:
             self.reference.sample(TH[:L0 - 1], out=self.RH[:L0 - 1])
+        if self.kept is not None:
+            e = self.keep_every
+            rows = len(self.kept[0])
+            ks = np.arange(-(-step // e) * e, min(step + L0, rows * e), e)  # the recorded steps of this chunk
+            self.kept[0][ks // e] = self.R0[ks - step, 0]
+            self.kept[1][ks // e] = self.R0[ks - step, 1]
+
+    def keep_rows(self, log_every: int, rows: int) -> None:
+        """Keeps q_a^d and qdot_a^d of every recorded step (every ``log_every``-th, ``rows`` of
+        them) as the chunks are sampled, when they take at most :data:`KEPT_BYTES`: the run's
+        derived errors then read them instead of sampling the reference again. Before the first
+        :meth:`load`."""
+        shape = (rows,) + self.R0.shape[2:]
+        if 2 * 8 * int(np.prod(shape)) <= self.KEPT_BYTES:
+            self.kept, self.keep_every = (np.zeros(shape), np.zeros(shape)), log_every
 
     def at(self, step: int, t: float) -> np.ndarray:
         """q_a^d at time t during step ``step`` ((3, n, m), read-only use, valid until the
