@@ -84,9 +84,8 @@ def simulate(model: mujoco.MjModel, layout: Layout, *, controller, params, refer
             q_L = sum phi_i q_i) or ``"integrated"`` (the report's S(q), q_L integrated from
             qdot_L); see :mod:`formation_mj.maths.decomposition`. Constant-inertia agents have one
             decomposition and ignore it.
-        data: an MjData of ``model`` to run in, reset first (the run is the same as in a new
-            one, which is made when None: making one costs ~1.5 ms in the bindings, resetting
-            ~10 us). The Result holds nothing of it.
+        data: an MjData of ``model`` to run in, reset first (a new one when None; the run is the
+            same either way, and making one costs ~1.5 ms in the bindings). The Result keeps none of it.
         native: allow the compiled C callback (:mod:`formation_mj.simulation._native`) where it applies
             (a kernel law, the exact model or an estimate whose forward pass needs bounded
             memory; configuration-dependent inertia too; disturbances are read from a table
