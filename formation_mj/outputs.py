@@ -24,7 +24,9 @@ scenario value can make a path that leaves ``--out``) and the only place that wr
    removes the staging directories of dead runs (and the ``.NAME.tmp-PID.*`` files of older
    versions) too.
 4. On any failure before the commit the staging directory is removed: the earlier set is
-   untouched. An ``OSError`` while writing (disk full, read-only file system) becomes one
+   untouched. A run that stopped early (Ctrl-C, SIGTERM) and keeps what it did calls
+   :meth:`OutputSet.divert_to_partial`: its files become the set ``STEM.partial + suffix``,
+   beside the earlier complete set, which stays as it was; the next complete set removes them. An ``OSError`` while writing (disk full, read-only file system) becomes one
    :class:`OutputError` line.
 
 Every JSON document of a set carries the set's ``run_id`` (see :attr:`OutputSet.run_id`).
@@ -55,6 +57,9 @@ NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
 #: The longest stem a scenario, a sweep or a compare may name (well below NAME_MAX = 255 with
 #: the longest suffix and the staging directory's name).
 NAME_MAX_CHARS = 128
+#: What an interrupted run's stem gets: its outputs are ``STEM.partial + suffix``, next to (never
+#: over) the earlier complete set ``STEM + suffix``.
+PARTIAL = ".partial"
 _COMMIT = "fmj-commit"
 _STAGING = "fmj-"
 _OLD_TMP = re.compile(r"^\.(?P<stem>.+)\.tmp-(?P<pid>\d+)\.[A-Za-z0-9.]+$")
@@ -96,9 +101,18 @@ def check_name(name, *, source=None, key: str = "name") -> str:
     """
     if not isinstance(name, str):
         raise ScenarioError(source, key, f"expected a string, got {type(name).__name__}")
-    if not NAME_RE.fullmatch(name) or name in (".", ".."):
-        raise ScenarioError(source, key, f"{_short(name)} may use only letters, digits, '_', '.' and '-' "
-                                         "(it is a file stem, not a path)")
+    if not NAME_RE.fullmatch(name):
+        bad = next((c for c in name if not NAME_RE.fullmatch(c)), name[-1:] or "")
+        what = "is empty" if not name else f"contains {bad!r}"
+        raise ScenarioError(source, key, f"{_short(name)} {what}: a name may use only letters, digits, '_', '.' "
+                                         "and '-' (it is a file stem, not a path)")
+    if name[0] in ".-":
+        raise ScenarioError(source, key, f"{_short(name)} starts with {name[0]!r}: a name must start with a letter, "
+                                         "a digit or '_' (a leading '.' makes hidden files, a leading '-' file "
+                                         "names that read as options)")
+    if name.endswith(PARTIAL):
+        raise ScenarioError(source, key, f"{_short(name)} ends with {PARTIAL!r}, which marks the outputs of an "
+                                         "interrupted run; choose another name")
     if len(name) > NAME_MAX_CHARS:
         raise ScenarioError(source, key, f"{len(name)} characters is too long for a file stem "
                                          f"(at most {NAME_MAX_CHARS})")
@@ -376,6 +390,7 @@ class OutputSet:
         self.flag = flag
         self.extra_names = tuple(extra_names)
         self.run_id = uuid.uuid4().hex
+        self.target = self.stem  # the stem the files get: STEM, or STEM.partial (:meth:`divert_to_partial`)
         self._lock = None
         self._staging = None
         self._written: list[str] = []
@@ -385,14 +400,14 @@ class OutputSet:
         """Where the member ``suffix`` ends up (for documents that name their files)."""
         if suffix not in self.suffixes:
             raise ValueError(f"{suffix!r} is not a member of this output set {self.suffixes}")
-        path = self.out / f"{self.stem}{suffix}"
-        if path.parent != self.out or path.name != f"{self.stem}{suffix}":  # cannot happen: checked stem
+        path = self.out / f"{self.target}{suffix}"
+        if path.parent != self.out or path.name != f"{self.target}{suffix}":  # cannot happen: checked stem
             raise FormationError(f"{self.flag} {self.out}: output {path} would leave the directory")
         return path
 
     def check(self) -> None:
         """Everything that can be checked without locking: the names fit, ``out`` is writable."""
-        names = [f"{self.stem}{s}" for s in self.suffixes] + [f".{self.stem}.lock",
+        names = [f"{self.stem}{p}{s}" for p in ("", PARTIAL) for s in self.suffixes] + [f".{self.stem}.lock",
                                                              f".{self.stem}.{_COMMIT}", f".{self.stem}.{_STAGING}XXXXXXXX"]
         prepare_out_dir(self.out, self.flag)
         check_fits(self.out, names + list(self.extra_names), self.flag)
@@ -430,7 +445,7 @@ class OutputSet:
             self._commit()
         except OSError as err:
             self._abort()
-            raise OutputError(f"{self.flag} {self.out}: cannot write {self.stem}.* ({_describe(err)}); "
+            raise OutputError(f"{self.flag} {self.out}: cannot write {self.target}.* ({_describe(err)}); "
                               "the earlier outputs are unchanged") from None
         finally:
             if self._lock is not None:
@@ -443,7 +458,7 @@ class OutputSet:
         self.final(suffix)
         if self._staging is None:
             raise RuntimeError("the output set is not open")
-        return self._staging / f"{self.stem}{suffix}"
+        return self._staging / f"{self.target}{suffix}"
 
     def write(self, suffix: str, writer) -> Path:
         """Stages one member: ``writer(path)`` writes the file at ``path`` (a new, empty regular
@@ -472,14 +487,29 @@ class OutputSet:
             self._written.append(suffix)
         return path
 
+    def divert_to_partial(self) -> None:
+        """The run stopped early (Ctrl-C, SIGTERM): its members are written as
+        ``STEM.partial + suffix`` instead, so the earlier complete set ``STEM + suffix`` stays as
+        it was (a complete run later removes the ``.partial`` files). Call before the first write."""
+        if self._written:
+            raise RuntimeError("divert_to_partial() after a member was written")
+        self.target = f"{self.stem}{PARTIAL}"
+
+    @property
+    def partial(self) -> bool:
+        """True after :meth:`divert_to_partial`."""
+        return self.target != self.stem
+
     @property
     def written(self) -> dict:
         """{suffix: final path} of the members staged so far."""
         return {s: self.final(s) for s in self._written}
 
     def _commit(self) -> None:
-        files = [f"{self.stem}{s}" for s in self._written]
-        remove = [f"{self.stem}{s}" for s in self.suffixes if s not in self._written]
+        files = [f"{self.target}{s}" for s in self._written]
+        remove = [f"{self.target}{s}" for s in self.suffixes if s not in self._written]
+        if not self.partial:  # a complete set supersedes the partial one of an interrupted run
+            remove += [f"{self.stem}{PARTIAL}{s}" for s in self.suffixes]
         (self._staging / ".manifest").write_text(json.dumps({"run_id": self.run_id, "files": files,
                                                              "remove": remove}))
         commit = self.out / f".{self.stem}.{_COMMIT}"

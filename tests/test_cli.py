@@ -157,13 +157,16 @@ def test_ctrl_c_exits_130_and_closes_the_outputs(tmp_path):
     err = first + err
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
-    doc = json.loads((out / "seed_ch6_ct.json").read_text())
+    doc = json.loads((out / "seed_ch6_ct.partial.json").read_text())  # (the partial set: NAME.partial.*)
     assert doc["metrics"]["interrupted"] is True
-    with np.load(out / "seed_ch6_ct.npz") as z:
+    assert not (out / "seed_ch6_ct.json").exists()
+    with np.load(out / "seed_ch6_ct.partial.npz") as z:
         assert 1 < len(z["t"]) < 40001
         np.testing.assert_allclose(np.diff(z["t"]), 0.5, atol=1e-8)
+        # the console header says where the run stopped, not the planned 20000 s
+        assert f"{z['t'][-1]:.6g} of 20000 s" in rest, rest
     verify = subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "rrd", "verify",
-                             str(out / "seed_ch6_ct.rrd")], capture_output=True, text=True)
+                             str(out / "seed_ch6_ct.partial.rrd")], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
 
 

@@ -498,7 +498,12 @@ def test_10_leftovers_of_dead_runs_are_removed(tmp_path):
 
 
 def test_10_sigterm_is_handled_as_ctrl_c(tmp_path):
+    """SIGTERM stops a run as Ctrl-C does; its steps go to NAME.partial.*, and the earlier
+    complete set NAME.* stays byte for byte as it was."""
     out = tmp_path / "o"
+    assert main(["run", str(SEED_FILE), "--out", str(out), *SHORT[:-1]]) == 0  # an earlier set, with .png
+    earlier = _tree(out)
+    assert sorted(earlier) == ["seed_ch6_ct.json", "seed_ch6_ct.npz", "seed_ch6_ct.png"]
     proc = subprocess.Popen([sys.executable, "-m", "formation_mj", "run", str(SEED_FILE), "--out", str(out),
                              "--set", "duration=20000", "--set", "output.log_every=50", "--no-plot"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -508,8 +513,56 @@ def test_10_sigterm_is_handled_as_ctrl_c(tmp_path):
     _, err = proc.communicate(timeout=180)
     err = first + err
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
-    assert json.loads((out / "seed_ch6_ct.json").read_text())["metrics"]["interrupted"] is True
-    assert sorted(os.listdir(out)) == ["seed_ch6_ct.json", "seed_ch6_ct.npz", "seed_ch6_ct.rrd"]
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("error: seed_ch6_ct: interrupted at t = ") and f"{out}/seed_ch6_ct.partial.*" in last
+    # the log's lines count the steps done: no "100 %" for a run that stopped at about 10 %
+    assert "(100 %)" not in err, err
+    doc = json.loads((out / "seed_ch6_ct.partial.json").read_text())
+    assert doc["metrics"]["interrupted"] is True
+    assert doc["outputs"]["npz"] == str(out / "seed_ch6_ct.partial.npz")
+    assert {k: v for k, v in _tree(out).items() if ".partial." not in k} == earlier
+    assert sorted(k for k in _tree(out) if ".partial." in k) == [
+        "seed_ch6_ct.partial.json", "seed_ch6_ct.partial.npz", "seed_ch6_ct.partial.rrd"]
+    # a later complete run replaces the set and removes the stale partial one
+    assert main(["run", str(SEED_FILE), "--out", str(out), *SHORT]) == 0
+    assert sorted(os.listdir(out)) == ["seed_ch6_ct.json", "seed_ch6_ct.npz"]
+
+
+def test_10_an_interrupted_run_writes_a_partial_set_beside_the_earlier_one(tmp_path):
+    """OutputSet.divert_to_partial: the earlier complete set (with a member, .mp4, the partial
+    run does not write) is untouched; a second partial run replaces the first partial set
+    whole; a complete set removes the partial one."""
+    out = tmp_path / "o"
+    sfx = (".npz", ".mp4", ".json")
+    with outputs.OutputSet(out, "five", sfx) as outs:
+        for s in sfx:
+            outs.write(s, lambda p, s=s: p.write_text(f"complete {s}"))
+    earlier = _tree(out)
+    with outputs.OutputSet(out, "five", sfx) as outs:
+        outs.divert_to_partial()
+        assert outs.partial and outs.final(".json") == out / "five.partial.json"
+        outs.write(".npz", lambda p: p.write_text("partial 1"))
+        outs.write(".mp4", lambda p: p.write_text("partial 1"))
+    with outputs.OutputSet(out, "five", sfx) as outs:
+        outs.divert_to_partial()
+        outs.write(".npz", lambda p: p.write_text("partial 2"))
+    tree = _tree(out)
+    assert {k: v for k, v in tree.items() if ".partial." not in k} == earlier
+    assert {k: v for k, v in tree.items() if ".partial." in k} == {"five.partial.npz": b"partial 2"}
+    with outputs.OutputSet(out, "five", sfx) as outs:
+        outs.write(".npz", lambda p: p.write_text("new"))
+        with pytest.raises(RuntimeError):
+            outs.divert_to_partial()  # after a write: the set would be split
+    assert _tree(out) == {"five.npz": b"new"}
+
+
+@pytest.mark.parametrize("name, fragment", [
+    (".", "starts with '.'"), ("..", "starts with '.'"), ("-rf", "starts with '-'"), (".hidden", "starts with '.'"),
+    ("a/b", "contains '/'"), ("run.partial", "ends with '.partial'"), ("", "is empty")])
+def test_10_a_bad_name_says_what_is_wrong(name, fragment, capsys):
+    assert main(["validate", str(SEED_FILE), "--set", f"name={json.dumps(name)}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "name" in err and fragment in err, err
 
 
 # ----------------------------------------------------------------------------- 2: Ray address

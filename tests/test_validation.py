@@ -226,7 +226,7 @@ def test_unreadable_model_file(tmp_path, capsys):  # pragma: no cover - CI runs 
     _expect(capsys, _write(tmp_path, seed(agents={"model": "locked.xml"})), "agents.model", "unreadable")
 
 
-@pytest.mark.parametrize("name", ["../evil", "a/b", "/abs", "..", "x y", ""])
+@pytest.mark.parametrize("name", ["../evil", "a/b", "/abs", "x y", ""])  # ("..": test_hardening, a leading '.')
 def test_name_cannot_escape_the_output_directory(tmp_path, capsys, name):
     _expect(capsys, _write(tmp_path, seed(name=name)), "name", "file stem, not a path")
 

@@ -231,6 +231,8 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
                             scenario=sc, ctrl_range=plant.ctrl_range())
     m["interrupted"] = result.interrupted is not None
     m["interrupted_time"] = result.interrupted
+    if result.interrupted is not None:  # NAME.partial.*: the earlier complete set stays as it was
+        outs.divert_to_partial()
     outs.write(".npz", lambda p: np.savez(p, **result.arrays()))
     if rerun:
         from ..sinks.recording import write_recording
@@ -249,15 +251,23 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
     outs.write(".json", lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))
     if not quiet:
         print(metrics_mod.table(m, f"{sc.name}: {sc.n} x {sc.agents.info.path.stem}, {sc.controller}, "
-                                   f"{sc.duration:g} s -> {out}/{sc.name}.*"))
+                                   f"{_simulated(sc, result)} -> {out}/{outs.target}.*"))
     if result.interrupted is not None:
-        _error(f"{sc.name}: interrupted at t = {result.interrupted:.4g} s; partial outputs written")
+        _error(f"{sc.name}: interrupted at t = {result.interrupted:.6g} s; the completed steps are in "
+               f"{out}/{outs.target}.* (an earlier {sc.name}.* set is unchanged)")
         return EXIT_INTERRUPTED
     if result.diverged is not None:
         t, reason = result.diverged
         _error(f"{sc.name}: the simulation diverged at t = {t:.4g} s ({reason}); partial outputs written")
         return EXIT_DIVERGED
     return EXIT_OK
+
+
+def _simulated(sc, result) -> str:
+    """The simulated time: the duration, or where an interrupted or diverged run stopped."""
+    if result.interrupted is None and result.diverged is None:
+        return f"{sc.duration:g} s"
+    return f"{float(result.t[-1]):.6g} of {sc.duration:g} s"
 
 
 def _progress(sc, quiet: bool):

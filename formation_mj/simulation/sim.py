@@ -282,7 +282,8 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
     result.control_path_reason = stage.gap
     result.wall_time = _time.perf_counter() - loop.start
     if progress is not None:
-        progress(timing.nsteps if loop.diverged is None else loop.rows - 1, timing.nsteps)
+        stopped = loop.diverged is not None or loop.interrupted is not None  # (then the steps done)
+        progress((loop.rows - 1) * timing.log_every if stopped else timing.nsteps, timing.nsteps)
     return result
 
 
