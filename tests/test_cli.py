@@ -253,6 +253,33 @@ def test_a_local_file_wins_over_a_bundled_name(tmp_path):
     assert p.returncode == 0 and "local_one" in p.stdout, p.stdout + p.stderr
 
 
+def test_a_bare_name_finds_the_local_toml_before_the_bundled_one(tmp_path, monkeypatch, capsys):
+    """`validate NAME`: ./NAME, then ./NAME.toml, then the bundled scenario; the ok line names
+    the file used."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "seed_ch6_ct.toml").write_text(dumps(seed(name="local_toml")))
+    assert main(["validate", "seed_ch6_ct"]) == 0
+    assert capsys.readouterr().out.startswith("ok: seed_ch6_ct.toml (local_toml:")
+    (tmp_path / "seed_ch6_ct").write_text(dumps(seed(name="local_bare")))
+    assert main(["validate", "seed_ch6_ct"]) == 0
+    assert capsys.readouterr().out.startswith("ok: seed_ch6_ct (local_bare:")
+    assert main(["validate", "seed_ch6_smc_sat"]) == 0  # no local file: the bundled one
+    assert capsys.readouterr().out.startswith(f"ok: {ROOT / 'scenarios' / 'seed_ch6_smc_sat.toml'} (")
+
+
+def test_info_takes_a_bundled_agent_s_file_name(tmp_path, monkeypatch, capsys):
+    """`info point_mass.xml` as the README's agent table spells it; a local file of that name wins."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["info", "point_mass.xml"]) == 0
+    assert capsys.readouterr().out.startswith(f"agent: {ROOT / 'assets' / 'point_mass.xml'}")
+    (tmp_path / "point_mass.xml").write_text((ROOT / "assets" / "planar_body.xml").read_text())
+    assert main(["info", "point_mass.xml"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"agent: {tmp_path / 'point_mass.xml'}") and "DOFs: 3" in out, out
+    assert main(["info", "point_mas.xml"]) == 2
+    assert "did you mean 'point_mass'?" in capsys.readouterr().err
+
+
 def test_list_into_a_closed_pipe_has_no_traceback(tmp_path):
     import subprocess as sp
 

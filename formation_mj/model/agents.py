@@ -212,14 +212,19 @@ def largest_stable_kp(timestep: float, integrator: str = "RK4") -> float:
 
 
 def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
-    """Finds an agent file: a bare name in ``assets/`` or a path (relative to ``base_dir``)."""
+    """Finds an agent file: a bare name in ``assets/`` (``point_mass``), a path (relative to
+    ``base_dir``), or a bare file name of ``assets/`` (``point_mass.xml``) when ``base_dir`` has
+    no file of that name."""
     candidate = Path(model).expanduser()
-    if candidate.suffix == "" and "/" not in model and "\\" not in model:
+    bare = "/" not in model and "\\" not in model
+    if candidate.suffix == "" and bare:
         bundled = ASSETS_DIR / f"{model}.xml"
         if bundled.exists():
             return bundled
     if not candidate.is_absolute() and base_dir is not None:
         candidate = Path(base_dir) / candidate
+    if bare and candidate.suffix == ".xml" and not candidate.exists() and (ASSETS_DIR / model).is_file():
+        return ASSETS_DIR / model
     return candidate
 
 

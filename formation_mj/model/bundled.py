@@ -20,11 +20,15 @@ def bundled_names() -> list[str]:
 
 def scenario_path(text) -> Path:
     """A SCENARIO argument as a file: the path itself when it exists; else, for a bare name
-    (no folder), the bundled scenario of that name (``seed_ch6_ct`` or ``seed_ch6_ct.toml``);
-    else the path unchanged, for the loader to report as missing."""
+    (no folder), ``NAME.toml`` in the current folder, then the bundled scenario of that name
+    (``seed_ch6_ct`` or ``seed_ch6_ct.toml``); else the path unchanged, for the loader to
+    report as missing."""
     path = Path(text)
     if path.exists() or len(path.parts) != 1:
         return path
+    local = Path(f"{path.name}.toml")
+    if path.suffix != ".toml" and local.is_file():
+        return local
     bundled = SCENARIOS_DIR / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
     return bundled if bundled.is_file() else path
 
