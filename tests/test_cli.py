@@ -325,3 +325,27 @@ def test_run_writes_a_figure_by_default_and_no_plot_skips_it(tmp_path):
     # snapshots: evenly over the run, first and last rows included
     t = np.arange(101) * 0.01
     assert snapshot_rows(t).tolist() == [0, 25, 50, 75, 100]
+
+
+def test_a_sweep_spec_and_a_scenario_are_told_apart(tmp_path, capsys):
+    """A scenario given to `sweep`, or a sweep spec to `run`: one line saying which it is and
+    the command that takes it (not an "unknown key" of the other kind). `validate` checks a
+    sweep spec as `sweep` would before running: its base, its axes, every run."""
+    spec = ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"
+    assert main(["sweep", str(SEED_FILE), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"error: {SEED_FILE}: this is a scenario, not a sweep spec (run it with `formation-mj run "
+                   f"{SEED_FILE}`; a sweep spec names its scenario as `base`)\n"), err
+    for command in ("run", "compare", "identify", "tune"):
+        extra = ["--params", "controller.gamma", "--objective", "ise"] if command == "tune" else []
+        assert main([command, str(spec), "--out", str(tmp_path / "o"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err == (f"error: {spec}: this is a sweep spec, not a scenario (run it with `formation-mj sweep "
+                       f"{spec}`)\n"), (command, err)
+    assert not (tmp_path / "o").exists()
+    assert main(["validate", str(spec), str(SEED_FILE)]) == 0
+    out = capsys.readouterr().out
+    assert f"ok: {spec} (sweep spec estimate_mass_spread: 8 runs of " in out and "ok: " + str(SEED_FILE) in out
+    assert main(["validate", str(spec), "--set", "controller.lambda=-1"]) == 2  # the base, checked
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "controller.lambda" in err, err

@@ -145,14 +145,24 @@ def _load_all(paths, overrides):
     for path in paths:
         try:
             scenarios.append(load_scenario(path, overrides))
-        except FormationError as exc:
+        except FormationError as exc:  # (a sweep spec: "FILE: this is a sweep spec, not a scenario ...")
             _error(str(exc))
             failed = True
     return scenarios, failed
 
 
 def cmd_validate(args) -> int:
-    scenarios, failed = _load_all(args.scenarios, args.overrides)
+    from ..model.scenario import SweepSpecGiven, load_scenario
+
+    scenarios, failed = [], False
+    for path in args.scenarios:
+        try:
+            scenarios.append(load_scenario(path, args.overrides))
+        except SweepSpecGiven:  # checked as `sweep` checks it before running anything
+            failed = not _validate_sweep(path, args.overrides) or failed
+        except FormationError as exc:
+            _error(str(exc))
+            failed = True
     fits = []
     for sc in scenarios:  # what `run` would refuse on this machine, validate reports too
         try:
@@ -164,6 +174,22 @@ def cmd_validate(args) -> int:
     for sc in fits:
         print(f"ok: {sc.source} ({sc.name}: {sc.n} x {sc.agents.info.path.name}, {sc.controller})")
     return EXIT_INVALID if failed else EXIT_OK
+
+
+def _validate_sweep(path, overrides) -> bool:
+    """``validate`` on a sweep spec: the spec, its base and every run, as ``sweep`` checks them
+    before it runs anything (the size cap and the memory of one run per core included)."""
+    from .sweep import check_memory as check_sweep_memory, jobs, load_spec
+
+    try:
+        spec = load_spec(path, overrides)
+        job_list = jobs(spec)
+        check_sweep_memory(job_list, os.cpu_count() or 1)
+    except FormationError as exc:
+        _error(str(exc))
+        return False
+    print(f"ok: {path} (sweep spec {spec.name}: {len(job_list)} runs of {spec.base_path}, each valid)")
+    return True
 
 
 def cmd_run(args) -> int:

@@ -93,10 +93,10 @@ class Run:
 # ----------------------------------------------------------------------------- variants
 def _file_variant(spec: str, base: dict, *, source, base_dir, overrides) -> Variant:
     """A variant from another scenario file: its [controller] and [estimate] tables."""
-    from ..model.scenario import read_toml
+    from ..model.scenario import read_scenario_toml
 
     path = Path(spec)
-    other = read_toml(path)
+    other = read_scenario_toml(path)
     if not isinstance(other.get("controller"), dict):
         raise ScenarioError(path, "controller", "missing table (a scenario file given to --controllers "
                                                 "contributes its [controller] and [estimate])")
@@ -124,10 +124,10 @@ def load_variants(path, controllers: list[str] | None = None, overrides=()) -> t
     Raises:
         ScenarioError: one line, naming the file and the variant.
     """
-    from ..model.scenario import read_toml
+    from ..model.scenario import read_scenario_toml
 
     path = Path(path)
-    data = read_toml(path)
+    data = read_scenario_toml(path)
     tables = variant_tables(data, path)
     base = {k: v for k, v in data.items() if k != "compare"}
     if controllers is None:

@@ -71,10 +71,10 @@ def load(path, *, overrides=(), seed=None, duration=None):
 
     Returns ``(scenario, experiment)``; raises ScenarioError (one line, exit 2) on bad input.
     """
-    from ..model.scenario import Checker, apply_overrides, read_toml, scenario_from_dict
+    from ..model.scenario import Checker, apply_overrides, read_scenario_toml, scenario_from_dict
 
     path = Path(path)
-    data = apply_overrides(read_toml(path), overrides, source=path)
+    data = apply_overrides(read_scenario_toml(path), overrides, source=path)
     table = data.pop("identify", {})  # not in the scenario SCHEMA: validated here, then removed
     c = Checker(path, "identify")
     if not isinstance(table, dict):

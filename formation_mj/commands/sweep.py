@@ -204,6 +204,11 @@ def load_spec(path, overrides=()) -> Spec:
     """Reads and checks a sweep spec (the base scenario too); ScenarioError on any problem."""
     path = Path(path)
     doc = read_toml(path)
+    from ..model.scenario import looks_like_scenario
+
+    if looks_like_scenario(doc):
+        raise ScenarioError(path, None, f"this is a scenario, not a sweep spec (run it with `formation-mj run "
+                                        f"{path}`; a sweep spec names its scenario as `base`)")
     c = Checker(path)
     c.unknown(doc, SPEC_KEYS)
     name = c.string(doc, "name", default=path.stem.removesuffix(".sweep"))

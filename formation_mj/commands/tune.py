@@ -26,7 +26,7 @@ import numpy as np
 
 from ..model.bundled import scenario_path
 from ..errors import ScenarioError
-from ..model.scenario import apply_overrides, read_toml, scenario_from_dict
+from ..model.scenario import apply_overrides, read_scenario_toml, scenario_from_dict
 from .sweep import Job, extra_metrics, get_path, run_job, set_values, toml_value  # noqa: F401
 
 #: Objective metric names -> (meaning, unit). Values come from metrics.compute + sweep.extra_metrics.
@@ -248,7 +248,7 @@ def prepare(scenario_path, params: str, objective: str, *, bounds=(), overrides=
     """Every check of a tuning job, nothing run: (path, terms, data, params, base Scenario)."""
     path = Path(scenario_path)
     terms = parse_objective(objective)
-    data = apply_overrides(read_toml(path), overrides, source=path)
+    data = apply_overrides(read_scenario_toml(path), overrides, source=path)
     plist = parse_params(params, bounds, data, path)
     return path, terms, data, plist, check_base(data, plist, path)
 

@@ -158,9 +158,33 @@ def load_scenario(path, overrides=None) -> Scenario:
         ScenarioError: with file, key path and problem.
     """
     path = Path(path)
-    data = read_toml(path)
+    data = read_scenario_toml(path)
     data = apply_overrides(data, overrides or (), source=path)
     return scenario_from_dict(data, source=path, base_dir=path.parent)
+
+
+def read_scenario_toml(path: Path) -> dict:
+    """:func:`read_toml` of a file given as a scenario: a sweep spec is :class:`SweepSpecGiven`
+    (one line saying so and naming the command that takes it, before any override or key check)."""
+    data = read_toml(Path(path))
+    if looks_like_sweep_spec(data):
+        raise SweepSpecGiven(path, None, f"this is a sweep spec, not a scenario (run it with "
+                                         f"`formation-mj sweep {path}`)")
+    return data
+
+
+class SweepSpecGiven(ScenarioError):
+    """A sweep spec was given where a scenario is expected (``validate`` then checks it as one)."""
+
+
+def looks_like_sweep_spec(data: dict) -> bool:
+    """A sweep spec names its scenario as ``base`` (no scenario has that key) and has no [agents]."""
+    return isinstance(data, dict) and "base" in data and "agents" not in data
+
+
+def looks_like_scenario(data: dict) -> bool:
+    """A scenario has [agents] or a duration and no ``base`` (what a sweep spec must have)."""
+    return isinstance(data, dict) and "base" not in data and ("agents" in data or "duration" in data)
 
 
 def read_toml(path: Path) -> dict:
