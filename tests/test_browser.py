@@ -150,7 +150,7 @@ def test_view_native_without_display_suggests_web(rrd, monkeypatch, capsys):
     for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
         monkeypatch.delenv(var, raising=False)
     capsys.readouterr()
-    assert viewer.view(rrd) == 1  # rerun itself would fail in winit: "neither WAYLAND_DISPLAY nor ..."
+    assert viewer.view(rrd) == 2  # (exit 2, as an invalid argument); rerun itself would fail in winit
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
     assert err.startswith("error: no display") and f"formation-mj view {rrd} --web" in err

@@ -349,3 +349,39 @@ def test_a_sweep_spec_and_a_scenario_are_told_apart(tmp_path, capsys):
     assert main(["validate", str(spec), "--set", "controller.lambda=-1"]) == 2  # the base, checked
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "controller.lambda" in err, err
+
+
+def test_identify_without_its_extra_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    """The package is not on PyPI: the hint is the README's `pip install -e ".[sysid]"`, with the
+    project folder, not a PyPI name that cannot install."""
+    monkeypatch.setitem(sys.modules, "mujoco.sysid", None)  # `from mujoco import sysid` -> ImportError
+    code = main(["identify", str(ROOT / "scenarios" / "identify_seed.toml"), "--out", str(tmp_path / "o"),
+                 "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert f'pip install -e "{ROOT}[sysid]"' in err and "formation-mj[sysid]" not in err, err
+
+
+def test_mujoco_s_parse_errors_keep_their_reason(tmp_path, capsys):
+    """A truncated MJCF: MuJoCo's first line is only "XML parse error 7:"; the line number and
+    the reason come from its next line."""
+    cut = tmp_path / "cut.xml"
+    cut.write_text((ROOT / "assets" / "point_mass.xml").read_text()[:300])
+    assert main(["info", str(cut)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not valid MJCF: XML parse error at line " in err, err
+    assert not err.rstrip().endswith(":"), err
+    bad = tmp_path / "bad.xml"
+    bad.write_text('<mujoco><worldbody><body><geom type="sphere" size=".1" foo="1"/></body></worldbody></mujoco>')
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'foo'" in err and "line 1" in err, err
+
+
+def test_view_of_a_file_that_is_not_a_recording_says_so_once(tmp_path, capsys):
+    text = tmp_path / "some.txt"
+    text.write_text("this is text, not a recording\n")
+    assert main(["view", str(text)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {text}: not a Rerun recording (it does not start with rerun's RRD header; " \
+                  "`formation-mj run` writes NAME.rrd)\n", err

@@ -200,9 +200,18 @@ def _sysid():
         from mujoco import sysid
         sysid.Parameter  # noqa: B018  (the package imports empty without its extra)
     except (ImportError, AttributeError):
-        raise FormationError("identify needs mujoco.sysid's dependencies: pip install 'formation-mj[sysid]' "
-                             "(or 'mujoco[sysid]')") from None
+        raise FormationError(f"identify needs the extra 'sysid' (mujoco.sysid's dependencies): {_sysid_install()}") \
+            from None
     return sysid
+
+
+def _sysid_install() -> str:
+    """How to install the extra, as the README says: from the project folder (the package is
+    not on PyPI, so ``pip install 'formation-mj[sysid]'`` cannot work)."""
+    root = Path(__file__).resolve().parents[2]
+    if (root / "pyproject.toml").is_file():
+        return f"pip install -e \"{root}[sysid]\""
+    return "pip install -e \".[sysid]\" in the formation_mj project folder"
 
 
 def _agent_spec(scenario):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -604,5 +605,21 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
 
 
 def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+    """MuJoCo's multi-line message on one line: its first line with the reason that follows
+    it (a parse error's first line is only ``XML parse error 7:``; the reason and the line
+    number are on the next one)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    if not lines:
+        return type(exc).__name__
+    xml = _TINYXML.search(" ".join(lines[1:2]))
+    if lines[0].startswith("XML parse error") and xml:
+        what = xml["error"].removeprefix("XML_ERROR_").replace("_", " ").lower()
+        where = f" (in <{xml['element']}>)" if xml["element"] else ""
+        return f"XML parse error at line {xml['line']}: {what}{where}"
+    text = lines[0] if len(lines) == 1 else (f"{lines[0]} {lines[1]}" if lines[0].endswith(":")
+                                             else f"{lines[0]} ({lines[1]})")
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+#: tinyxml2's detail line of an XML parse error, as MuJoCo passes it on.
+_TINYXML = re.compile(r"Error=(?P<error>\w+).*?Line number=(?P<line>\d+)(?::\s*XMLElement name=(?P<element>[\w:.-]+))?")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import socket
@@ -147,7 +148,7 @@ def view(path, *, web: bool = False, port: int = 9090, open_browser: bool = True
         open_browser: with ``web``, also open the URL in the default browser.
 
     Returns:
-        An exit code: the native viewer's (1 when it cannot open a window), 0 after Ctrl-C on
+        An exit code: the native viewer's (2 when there is no display to open it on), 0 after Ctrl-C on
         the serving web viewer, 1 when the file or server fails, 130 when interrupted otherwise
         (the native viewer, or the web server while starting).
     """
@@ -183,7 +184,7 @@ def _view(path: Path, *, web: bool, port: int, open_browser: bool) -> int:
         if no_display():
             print(f"error: no display for the native viewer (DISPLAY and WAYLAND_DISPLAY are unset): "
                   f"serve it to a browser with: formation-mj view {path} --web", file=sys.stderr)
-            return 1
+            return 2  # (as an invalid argument: this machine needs --web)
         try:
             # The native viewer also runs a gRPC server (port 9876 by default): bind it to
             # localhost too.
@@ -217,6 +218,22 @@ def _view(path: Path, *, web: bool, port: int, open_browser: bool) -> int:
             stop(proc)
 
 
+def _verify_failure(output: str, code: int) -> str:
+    """What ``rerun rrd verify``'s failure means, in one line: a file without the RRD header is
+    not a recording at all; otherwise its first error, each part of rerun's chained message once."""
+    if "Not an RRD file" in output:
+        return "not a Rerun recording (it does not start with rerun's RRD header; `formation-mj run` writes NAME.rrd)"
+    lines = [ln.strip() for ln in output.splitlines() if ln.strip() and "Verification failed" not in ln]
+    why = next((ln for ln in lines if "rror" in ln), lines[0] if lines else f"exit {code}")
+    why = re.sub(r'^"[^"]*":\s*', "", why)  # (the file's name, which the line already starts with)
+    parts = []
+    for part in why.split(": "):  # rerun repeats the cause in its error chain
+        if part and not any(part in p or p.startswith(part) for p in parts):
+            parts.append(part)
+    why = ": ".join(parts)
+    return f"not a readable Rerun recording ({why if len(why) <= 200 else why[:197] + '...'})"
+
+
 def check_recording(path, timeout: float = 300.0) -> None:
     """Raises FormationError (exit 2) unless ``path`` is a complete Rerun recording.
 
@@ -232,9 +249,7 @@ def check_recording(path, timeout: float = 300.0) -> None:
     except subprocess.TimeoutExpired:
         raise FormationError(f"{path}: rerun rrd verify did not finish within {timeout:g} s") from None
     if proc.returncode != 0:
-        lines = [ln.strip() for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip()]
-        why = next((ln for ln in lines if "rror" in ln), lines[-1] if lines else f"exit {proc.returncode}")
-        raise FormationError(f"{path}: not a readable Rerun recording ({why[:200]})")
+        raise FormationError(f"{path}: {_verify_failure(proc.stderr + proc.stdout, proc.returncode)}")
     # `rrd verify` accepts a stream cut between two messages. A recording written to its end
     # closes with a footer; which bytes that is, is the SDK's business, so it is learnt at run
     # time from a recording this rerun writes, and checked only when one is found.
