@@ -385,3 +385,16 @@ def test_view_of_a_file_that_is_not_a_recording_says_so_once(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err == f"error: {text}: not a Rerun recording (it does not start with rerun's RRD header; " \
                   "`formation-mj run` writes NAME.rrd)\n", err
+
+
+def test_a_relative_model_path_is_relative_to_the_scenario_s_folder(tmp_path, monkeypatch, capsys):
+    """As the README says, also for `--set agents.model=...` and whatever the current folder holds."""
+    (tmp_path / "scen" / "robots").mkdir(parents=True)
+    (tmp_path / "work" / "robots").mkdir(parents=True)
+    (tmp_path / "scen" / "robots" / "arm.xml").write_text((ROOT / "assets" / "point_mass.xml").read_text())
+    (tmp_path / "work" / "robots" / "arm.xml").write_text("<mujoco>not this one</mujoco>")
+    scen = tmp_path / "scen" / "five.toml"
+    scen.write_text(SEED_FILE.read_text())
+    monkeypatch.chdir(tmp_path / "work")
+    assert main(["validate", str(scen), "--set", "agents.model=robots/arm.xml"]) == 0, capsys.readouterr().err
+    assert "4 x arm.xml" in capsys.readouterr().out
