@@ -85,6 +85,25 @@ def test_metrics_table_shows_what_the_scenario_has():
     assert "kick" not in table(base, "x") and "saturated" not in table(base, "x")
 
 
+def test_metrics_table_puts_each_note_next_to_its_rows():
+    """The note on the law's own error sits above the e rows it explains, below the e_q rows
+    (q - q^d, whatever the law); several targets print each target's time."""
+    from formation_mj.sinks.metrics import table
+
+    m = {"max_abs_e_q": 0.5, "steady_band_e_q": 0.01, "max_abs_e_L": 1.0, "settling_time": 2.5, "rms_e": 0.2,
+         "error": "e = q_a - q_a^d (decomposed)"}
+    lines = table(m, "x").splitlines()
+    note = next(i for i, ln in enumerate(lines) if "of the law's own error: e = q_a - q_a^d" in ln)
+    e_q = [i for i, ln in enumerate(lines) if "e_q" in ln]
+    assert e_q and max(e_q) < note == min(i for i, ln in enumerate(lines) if "max |e_L|" in ln) - 1, lines
+    two = table({"target_times": [19.2, 20.2], "all_targets_time": 20.2, "tracks_reference": False}, "x")
+    assert "targets reached [s]      19.20, 20.20" in two, two
+    one_missing = table({"target_times": [19.2, None], "all_targets_time": None, "tracks_reference": False}, "x")
+    assert "targets reached [s]      19.20, never" in one_missing, one_missing
+    single = table({"target_times": [7.5], "all_targets_time": 7.5, "tracks_reference": False}, "x")
+    assert "targets reached [s]      7.50" in single, single
+
+
 def test_a_failed_run_leaves_earlier_outputs_untouched(tmp_path):
     out = tmp_path / "runs"
     assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.5", "--no-rerun", "--quiet"]) == 0

@@ -321,8 +321,9 @@ def table(metrics: dict, title: str) -> str:
     hidden = set() if follows else (REFERENCE_KEYS if own else REFERENCE_KEYS | SETTLING_KEYS)
     if "settling_threshold" in metrics and "settling_time" not in hidden:
         lines += window_text(metrics)
-    if err and "settling_time" not in hidden:
-        lines.append(f"  (settling time, steady band and RMS e of the law's own error: {err})")
+    # (above the first row it explains, not above the e_q rows, which are q - q^d whatever the law)
+    err_line = f"  (settling time, steady band and RMS e of the law's own error: {err})" \
+        if err and "settling_time" not in hidden else None
     if not follows:
         lines.append("  (this law follows no [average]/[formation] trajectory: the errors against them are left "
                      "out; " + ("its own error and figures follow)" if own else "its own figures follow)"))
@@ -334,6 +335,13 @@ def table(metrics: dict, title: str) -> str:
         if key not in metrics or (not tracks and "e_q" in key) or key in hidden:
             continue
         v = metrics[key]
+        if err_line and key in REFERENCE_KEYS | SETTLING_KEYS:
+            lines.append(err_line)
+            err_line = None
+        if key == "all_targets_time" and len(metrics.get("target_times") or ()) > 1:  # each target's time
+            lines.append(f"  {label:<24} " + ", ".join("never" if x is None else fmt.format(x)
+                                                      for x in metrics["target_times"]))
+            continue
         lines.append(f"  {label:<24} {'never' if v is None else fmt.format(v)}")
     lines += _extra_rows(metrics)
     if "control_path" in metrics:
