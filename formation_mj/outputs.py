@@ -490,10 +490,16 @@ class OutputSet:
     def divert_to_partial(self) -> None:
         """The run stopped early (Ctrl-C, SIGTERM): its members are written as
         ``STEM.partial + suffix`` instead, so the earlier complete set ``STEM + suffix`` stays as
-        it was (a complete run later removes the ``.partial`` files). Call before the first write."""
-        if self._written:
-            raise RuntimeError("divert_to_partial() after a member was written")
-        self.target = f"{self.stem}{PARTIAL}"
+        it was (a complete run later removes the ``.partial`` files). Members staged already
+        (a directory filled while the work ran) are renamed in the staging area: paths returned
+        for them before are stale after this call."""
+        if self.partial:
+            return
+        target = f"{self.stem}{PARTIAL}"
+        if self._staging is not None:
+            for suffix in self._written:
+                os.rename(self._staging / f"{self.stem}{suffix}", self._staging / f"{target}{suffix}")
+        self.target = target
 
     @property
     def partial(self) -> bool:

@@ -281,6 +281,8 @@ def test_6_ctrl_c_stops_a_sweep_and_keeps_the_finished_rows(tmp_path):
                     '[[axes]]\nkey = "controller.kp"\nvalues = [8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0, '
                     '16.0, 17.0, 18.0, 19.0]\n')
     out = tmp_path / "o"
+    out.mkdir()
+    (out / "s.sweep.json").write_text("an earlier complete sweep")  # (stands for one: nothing reads it)
     proc = subprocess.Popen([sys.executable, "-m", "formation_mj", "sweep", str(spec), "--out", str(out),
                              "--workers", "2"], stderr=subprocess.PIPE, text=True)
     lines, first = [], threading.Event()
@@ -302,10 +304,13 @@ def test_6_ctrl_c_stops_a_sweep_and_keeps_the_finished_rows(tmp_path):
     err = "".join(lines)
     assert code == 130 and "Traceback" not in err, err
     assert took < 30, took  # about a second here when idle; the bound is for a loaded machine
-    doc = json.loads((out / "s.sweep.json").read_text())
+    # the finished rows are the partial set s.partial.sweep.*; the earlier set is untouched
+    assert (out / "s.sweep.json").read_text() == "an earlier complete sweep"
+    assert f"are in {out / 's.partial.sweep.json'}" in err, err
+    doc = json.loads((out / "s.partial.sweep.json").read_text())
     assert doc["interrupted"] is True and doc["planned_runs"] == 12 and 1 <= doc["finished_runs"] < 12
     assert len(doc["runs"]) == doc["finished_runs"]
-    csv_rows = (out / "s.sweep.csv").read_text().strip().splitlines()
+    csv_rows = (out / "s.partial.sweep.csv").read_text().strip().splitlines()
     assert len(csv_rows) == 1 + doc["finished_runs"]
 
 
@@ -314,6 +319,8 @@ def test_6_ctrl_c_stops_a_tune_with_workers_and_keeps_the_finished_evaluations(t
     and writes the evaluations that finished (marked interrupted, no tuned scenario: an
     interrupted search has no result), exit 130."""
     out = tmp_path / "o"
+    out.mkdir()
+    (out / "seed_ch6_ct.tuned.toml").write_text("# an earlier tuned scenario\n")  # (must survive)
     proc = subprocess.Popen([sys.executable, "-m", "formation_mj", "tune", str(SEED_FILE), "--params",
                              "controller.kp", "--objective", "ise", "--budget", "40", "--workers", "2",
                              "--set", "duration=100", "--set", "output.log_every=100", "--out", str(out)],
@@ -334,11 +341,12 @@ def test_6_ctrl_c_stops_a_tune_with_workers_and_keeps_the_finished_evaluations(t
     reader.join(10)
     err = "".join(lines)
     assert code == 130 and "Traceback" not in err and "interrupted after" in err, err
-    doc = json.loads((out / "seed_ch6_ct.tune.json").read_text())
+    doc = json.loads((out / "seed_ch6_ct.partial.tune.json").read_text())
     assert doc["interrupted"] is True and 1 <= len(doc["history"]) < 40
     assert [e["eval"] for e in doc["history"]] == list(range(len(doc["history"])))
     assert all(e["objective"] is not None for e in doc["history"])
-    assert not (out / "seed_ch6_ct.tuned.toml").exists()
+    assert not (out / "seed_ch6_ct.partial.tuned.toml").exists()
+    assert (out / "seed_ch6_ct.tuned.toml").read_text() == "# an earlier tuned scenario\n"
 
 
 def test_7_tune_memory_check_counts_the_workers(monkeypatch, tmp_path, capsys):
@@ -549,10 +557,17 @@ def test_10_an_interrupted_run_writes_a_partial_set_beside_the_earlier_one(tmp_p
     tree = _tree(out)
     assert {k: v for k, v in tree.items() if ".partial." not in k} == earlier
     assert {k: v for k, v in tree.items() if ".partial." in k} == {"five.partial.npz": b"partial 2"}
+    with outputs.OutputSet(out, "five", sfx) as outs:  # a member staged before the diversion goes with it
+        outs.write(".npz", lambda p: p.write_text("partial 3"))
+        outs.divert_to_partial()
+        outs.write(".json", lambda p: p.write_text("partial 3"))
+        assert outs.written == {".npz": out / "five.partial.npz", ".json": out / "five.partial.json"}
+    tree = _tree(out)
+    assert {k: v for k, v in tree.items() if ".partial." not in k} == earlier
+    assert {k: v for k, v in tree.items() if ".partial." in k} == {"five.partial.npz": b"partial 3",
+                                                                   "five.partial.json": b"partial 3"}
     with outputs.OutputSet(out, "five", sfx) as outs:
         outs.write(".npz", lambda p: p.write_text("new"))
-        with pytest.raises(RuntimeError):
-            outs.divert_to_partial()  # after a write: the set would be split
     assert _tree(out) == {"five.npz": b"new"}
 
 

@@ -1380,6 +1380,8 @@ def _run_sweep(spec, outs, *, workers, ray_address, keep_runs, log, max_runs, ra
     done = [k for k, r in enumerate(results) if r is not None]
     if interrupted and not done:
         raise KeyboardInterrupt  # nothing finished: the earlier outputs stay as they were
+    if interrupted:  # the finished runs go to NAME.partial.sweep.*: the earlier complete set stays
+        outs.divert_to_partial()
     band = store.bands(job_list, done, grid_keys)
     import shutil
 
@@ -1483,7 +1485,8 @@ def cmd(args) -> int:
         print(summary_text(doc))
     if doc["interrupted"]:
         _error(f"{spec.name}: interrupted after {doc['finished_runs']} of {doc['planned_runs']} runs; their rows "
-               f"are in {doc['outputs']['json']} (marked \"interrupted\": true) and the .csv")
+               f"are in {doc['outputs']['json']} (marked \"interrupted\": true) and the .csv (an earlier "
+               f"{spec.name}.sweep.* set is unchanged)")
         return EXIT_INTERRUPTED
     failed = [r for r in doc["runs"] if "error" in r]
     if failed:

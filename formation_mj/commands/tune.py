@@ -553,11 +553,13 @@ def cmd(args) -> int:
         res = tune(args.scenario, args.params, args.objective, budget=args.budget, seed=args.seed,
                    max_force=args.max_force, bounds=args.bounds, overrides=args.overrides, workers=args.workers,
                    sigma0=args.sigma0, log=log)
+        if res["interrupted"]:  # NAME.partial.tune.*: the earlier complete set stays as it was
+            outs.divert_to_partial()
         files = write_outputs(res, outs)
     if res["interrupted"]:
         best = res["best"]
         _error(f"{args.scenario}: interrupted after {len(res['history'])} evaluations; they are in {files['json']} "
-               f"(marked \"interrupted\": true)"
+               f"(marked \"interrupted\": true; an earlier {base.name}.tune.* set is unchanged)"
                + (f", best J = {best['objective']:.6g} (eval {best['eval'] + 1}); no tuned scenario written"
                   if best else ", none feasible"))
         return EXIT_INTERRUPTED
