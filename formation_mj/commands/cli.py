@@ -53,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plot", action="store_true", help="do not write the NAME.png figure")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no metrics table")
 
-    v = sub.add_parser("validate", help="check scenario files without running them")
+    v = sub.add_parser("validate", help="check scenario files (or sweep specs) without running them")
     v.add_argument("scenarios", nargs="+", metavar="SCENARIO", type=scenario_path)
     v.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
