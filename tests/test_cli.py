@@ -258,6 +258,8 @@ def test_names_from_list_work_from_any_folder(tmp_path):
     p = _cli_in(tmp_path, "run", "seed_ch6_ct", "--set", "duration=0.2", "--no-rerun", "--no-plot", "--quiet")
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "runs" / "seed_ch6_ct.npz").is_file()  # --out is relative to the folder, as before
+    doc = json.loads((tmp_path / "runs" / "seed_ch6_ct.json").read_text())
+    assert doc["source"] == str(ROOT / "scenarios" / "seed_ch6_ct.toml")  # the file the name resolved to
     p = _cli_in(tmp_path, "compare", "seed_ch6_compare", "--set", "duration=0.2", "--no-rerun", "--quiet")
     assert p.returncode == 0, p.stderr
     # a misspelt name: one line, pointing at the list
