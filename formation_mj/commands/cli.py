@@ -281,7 +281,7 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
                                    f"{_simulated(sc, result)} -> {out}/{outs.target}.*"))
     if result.interrupted is not None:
         _error(f"{sc.name}: interrupted at t = {result.interrupted:.6g} s; the completed steps are in "
-               f"{out}/{outs.target}.* (an earlier {sc.name}.* set is unchanged)")
+               f"{out}/{outs.target}.* (any earlier {sc.name}.* set is unchanged)")
         return EXIT_INTERRUPTED
     if result.diverged is not None:
         t, reason = result.diverged

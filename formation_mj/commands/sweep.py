@@ -1485,7 +1485,7 @@ def cmd(args) -> int:
         print(summary_text(doc))
     if doc["interrupted"]:
         _error(f"{spec.name}: interrupted after {doc['finished_runs']} of {doc['planned_runs']} runs; their rows "
-               f"are in {doc['outputs']['json']} (marked \"interrupted\": true) and the .csv (an earlier "
+               f"are in {doc['outputs']['json']} (marked \"interrupted\": true) and the .csv (any earlier "
                f"{spec.name}.sweep.* set is unchanged)")
         return EXIT_INTERRUPTED
     failed = [r for r in doc["runs"] if "error" in r]

@@ -559,7 +559,7 @@ def cmd(args) -> int:
     if res["interrupted"]:
         best = res["best"]
         _error(f"{args.scenario}: interrupted after {len(res['history'])} evaluations; they are in {files['json']} "
-               f"(marked \"interrupted\": true; an earlier {base.name}.tune.* set is unchanged)"
+               f"(marked \"interrupted\": true; any earlier {base.name}.tune.* set is unchanged)"
                + (f", best J = {best['objective']:.6g} (eval {best['eval'] + 1}); no tuned scenario written"
                   if best else ", none feasible"))
         return EXIT_INTERRUPTED
