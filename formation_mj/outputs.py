@@ -18,7 +18,8 @@ scenario value can make a path that leaves ``--out``) and the only place that wr
 3. Commit: the staging directory is renamed, in one ``rename``, to ``.STEM.fmj-commit``; from
    that moment the new set is decided. Its files then replace the old ones, and members of the
    set this run did not produce (an ``.mp4`` of an earlier run with ``--video``, say) are
-   removed, so the set in ``--out`` is always from one run. SIGINT and SIGTERM are held back
+   removed, so the set in ``--out`` is always from one run (a complete set also removes the
+   ``STEM.partial`` set of an interrupted run, see 4). SIGINT and SIGTERM are held back
    during the commit. A process killed during the commit leaves ``.STEM.fmj-commit`` behind:
    the next command that opens any set in that directory completes it (roll forward), and
    removes the staging directories of dead runs (and the ``.NAME.tmp-PID.*`` files of older
