@@ -375,7 +375,10 @@ def test_a_sweep_spec_and_a_scenario_are_told_apart(tmp_path, capsys):
 def test_identify_without_its_extra_says_how_to_install_it(tmp_path, monkeypatch, capsys):
     """The package is not on PyPI: the hint is the README's `pip install -e ".[sysid]"`, with the
     project folder, not a PyPI name that cannot install."""
+    import mujoco
+
     monkeypatch.setitem(sys.modules, "mujoco.sysid", None)  # `from mujoco import sysid` -> ImportError
+    monkeypatch.delattr(mujoco, "sysid", raising=False)  # (imported by an earlier test: the attribute is used first)
     code = main(["identify", str(ROOT / "scenarios" / "identify_seed.toml"), "--out", str(tmp_path / "o"),
                  "--quiet"])
     err = capsys.readouterr().err
