@@ -85,6 +85,25 @@ def test_metrics_table_shows_what_the_scenario_has():
     assert "kick" not in table(base, "x") and "saturated" not in table(base, "x")
 
 
+def test_metrics_table_puts_each_note_next_to_its_rows():
+    """The note on the law's own error sits above the e rows it explains, below the e_q rows
+    (q - q^d, whatever the law); several targets print each target's time."""
+    from formation_mj.sinks.metrics import table
+
+    m = {"max_abs_e_q": 0.5, "steady_band_e_q": 0.01, "max_abs_e_L": 1.0, "settling_time": 2.5, "rms_e": 0.2,
+         "error": "e = q_a - q_a^d (decomposed)"}
+    lines = table(m, "x").splitlines()
+    note = next(i for i, ln in enumerate(lines) if "of the law's own error: e = q_a - q_a^d" in ln)
+    e_q = [i for i, ln in enumerate(lines) if "e_q" in ln]
+    assert e_q and max(e_q) < note == min(i for i, ln in enumerate(lines) if "max |e_L|" in ln) - 1, lines
+    two = table({"target_times": [19.2, 20.2], "all_targets_time": 20.2, "tracks_reference": False}, "x")
+    assert "targets reached [s]      19.20, 20.20" in two, two
+    one_missing = table({"target_times": [19.2, None], "all_targets_time": None, "tracks_reference": False}, "x")
+    assert "targets reached [s]      19.20, never" in one_missing, one_missing
+    single = table({"target_times": [7.5], "all_targets_time": 7.5, "tracks_reference": False}, "x")
+    assert "targets reached [s]      7.50" in single, single
+
+
 def test_a_failed_run_leaves_earlier_outputs_untouched(tmp_path):
     out = tmp_path / "runs"
     assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.5", "--no-rerun", "--quiet"]) == 0
@@ -157,13 +176,16 @@ def test_ctrl_c_exits_130_and_closes_the_outputs(tmp_path):
     err = first + err
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
-    doc = json.loads((out / "seed_ch6_ct.json").read_text())
+    doc = json.loads((out / "seed_ch6_ct.partial.json").read_text())  # (the partial set: NAME.partial.*)
     assert doc["metrics"]["interrupted"] is True
-    with np.load(out / "seed_ch6_ct.npz") as z:
+    assert not (out / "seed_ch6_ct.json").exists()
+    with np.load(out / "seed_ch6_ct.partial.npz") as z:
         assert 1 < len(z["t"]) < 40001
         np.testing.assert_allclose(np.diff(z["t"]), 0.5, atol=1e-8)
+        # the console header says where the run stopped, not the planned 20000 s
+        assert f"{z['t'][-1]:.6g} of 20000 s" in rest, rest
     verify = subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "rrd", "verify",
-                             str(out / "seed_ch6_ct.rrd")], capture_output=True, text=True)
+                             str(out / "seed_ch6_ct.partial.rrd")], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
 
 
@@ -236,6 +258,8 @@ def test_names_from_list_work_from_any_folder(tmp_path):
     p = _cli_in(tmp_path, "run", "seed_ch6_ct", "--set", "duration=0.2", "--no-rerun", "--no-plot", "--quiet")
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "runs" / "seed_ch6_ct.npz").is_file()  # --out is relative to the folder, as before
+    doc = json.loads((tmp_path / "runs" / "seed_ch6_ct.json").read_text())
+    assert doc["source"] == str(ROOT / "scenarios" / "seed_ch6_ct.toml")  # the file the name resolved to
     p = _cli_in(tmp_path, "compare", "seed_ch6_compare", "--set", "duration=0.2", "--no-rerun", "--quiet")
     assert p.returncode == 0, p.stderr
     # a misspelt name: one line, pointing at the list
@@ -248,6 +272,33 @@ def test_a_local_file_wins_over_a_bundled_name(tmp_path):
     (tmp_path / "seed_ch6_ct.toml").write_text(dumps(seed(name="local_one")))
     p = _cli_in(tmp_path, "validate", "seed_ch6_ct.toml")
     assert p.returncode == 0 and "local_one" in p.stdout, p.stdout + p.stderr
+
+
+def test_a_bare_name_finds_the_local_toml_before_the_bundled_one(tmp_path, monkeypatch, capsys):
+    """`validate NAME`: ./NAME, then ./NAME.toml, then the bundled scenario; the ok line names
+    the file used."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "seed_ch6_ct.toml").write_text(dumps(seed(name="local_toml")))
+    assert main(["validate", "seed_ch6_ct"]) == 0
+    assert capsys.readouterr().out.startswith("ok: seed_ch6_ct.toml (local_toml:")
+    (tmp_path / "seed_ch6_ct").write_text(dumps(seed(name="local_bare")))
+    assert main(["validate", "seed_ch6_ct"]) == 0
+    assert capsys.readouterr().out.startswith("ok: seed_ch6_ct (local_bare:")
+    assert main(["validate", "seed_ch6_smc_sat"]) == 0  # no local file: the bundled one
+    assert capsys.readouterr().out.startswith(f"ok: {ROOT / 'scenarios' / 'seed_ch6_smc_sat.toml'} (")
+
+
+def test_info_takes_a_bundled_agent_s_file_name(tmp_path, monkeypatch, capsys):
+    """`info point_mass.xml` as the README's agent table spells it; a local file of that name wins."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["info", "point_mass.xml"]) == 0
+    assert capsys.readouterr().out.startswith(f"agent: {ROOT / 'assets' / 'point_mass.xml'}")
+    (tmp_path / "point_mass.xml").write_text((ROOT / "assets" / "planar_body.xml").read_text())
+    assert main(["info", "point_mass.xml"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"agent: {tmp_path / 'point_mass.xml'}") and "DOFs: 3" in out, out
+    assert main(["info", "point_mas.xml"]) == 2
+    assert "did you mean 'point_mass'?" in capsys.readouterr().err
 
 
 def test_list_into_a_closed_pipe_has_no_traceback(tmp_path):
@@ -295,3 +346,79 @@ def test_run_writes_a_figure_by_default_and_no_plot_skips_it(tmp_path):
     # snapshots: evenly over the run, first and last rows included
     t = np.arange(101) * 0.01
     assert snapshot_rows(t).tolist() == [0, 25, 50, 75, 100]
+
+
+def test_a_sweep_spec_and_a_scenario_are_told_apart(tmp_path, capsys):
+    """A scenario given to `sweep`, or a sweep spec to `run`: one line saying which it is and
+    the command that takes it (not an "unknown key" of the other kind). `validate` checks a
+    sweep spec as `sweep` would before running: its base, its axes, every run."""
+    spec = ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"
+    assert main(["sweep", str(SEED_FILE), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"error: {SEED_FILE}: this is a scenario, not a sweep spec (run it with `formation-mj run "
+                   f"{SEED_FILE}`; a sweep spec names its scenario as `base`)\n"), err
+    for command in ("run", "compare", "identify", "tune"):
+        extra = ["--params", "controller.gamma", "--objective", "ise"] if command == "tune" else []
+        assert main([command, str(spec), "--out", str(tmp_path / "o"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err == (f"error: {spec}: this is a sweep spec, not a scenario (run it with `formation-mj sweep "
+                       f"{spec}`)\n"), (command, err)
+    assert not (tmp_path / "o").exists()
+    assert main(["validate", str(spec), str(SEED_FILE)]) == 0
+    out = capsys.readouterr().out
+    assert f"ok: {spec} (sweep spec estimate_mass_spread: 8 runs of " in out and "ok: " + str(SEED_FILE) in out
+    assert main(["validate", str(spec), "--set", "controller.lambda=-1"]) == 2  # the base, checked
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "controller.lambda" in err, err
+
+
+def test_identify_without_its_extra_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    """The package is not on PyPI: the hint is the README's `pip install -e ".[sysid]"`, with the
+    project folder, not a PyPI name that cannot install."""
+    import mujoco
+
+    monkeypatch.setitem(sys.modules, "mujoco.sysid", None)  # `from mujoco import sysid` -> ImportError
+    monkeypatch.delattr(mujoco, "sysid", raising=False)  # (imported by an earlier test: the attribute is used first)
+    code = main(["identify", str(ROOT / "scenarios" / "identify_seed.toml"), "--out", str(tmp_path / "o"),
+                 "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert f'pip install -e "{ROOT}[sysid]"' in err and "formation-mj[sysid]" not in err, err
+
+
+def test_mujoco_s_parse_errors_keep_their_reason(tmp_path, capsys):
+    """A truncated MJCF: MuJoCo's first line is only "XML parse error 7:"; the line number and
+    the reason come from its next line."""
+    cut = tmp_path / "cut.xml"
+    cut.write_text((ROOT / "assets" / "point_mass.xml").read_text()[:300])
+    assert main(["info", str(cut)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not valid MJCF: XML parse error at line " in err, err
+    assert not err.rstrip().endswith(":"), err
+    bad = tmp_path / "bad.xml"
+    bad.write_text('<mujoco><worldbody><body><geom type="sphere" size=".1" foo="1"/></body></worldbody></mujoco>')
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'foo'" in err and "line 1" in err, err
+
+
+def test_view_of_a_file_that_is_not_a_recording_says_so_once(tmp_path, capsys):
+    text = tmp_path / "some.txt"
+    text.write_text("this is text, not a recording\n")
+    assert main(["view", str(text)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {text}: not a Rerun recording (it does not start with rerun's RRD header; " \
+                  "`formation-mj run` writes NAME.rrd)\n", err
+
+
+def test_a_relative_model_path_is_relative_to_the_scenario_s_folder(tmp_path, monkeypatch, capsys):
+    """As the README says, also for `--set agents.model=...` and whatever the current folder holds."""
+    (tmp_path / "scen" / "robots").mkdir(parents=True)
+    (tmp_path / "work" / "robots").mkdir(parents=True)
+    (tmp_path / "scen" / "robots" / "arm.xml").write_text((ROOT / "assets" / "point_mass.xml").read_text())
+    (tmp_path / "work" / "robots" / "arm.xml").write_text("<mujoco>not this one</mujoco>")
+    scen = tmp_path / "scen" / "five.toml"
+    scen.write_text(SEED_FILE.read_text())
+    monkeypatch.chdir(tmp_path / "work")
+    assert main(["validate", str(scen), "--set", "agents.model=robots/arm.xml"]) == 0, capsys.readouterr().err
+    assert "4 x arm.xml" in capsys.readouterr().out

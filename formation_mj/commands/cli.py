@@ -53,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plot", action="store_true", help="do not write the NAME.png figure")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no metrics table")
 
-    v = sub.add_parser("validate", help="check scenario files without running them")
+    v = sub.add_parser("validate", help="check scenario files (or sweep specs) without running them")
     v.add_argument("scenarios", nargs="+", metavar="SCENARIO", type=scenario_path)
     v.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
@@ -158,14 +158,24 @@ def _load_all(paths, overrides):
     for path in paths:
         try:
             scenarios.append(load_scenario(path, overrides))
-        except FormationError as exc:
+        except FormationError as exc:  # (a sweep spec: "FILE: this is a sweep spec, not a scenario ...")
             _error(str(exc))
             failed = True
     return scenarios, failed
 
 
 def cmd_validate(args) -> int:
-    scenarios, failed = _load_all(args.scenarios, args.overrides)
+    from ..model.scenario import SweepSpecGiven, load_scenario
+
+    scenarios, failed = [], False
+    for path in args.scenarios:
+        try:
+            scenarios.append(load_scenario(path, args.overrides))
+        except SweepSpecGiven:  # checked as `sweep` checks it before running anything
+            failed = not _validate_sweep(path, args.overrides) or failed
+        except FormationError as exc:
+            _error(str(exc))
+            failed = True
     fits = []
     for sc in scenarios:  # what `run` would refuse on this machine, validate reports too
         try:
@@ -177,6 +187,22 @@ def cmd_validate(args) -> int:
     for sc in fits:
         print(f"ok: {sc.source} ({sc.name}: {sc.n} x {sc.agents.info.path.name}, {sc.controller})")
     return EXIT_INVALID if failed else EXIT_OK
+
+
+def _validate_sweep(path, overrides) -> bool:
+    """``validate`` on a sweep spec: the spec, its base and every run, as ``sweep`` checks them
+    before it runs anything (the size cap and the memory of one run per core included)."""
+    from .sweep import check_memory as check_sweep_memory, jobs, load_spec
+
+    try:
+        spec = load_spec(path, overrides)
+        job_list = jobs(spec)
+        check_sweep_memory(job_list, os.cpu_count() or 1)
+    except FormationError as exc:
+        _error(str(exc))
+        return False
+    print(f"ok: {path} (sweep spec {spec.name}: {len(job_list)} runs of {spec.base_path}, each valid)")
+    return True
 
 
 def cmd_run(args) -> int:
@@ -242,6 +268,8 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
                             scenario=sc, ctrl_range=plant.ctrl_range())
     m["interrupted"] = result.interrupted is not None
     m["interrupted_time"] = result.interrupted
+    if result.interrupted is not None:  # NAME.partial.*: the earlier complete set stays as it was
+        outs.divert_to_partial()
     outs.write(".npz", lambda p: np.savez(p, **result.arrays()))
     if rerun:
         from ..sinks.recording import write_recording
@@ -255,20 +283,29 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
         from ..sinks.video import write_video
 
         outs.write(".mp4", lambda p: write_video(p, sc, plant, result))
-    doc = {"formation_mj": __version__, "run_id": outs.run_id, "scenario": sc.resolved, "metrics": _json_safe(m),
+    doc = {"formation_mj": __version__, "run_id": outs.run_id, "source": str(sc.source), "scenario": sc.resolved,
+           "metrics": _json_safe(m),
            "outputs": {s.lstrip("."): str(p) for s, p in outs.written.items()} | {"json": str(outs.final(".json"))}}
     outs.write(".json", lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))
     if not quiet:
         print(metrics_mod.table(m, f"{sc.name}: {sc.n} x {sc.agents.info.path.stem}, {sc.controller}, "
-                                   f"{sc.duration:g} s -> {out}/{sc.name}.*"))
+                                   f"{_simulated(sc, result)} -> {out}/{outs.target}.*"))
     if result.interrupted is not None:
-        _error(f"{sc.name}: interrupted at t = {result.interrupted:.4g} s; partial outputs written")
+        _error(f"{sc.name}: interrupted at t = {result.interrupted:.6g} s; the completed steps are in "
+               f"{out}/{outs.target}.* (any earlier {sc.name}.* set is unchanged)")
         return EXIT_INTERRUPTED
     if result.diverged is not None:
         t, reason = result.diverged
         _error(f"{sc.name}: the simulation diverged at t = {t:.4g} s ({reason}); partial outputs written")
         return EXIT_DIVERGED
     return EXIT_OK
+
+
+def _simulated(sc, result) -> str:
+    """The simulated time: the duration, or where an interrupted or diverged run stopped."""
+    if result.interrupted is None and result.diverged is None:
+        return f"{sc.duration:g} s"
+    return f"{float(result.t[-1]):.6g} of {sc.duration:g} s"
 
 
 def _progress(sc, quiet: bool):

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..model.bundled import scenario_path
 from ..errors import ScenarioError
-from ..model.scenario import apply_overrides, read_toml, scenario_from_dict
+from ..model.scenario import apply_overrides, read_scenario_toml, scenario_from_dict
 from .sweep import Job, extra_metrics, get_path, run_job, set_values, toml_value  # noqa: F401
 
 #: Objective metric names -> (meaning, unit). Values come from metrics.compute + sweep.extra_metrics.
@@ -248,7 +248,7 @@ def prepare(scenario_path, params: str, objective: str, *, bounds=(), overrides=
     """Every check of a tuning job, nothing run: (path, terms, data, params, base Scenario)."""
     path = Path(scenario_path)
     terms = parse_objective(objective)
-    data = apply_overrides(read_toml(path), overrides, source=path)
+    data = apply_overrides(read_scenario_toml(path), overrides, source=path)
     plist = parse_params(params, bounds, data, path)
     return path, terms, data, plist, check_base(data, plist, path)
 
@@ -553,11 +553,13 @@ def cmd(args) -> int:
         res = tune(args.scenario, args.params, args.objective, budget=args.budget, seed=args.seed,
                    max_force=args.max_force, bounds=args.bounds, overrides=args.overrides, workers=args.workers,
                    sigma0=args.sigma0, log=log)
+        if res["interrupted"]:  # NAME.partial.tune.*: the earlier complete set stays as it was
+            outs.divert_to_partial()
         files = write_outputs(res, outs)
     if res["interrupted"]:
         best = res["best"]
         _error(f"{args.scenario}: interrupted after {len(res['history'])} evaluations; they are in {files['json']} "
-               f"(marked \"interrupted\": true)"
+               f"(marked \"interrupted\": true; any earlier {base.name}.tune.* set is unchanged)"
                + (f", best J = {best['objective']:.6g} (eval {best['eval'] + 1}); no tuned scenario written"
                   if best else ", none feasible"))
         return EXIT_INTERRUPTED

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -212,14 +213,19 @@ def largest_stable_kp(timestep: float, integrator: str = "RK4") -> float:
 
 
 def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
-    """Finds an agent file: a bare name in ``assets/`` or a path (relative to ``base_dir``)."""
+    """Finds an agent file: a bare name in ``assets/`` (``point_mass``), a path (relative to
+    ``base_dir``), or a bare file name of ``assets/`` (``point_mass.xml``) when ``base_dir`` has
+    no file of that name."""
     candidate = Path(model).expanduser()
-    if candidate.suffix == "" and "/" not in model and "\\" not in model:
+    bare = "/" not in model and "\\" not in model
+    if candidate.suffix == "" and bare:
         bundled = ASSETS_DIR / f"{model}.xml"
         if bundled.exists():
             return bundled
     if not candidate.is_absolute() and base_dir is not None:
         candidate = Path(base_dir) / candidate
+    if bare and candidate.suffix == ".xml" and not candidate.exists() and (ASSETS_DIR / model).is_file():
+        return ASSETS_DIR / model
     return candidate
 
 
@@ -599,5 +605,21 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
 
 
 def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+    """MuJoCo's multi-line message on one line: its first line with the reason that follows
+    it (a parse error's first line is only ``XML parse error 7:``; the reason and the line
+    number are on the next one)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    if not lines:
+        return type(exc).__name__
+    xml = _TINYXML.search(" ".join(lines[1:2]))
+    if lines[0].startswith("XML parse error") and xml:
+        what = xml["error"].removeprefix("XML_ERROR_").replace("_", " ").lower()
+        where = f" (in <{xml['element']}>)" if xml["element"] else ""
+        return f"XML parse error at line {xml['line']}: {what}{where}"
+    text = lines[0] if len(lines) == 1 else (f"{lines[0]} {lines[1]}" if lines[0].endswith(":")
+                                             else f"{lines[0]} ({lines[1]})")
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+#: tinyxml2's detail line of an XML parse error, as MuJoCo passes it on.
+_TINYXML = re.compile(r"Error=(?P<error>\w+).*?Line number=(?P<line>\d+)(?::\s*XMLElement name=(?P<element>[\w:.-]+))?")
