@@ -54,12 +54,13 @@ class ReferenceTable:
         self.reference.sample(T0[:L0], out=self.R0[:L0])
         if L0 > 1:
             self.reference.sample(TH[:L0 - 1], out=self.RH[:L0 - 1])
-        if self.kept is not None:
+        if self.kept is not None:  # the recorded steps k0, k0 + e, ... of this chunk, as slices
             e = self.keep_every
-            rows = len(self.kept[0])
-            ks = np.arange(-(-step // e) * e, min(step + L0, rows * e), e)  # the recorded steps of this chunk
-            self.kept[0][ks // e] = self.R0[ks - step, 0]
-            self.kept[1][ks // e] = self.R0[ks - step, 1]
+            k0, k1 = -(-step // e) * e, min(step + L0, len(self.kept[0]) * e)
+            if k1 > k0:
+                rows, src = slice(k0 // e, (k1 - 1) // e + 1), slice(k0 - step, k1 - step, e)
+                self.kept[0][rows] = self.R0[src, 0]
+                self.kept[1][rows] = self.R0[src, 1]
 
     def keep_rows(self, log_every: int, rows: int) -> None:
         """Keeps q_a^d and qdot_a^d of every recorded step (every ``log_every``-th, ``rows`` of
