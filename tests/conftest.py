@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
+
+# Tests send Ctrl-C (SIGINT) to the processes they start, as a user's terminal does. A suite
+# started as a background job of a non-interactive shell (`cmd &` in a script) inherits SIGINT
+# ignored, and every process it starts would ignore it too (exec keeps an ignored signal
+# ignored): the Ctrl-C tests then fail though the program is right (seen in a fresh-clone run).
+# With a handler here, the processes the tests start begin with SIGINT at its default again.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 SEED = {
     "name": "seed_test",

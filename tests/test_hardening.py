@@ -603,3 +603,11 @@ def test_7_sweep_runs_at_once_must_fit_in_memory(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "2 runs at once need about" in err and "--workers" in err, err
     assert not out.exists() or os.listdir(out) == []
+
+
+def test_the_ctrl_c_tests_start_their_processes_with_sigint_at_its_default():
+    """What the Ctrl-C tests above rely on: a process they start handles SIGINT (conftest gives
+    the suite a handler when it was started with SIGINT ignored, as a background job is)."""
+    out = subprocess.run([sys.executable, "-c", "import signal; print(signal.getsignal(signal.SIGINT).__name__)"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "default_int_handler", out.stdout + out.stderr
