@@ -27,10 +27,16 @@ SIGN, SATURATION = 0, 1
 
 
 @njit(cache=True)
-def inverse(A, out):
-    """out = A^-1 for a small square A, Gauss-Jordan with partial pivoting."""
+def inverse(A, out, W=None):
+    """out = A^-1 for a small square A, Gauss-Jordan with partial pivoting (``W``: an (m, m)
+    array other than A to eliminate in, else a copy of A is made: numba allocates it per call)."""
     m = A.shape[0]
-    W = A.copy()
+    if W is None:
+        W = A.copy()
+    else:
+        for i in range(m):
+            for j in range(m):
+                W[i, j] = A[i, j]
     for i in range(m):
         for j in range(m):
             out[i, j] = 1.0 if i == j else 0.0
@@ -59,13 +65,24 @@ def inverse(A, out):
 
 
 @njit(cache=True)
-def phi_of(M, phi, Ms_inv):
-    """phi_i = (sum M)^-1 M_i; fills ``phi`` (n, m, m) and ``Ms_inv`` (m, m)."""
+def phi_of(M, phi, Ms_inv, work=None):
+    """phi_i = (sum M)^-1 M_i; fills ``phi`` (n, m, m) and ``Ms_inv`` (m, m). ``work``: (2, m, m)
+    scratch for sum M and its elimination (the per-stage callers pass one: no allocation per
+    call), else both are made."""
     n, m = M.shape[0], M.shape[1]
-    Ms = np.zeros((m, m))
+    if work is None:
+        Ms = np.zeros((m, m))
+        W = np.empty((m, m))
+    else:
+        Ms, W = work[0], work[1]
+        for a in range(m):
+            for b in range(m):
+                Ms[a, b] = 0.0
     for i in range(n):
-        Ms += M[i]
-    inverse(Ms, Ms_inv)
+        for a in range(m):
+            for b in range(m):
+                Ms[a, b] += M[i, a, b]
+    inverse(Ms, Ms_inv, W)
     for i in range(n):
         for a in range(m):
             for b in range(m):
@@ -76,13 +93,22 @@ def phi_of(M, phi, Ms_inv):
 
 
 @njit(cache=True)
-def phidot_of(M, Mdot, phi, Ms_inv, phidot):
-    """phidot_i = Ms^-1 (Mdot_i - Msdot phi_i)."""
+def phidot_of(M, Mdot, phi, Ms_inv, phidot, work=None):
+    """phidot_i = Ms^-1 (Mdot_i - Msdot phi_i). ``work``: (2, m, m) scratch for Msdot and a
+    temporary (as :func:`phi_of`'s), else both are made."""
     n, m = M.shape[0], M.shape[1]
-    Msdot = np.zeros((m, m))
+    if work is None:
+        Msdot = np.zeros((m, m))
+        tmp = np.empty((m, m))
+    else:
+        Msdot, tmp = work[0], work[1]
+        for a in range(m):
+            for b in range(m):
+                Msdot[a, b] = 0.0
     for i in range(n):
-        Msdot += Mdot[i]
-    tmp = np.empty((m, m))
+        for a in range(m):
+            for b in range(m):
+                Msdot[a, b] += Mdot[i, a, b]
     for i in range(n):
         for a in range(m):
             for b in range(m):
@@ -141,10 +167,10 @@ def tail_sums(phi, xa, R, diag=False, corr=None):
 
 
 @njit(cache=True)
-def S_inv_mul(phi, xa, out):
-    """out = S^-1 x_a."""
+def S_inv_mul(phi, xa, out, corr=None):
+    """out = S^-1 x_a (``corr``: (m,) scratch, else :func:`tail_sums` makes one)."""
     n, m = xa.shape
-    corr = tail_sums(phi, xa, out)
+    corr = tail_sums(phi, xa, out, False, corr)
     for i in range(n):
         for a in range(m):
             out[i, a] += xa[0, a] - corr[a]
@@ -229,7 +255,7 @@ def Ca_qdot(M, phi, phidot, has_mdot, h, qdot, out, w1):
 def Madot_mul(M, Mdot, phi, phidot, xa, out, w1, w2, w3):
     """out = dM_a/dt x_a (see Decomposition.Madot)."""
     n, m = xa.shape
-    S_inv_mul(phi, xa, w1)  # y
+    S_inv_mul(phi, xa, w1, w3[0])  # y (w3[0]: S_inv_mul's scratch, then b's)
     b = w3[0]  # scratch until block_mul fills w3 (no allocation per call)
     b[:] = 0.0
     for i in range(n):
@@ -395,7 +421,7 @@ def law_stage(law, q, qdot, act, ql_act, h, minus, M, phi, phidot, Mdot, has_mdo
                 w[j, a] = ref[2, j, a] - p1[j, a] * ed
     if need_v and law == SMC:  # 1/2 s^T M_a s = 1/2 y^T M y with y = S^-1 s
         y = work[3]
-        S_inv_mul(phi, s, y)
+        S_inv_mul(phi, s, y, work[4][0])  # (work[4]: scratch until pass 3)
         for i in range(n):
             for a in range(m):
                 for c in range(m):
@@ -552,8 +578,9 @@ def warm_up() -> float:
     f2 = np.zeros((n, m))
     M = np.ones((n, m, m))
     phi, Ms_inv = np.empty((n, m, m)), np.empty((m, m))
-    phi_of(M, phi, Ms_inv)
-    phidot_of(M, M, phi, Ms_inv, np.empty((n, m, m)))
+    phi_work = np.zeros((2, m, m))
+    phi_of(M, phi, Ms_inv, phi_work)
+    phidot_of(M, M, phi, Ms_inv, np.empty((n, m, m)), phi_work)
     unhealthy(np.zeros(2), np.zeros(2), np.zeros(1), 1e8)
     P = np.ones((5, n, m))
     IX = np.zeros((2, n, m), dtype=np.int64)
@@ -600,12 +627,14 @@ SLOTS = ("n", "m", "law", "switching", "hold", "step", "boundary", "row", "base"
          "K", "N", "qpos", "qvel", "act", "ctrl", "bias", "passive", "M", "nomdot", "T0", "TH", "R0", "RH",
          "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F", "efp", "efv", "em", "ed", "eqpos", "eqvel",
          "D0", "DH", "applied", "mbuf", "hbuf", "data", "wtime",
-         "inertia", "msrc", "nmsrc", "midx", "mdot", "mdbuf", "cbuf", "rbuf", "rne", "comvel", "holo", "msinv")
+         "inertia", "msrc", "nmsrc", "midx", "mdot", "mdbuf", "cbuf", "rbuf", "rne", "comvel", "holo", "msinv",
+         "phiwork")
 # The slots' indices, as names (numba freezes these module constants into the compiled code).
 (_N, _M, _LAW, _SWITCHING, _HOLD, _STEP, _BOUNDARY, _ROW, _BASE, _CHUNK, _MISS, _K, _NROWS, _QPOS, _QVEL,
  _ACT, _CTRL, _BIAS, _PASSIVE, _MM, _NOMDOT, _T0, _TH, _R0, _RH, _P, _IX, _JX, _PH, _OUT, _REC, _RS, _F,
  _EFP, _EFV, _EM, _ED, _EQPOS, _EQVEL, _D0, _DH, _APPLIED, _MBUF, _HBUF, _DATA, _WTIME,
- _INERTIA, _MSRC, _NMSRC, _MIDX, _MDOT, _MDBUF, _CBUF, _RBUF, _RNE, _COMVEL, _HOLO, _MSINV) = range(len(SLOTS))
+ _INERTIA, _MSRC, _NMSRC, _MIDX, _MDOT, _MDBUF, _CBUF, _RBUF, _RNE, _COMVEL, _HOLO, _MSINV,
+ _PHIWORK) = range(len(SLOTS))
 # Values of the "inertia" slot: constant blocks (the "M" slot), or M_i(q) read at every stage from
 # the sparse M of the data that holds this stage's position pass: the plant's own (exact model, no
 # Mdot needed) or the evaluated model's (an estimate, or the plant model in its own data).
@@ -772,7 +801,7 @@ def inertia_stage(C, n, m, q, act, M, Mdot, PH):
     callback forms them: M_i(q) gathered from the sparse M of the data that holds the stage's
     position pass, Mdot by RNE polarisation (when the law needs it: ``mdot`` slot), then the
     holonomic q_L = sum phi_i q_i into ``act`` (constant phi in PH[0]) or the report's phi(q)
-    and phidot."""
+    and phidot (their scratch: the (2, m, m) ``phiwork`` slot, so that a stage allocates nothing)."""
     gather_blocks(carray(_ptr(C[_MSRC]), (C[_NMSRC],), np.float64),
                   carray(_ptr(C[_MIDX]), (n, m, m), np.int64), M)
     if C[_MDOT] != 0:
@@ -783,9 +812,10 @@ def inertia_stage(C, n, m, q, act, M, Mdot, PH):
         average_of(PH[0], q, act)
     else:
         Ms_inv = carray(_ptr(C[_MSINV]), (m, m), np.float64)
-        phi_of(M, PH[0], Ms_inv)
+        work = carray(_ptr(C[_PHIWORK]), (2, m, m), np.float64)
+        phi_of(M, PH[0], Ms_inv, work)
         if C[_MDOT] != 0:
-            phidot_of(M, Mdot, PH[0], Ms_inv, PH[1])
+            phidot_of(M, Mdot, PH[0], Ms_inv, PH[1], work)
 
 
 @njit(cache=True, inline="always")

@@ -256,10 +256,11 @@ def inertia_context(*, layout, data, M: np.ndarray, PH: np.ndarray, Ms_inv: np.n
     ``layout``'s index into it; ``data``: the plant's own, or with ``evaluated`` the evaluated
     model's, whose position pass the callback runs), Mdot by RNE polarisation in that data
     when ``mdot_fns`` (mj_rne, mj_comVel) are given, and either q_L = sum phi_i q_i into
-    ``qL_pos`` (``holonomic``: constant phi in PH[0]) or phi(q), phidot into PH."""
+    ``qL_pos`` (``holonomic``: constant phi in PH[0]) or phi(q), phidot into PH (with the
+    (2, m, m) scratch ``phiwork`` made here)."""
     n, m = layout.n, layout.m
     index = np.where(layout.M_present, layout.M_index, -1).astype(np.int64)
-    arrays = {"M": M, "msrc": data.M, "midx": index, "msinv": Ms_inv, "PH": PH}
+    arrays = {"M": M, "msrc": data.M, "midx": index, "msinv": Ms_inv, "PH": PH, "phiwork": np.zeros((2, m, m))}
     scalars = {"inertia": _kernels.INERTIA_EVALUATED if evaluated else _kernels.INERTIA_PLANT,
                "nmsrc": data.M.size, "holo": int(holonomic), "mdot": int(mdot_fns is not None)}
     if mdot_fns is not None:

@@ -43,7 +43,7 @@ from ._kernels import _call_mj
 # the file whose hash is recorded here (then a change of this line invalidates them); else they
 # are compiled afresh in each process (correct, but ~25 s more at the first sensed run of a
 # process). tests/test_sensed_kernels.py fails, with the new value, until it is updated.
-KERNELS_SHA = "16c313842ad713bf"
+KERNELS_SHA = "fb2c0fe2a741ae50"
 KERNELS_CURRENT = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16] == KERNELS_SHA
 calls_kernels = njit(cache=KERNELS_CURRENT)
 
@@ -186,11 +186,11 @@ E_Y, E_YPREV, E_VD, E_ACC, E_QH, E_VH, E_X, E_P, E_R, E_MBUF, E_FH, E_MD, E_QL =
 
 
 @calls_kernels
-def model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH):
+def model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH, work):
     """M(q^) into M (n, m, m) and its inverse blocks into Minv, Mdot(q^, qdot^) into MD[0]
     with IS[I_MDOT], from the estimate data whose position and velocity passes just ran, and
     with IS[I_INTEG] the law's phi(q^), phidot into PH (the module docstring); nothing for
-    constant inertia."""
+    constant inertia. ``work`` (4, m, m): scratch (rows 1-3: Ms^-1 and the inversions' scratch)."""
     if IS[I_CD] == 0:
         return
     m = M.shape[1]
@@ -198,11 +198,11 @@ def model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH):
     if IS[I_MDOT] != 0:
         _kernels.rne_mdot(EF[4], EF[5], EF[2], EF[3], eqvel, m, RB, MD[1], MD[0])
     for i in range(M.shape[0]):
-        _kernels.inverse(M[i], Minv[i])
+        _kernels.inverse(M[i], Minv[i], work[2])
     if IS[I_INTEG] != 0:
-        Ms_inv = np.empty((m, m))
-        _kernels.phi_of(M, PH[0], Ms_inv)
-        _kernels.phidot_of(M, MD[0], PH[0], Ms_inv, PH[1])
+        Ms_inv = work[1]
+        _kernels.phi_of(M, PH[0], Ms_inv, work[2:])
+        _kernels.phidot_of(M, MD[0], PH[0], Ms_inv, PH[1], work[2:])
 
 
 @njit(cache=True, inline="always")
@@ -220,14 +220,14 @@ def forward_at(EF, q, qdot, eqpos, eqvel):
 
 
 @calls_kernels
-def stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD):
+def stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD, work):
     """The integrated decomposition's phi(q) = Ms(q)^-1 M_i(q) at the true state (q, qdot)
     (n, m) into MD[3]: the estimate model's position and velocity passes there (into its data's
-    ``eqpos``, ``eqvel``), M gathered into MD[2], as the compiled callback forms them at a stage."""
-    m = q.shape[1]
+    ``eqpos``, ``eqvel``), M gathered into MD[2], as the compiled callback forms them at a stage
+    (``work`` (4, m, m): scratch, rows 1-3, as :func:`model_terms`'s)."""
     forward_at(EF, q, qdot, eqpos, eqvel)
     _kernels.gather_blocks(MS, MX, MD[2])
-    _kernels.phi_of(MD[2], MD[3], np.empty((m, m)))
+    _kernels.phi_of(MD[2], MD[3], work[1], work[2:])
 
 
 @calls_kernels
@@ -241,7 +241,8 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
     by (3.3) with the phi of PH[0] (constant, or phi(q^)), the law kernel on the estimates (T_a, T, s in
     OUT[0], OUT[1], OUT[4]; its ctrl into the scratch ``uctrl``, the agents' actuators then
     copied to ``ctrl``: the q_L integrators keep the true qdot_L), and the acceleration the law
-    expects into E[E_ACC]. F^ is E[E_FH] when IS[I_HASF]. Sets FS[F_V] (the law's V)."""
+    expects into E[E_ACC]. F^ is E[E_FH] when IS[I_HASF]. Sets FS[F_V] (the law's V). ``work``
+    (4, m, m): the kernels' scratch (row 0 :func:`expect`'s, rows 1-3 :func:`model_terms`')."""
     est, first = IS[I_EST], IS[I_COUNT] == 0
     if est != EXACT:
         measure(H, IS[I_COUNT], q, W[IS[I_WNEXT]], NZ[0], NZ[1], E[E_Y])
@@ -252,7 +253,7 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
              FS[F_TS], FS[F_ALPHA], FS[F_Q00], FS[F_Q01], FS[F_Q11], qh, vh)
     n, m = q.shape
     forward_at(EF, qh, vh, eqpos, eqvel)
-    model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH)
+    model_terms(IS, EF, eqvel, MS, MX, MD, RB, M, Minv, PH, work)
     _kernels.average_of(PH[0], qh, qLh)
     has_f = IS[I_HASF] != 0
     Fh, mbuf = E[E_FH], E[E_MBUF]
@@ -266,7 +267,7 @@ def sample(IS, FS, q, qdot, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, ref, P
     for i in range(n):
         for k in range(m):
             ctrl[IX[0, i, k]] = uctrl[IX[0, i, k]]
-    expect(OUT[1], bias, passive, Fh, has_f, E[E_MD], Minv, IS[I_DIAG] != 0, work, E[E_ACC])
+    expect(OUT[1], bias, passive, Fh, has_f, E[E_MD], Minv, IS[I_DIAG] != 0, work[0, 0], E[E_ACC])
 
 
 @njit(cache=True)
@@ -316,7 +317,7 @@ def boundary(k, row, t, IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqve
     row ``row`` (>= 0) of the recorder (:func:`record`)."""
     phi = PH[0]
     if IS[I_INTEG] != 0:  # S(q) of the true state (the estimate model evaluated there, then at q^)
-        stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD)
+        stage_phi(EF, q, qdot, eqpos, eqvel, MS, MX, MD, work)
         phi = MD[3]
     rate_L(phi, qdot, qLd)
     for a in range(qLd.shape[0]):

@@ -207,6 +207,7 @@ class KernelStage:
         self.plant, self.refs, self.dist, self.clock, self.rec, self.hold = plant, refs, dist, clock, recorder, hold
         self.law, p1, p2, p3, p4, self.switching, self.bl = fast
         self.Ms_inv = np.empty((m, m))
+        self.phi_work = np.zeros((2, m, m))  # phi_of's and phidot_of's scratch (no allocation per stage)
         self.no_mdot = np.zeros((1, 1, 1))
         self.qpos, self.qvel, self.act, self.ctrl = d.qpos, d.qvel, d.act, d.ctrl  # views into d (d_ is d)
         self.q, self.qdot = self.qpos.reshape(n, m), self.qvel.reshape(n, m)
@@ -231,7 +232,7 @@ class KernelStage:
         the constant inertia blocks (n, m, m) the exact-model law reads."""
         m = plant.layout.m
         if plant.constant_M:
-            _kernels.phi_of(plant.M0, self.PH[0], self.Ms_inv)
+            _kernels.phi_of(plant.M0, self.PH[0], self.Ms_inv, self.phi_work)
             self.phi_W = self.PH[0].copy()  # the phi the law uses, bit for bit
         if plant.holonomic:  # constant S: phi fixed, phidot = 0; q_L = sum phi_i q_i read from qL_pos
             self.PH[0] = self.phi_W
@@ -268,9 +269,9 @@ class KernelStage:
         M = terms.M
         Mdot = terms.Mdot if self.need_mdot else self.no_mdot
         if not (plant.constant_M or plant.holonomic):
-            _kernels.phi_of(M, PH[0], self.Ms_inv)
+            _kernels.phi_of(M, PH[0], self.Ms_inv, self.phi_work)
             if terms.Mdot is not None:
-                _kernels.phidot_of(M, Mdot, PH[0], self.Ms_inv, PH[1])
+                _kernels.phidot_of(M, Mdot, PH[0], self.Ms_inv, PH[1], self.phi_work)
         return terms.h, None, M, Mdot
 
     def __call__(self, m_, d_) -> None:

@@ -107,12 +107,12 @@ class SensedKernelStage:
         if cd and not integ:
             self.PH[0] = plant.phi_W
         else:
-            _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)))
+            _kernels.phi_of(self.M, self.PH[0], np.empty((m, m)), np.zeros((2, m, m)))
         self.phi = self.PH[0]
         if integ:
             self.phi = self.MD[3]
             sk.stage_phi(self.EF, self.q, self.qdot, self.terms_data.qpos, self.terms_data.qvel, self.MS, self.MX,
-                         self.MD)
+                         self.MD, self.work)
         self.Minv = np.zeros((n, m, m))
         diag = not cd and not (self.M * (1.0 - np.eye(m))).any()
         if not diag:
@@ -169,7 +169,7 @@ class SensedKernelStage:
         q_ = cfg.process_noise ** 2
         self.FS[:5] = (Ts, 1.0 - np.exp(-2 * np.pi * cfg.cutoff * Ts), q_ * Ts ** 4 / 4, q_ * Ts ** 3 / 2,
                        q_ * Ts ** 2)
-        self.work = np.zeros(m)
+        self.work = np.zeros((4, m, m))  # the kernels' scratch (no allocation per sample or stage)
 
     @staticmethod
     def rate(phi: np.ndarray, qdot: np.ndarray) -> np.ndarray:
@@ -187,7 +187,7 @@ class SensedKernelStage:
     def __call__(self, m_, d_) -> None:
         if self.IS[sk.I_INTEG]:  # phi(q) of the stage's state (the compiled callback forms it too)
             sk.stage_phi(self.EF, self.q, self.qdot, self.terms_data.qpos, self.terms_data.qvel, self.MS, self.MX,
-                         self.MD)
+                         self.MD, self.work)
         sk.rate_L(self.phi, self.qdot, self.qLd)
         self.ctrl[self.layout.ql_actuators] = self.qLd
         step, boundary, row = self.clock.take_boundary()
