@@ -51,6 +51,39 @@ def test_decomposition_kernels_equal_numpy(n, m, mdot):
         np.testing.assert_allclose(out, D.Madot(x), atol=1e-11 * np.abs(M).max())
 
 
+@pytest.mark.parametrize("n,m", [(2, 1), (3, 2), (3, 6), (40, 3)])
+def test_the_kernels_scratch_arguments_change_no_bit(n, m):
+    """phi_of, phidot_of, inverse and S_inv_mul with the scratch arrays the per-stage callers
+    pass (so that numba allocates nothing per call: the compiled callback's ``phiwork`` slot, the
+    sensing kernels' ``work``) give the very bits of the forms that allocate their own, whatever
+    the scratch held before (NaN, or the last call's values), and leave the inputs untouched.
+    Bit-equality is what the runs' bit-identity needs; the forms are checked against numpy above."""
+    rng = np.random.default_rng(10 * n + m)
+    M, Mdot = _problem(rng, n, m, True)
+    M0, Mdot0 = M.copy(), Mdot.copy()
+    phi, Ms_inv, phidot = np.empty((n, m, m)), np.empty((m, m)), np.empty((n, m, m))
+    K.phi_of(M, phi, Ms_inv)
+    K.phidot_of(M, Mdot, phi, Ms_inv, phidot)
+    inv = np.empty((m, m))
+    K.inverse(M[0], inv)
+    x = rng.normal(size=(n, m))
+    y = np.empty((n, m))
+    K.S_inv_mul(phi, x, y)
+    for fill in (np.nan, None):
+        work, W, corr = np.full((2, m, m), np.nan), np.full((m, m), np.nan), np.full(m, np.nan)
+        if fill is None:  # what an earlier call left there
+            work[:], W[:], corr[:] = rng.normal(size=(2, m, m)), Ms_inv, y[0]
+        phi2, Ms_inv2, phidot2, inv2, y2 = (np.full_like(a, np.nan) for a in (phi, Ms_inv, phidot, inv, y))
+        K.phi_of(M, phi2, Ms_inv2, work)
+        K.phidot_of(M, Mdot, phi2, Ms_inv2, phidot2, work)
+        K.inverse(M[0], inv2, W)
+        K.S_inv_mul(phi2, x, y2, corr)
+        for a, b in ((phi, phi2), (Ms_inv, Ms_inv2), (phidot, phidot2), (inv, inv2), (y, y2)):
+            assert a.tobytes() == b.tobytes()
+        assert np.array_equal(M, M0) and np.array_equal(Mdot, Mdot0)
+    np.testing.assert_allclose(inv @ M[0], np.eye(m), atol=1e-12)  # (W is elimination scratch, not the result)
+
+
 def _stage(law, params, n, m, M, Mdot, rng, switching=0, bl=1.0):
     q, qdot, h = rng.normal(size=(3, n, m))
     act = rng.normal(size=m)

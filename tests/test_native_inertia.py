@@ -297,3 +297,86 @@ def test_a_constant_inertia_estimate_of_arms_under_the_holonomic_decomposition()
     b = simulate(plant.model, plant.layout, native=False, estimate=ModelTerms(em, el), **_kwargs(sc))
     assert a.control_path == "compiled", a.control_path_reason
     _assert_identical(a, b)
+
+
+_ALLOC_PROBE = r"""
+import json, sys
+import numpy as np
+import formation_mj
+from formation_mj.simulation import _kernels as K
+from numba.core.runtime import rtsys
+
+def allocs():
+    return rtsys.get_allocation_stats().alloc
+
+try:
+    allocs()
+except RuntimeError as exc:  # numba ignored NUMBA_NRT_STATS=1
+    print("NOSTATS " + str(exc))
+    sys.exit(0)
+from numba import njit
+
+@njit
+def bare(M, phi, Ms_inv, work):  # the form without scratch (work unused: the same arguments to unbox)
+    K.phi_of(M, phi, Ms_inv)
+
+@njit
+def scratch(M, phi, Ms_inv, work):
+    K.phi_of(M, phi, Ms_inv, work)
+
+args = (np.ones((2, 1, 1)), np.empty((2, 1, 1)), np.empty((1, 1)), np.zeros((2, 1, 1)))
+counts = []
+for f in (bare, scratch, bare, scratch):
+    a = allocs()
+    f(*args)
+    counts.append(allocs() - a)
+counted = counts[2] - counts[3]  # phi_of's own arrays (sum M, its elimination)
+out = {}
+for name, (short, long_, base_dir) in json.loads(sys.argv[1]).items():
+    got = []
+    for d in (short, long_, short, long_):  # (each twice: the first pair loads what a run loads once)
+        sc = formation_mj.scenario_from_dict(d, base_dir=base_dir)
+        a = allocs()
+        r = formation_mj.run(sc)
+        got.append((allocs() - a, r.control_path, r.control_path_reason))
+    out[name] = got[2:]
+print("RESULT " + json.dumps({"counted": counted, "runs": out}))
+"""
+
+
+def test_integrated_arm_stages_allocate_nothing_in_compiled_code():
+    """Under the integrated decomposition every stage forms phi(q) and phidot (and sliding
+    mode's Mdot_a products, a sensed run phi(q) at each stage and the model terms at each
+    sample) in compiled code; the scratch comes with the run's context, so no numba heap
+    allocation is made per step: numba's own allocation counter (NUMBA_NRT_STATS, in a fresh
+    process) reads the same for a 10-step and a 60-step run. (Before: 16 allocations a step
+    under computed torque, 21 under sliding mode, 15 sensed.) The counter is checked to count:
+    phi_of without scratch makes 2 arrays more than with it."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    cases = {}
+    for agent, law, sensing in (("arm_2link", "ct", None), ("arm_2link", "smc", None), ("arm_6dof", "ct", None),
+                                ("arm_2link", "ct", "kalman"), ("arm_6dof", "smc", "differentiation")):
+        pair = []
+        for steps in (10, 60):
+            d = _arm(agent, law, "integrated")
+            d["duration"] = steps * d["sim"]["timestep"]
+            if sensing is not None:
+                m = len(d["agents"]["initial_positions"][0])
+                d["sensing"] = {"rate": 100.0, "position_noise": [0.001] * m, "velocity": sensing}
+            pair.append(d)
+        cases[f"{agent} {law} {sensing}"] = (*pair, str(SCENARIOS))
+    proc = subprocess.run([sys.executable, "-c", _ALLOC_PROBE, json.dumps(cases)], capture_output=True, text=True,
+                          cwd=ROOT, env={**os.environ, "NUMBA_NRT_STATS": "1"}, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.splitlines()
+    if any(x.startswith("NOSTATS") for x in lines):
+        pytest.skip(f"numba keeps no allocation statistics here: {lines}")
+    got = json.loads([x for x in lines if x.startswith("RESULT ")][-1][7:])
+    assert got["counted"] == 2
+    for name, ((short, path, why), (long_, path2, why2)) in got["runs"].items():
+        assert path == path2 == "compiled" and why is None and why2 is None, (name, why, why2)
+        assert long_ == short, f"{name}: {(long_ - short) / 50} numba heap allocations per step"
