@@ -346,29 +346,32 @@ print("RESULT " + json.dumps({"counted": counted, "runs": out}))
 
 def test_integrated_arm_stages_allocate_nothing_in_compiled_code():
     """Under the integrated decomposition every stage forms phi(q) and phidot (and sliding
-    mode's Mdot_a products, a sensed run phi(q) at each stage and the model terms at each
-    sample) in compiled code; the scratch comes with the run's context, so no numba heap
-    allocation is made per step: numba's own allocation counter (NUMBA_NRT_STATS, in a fresh
-    process) reads the same for a 10-step and a 60-step run. (Before: 16 allocations a step
-    under computed torque, 21 under sliding mode, 15 sensed.) The counter is checked to count:
-    phi_of without scratch makes 2 arrays more than with it."""
+    mode's Mdot_a products, also under the holonomic one; a sensed run phi(q) at each stage and
+    the model terms at each sample) in compiled code; the scratch comes with the run's context,
+    so no numba heap allocation is made per step: numba's own allocation counter
+    (NUMBA_NRT_STATS, in a fresh process) reads the same for a 10-step and a 60-step run.
+    (Before: 16 allocations a step under computed torque, 21 under sliding mode, 5 holonomic
+    sliding mode, 15 sensed.) The counter is checked to count: phi_of without scratch makes 2
+    arrays more than with it."""
     import json
     import os
     import subprocess
     import sys
 
     cases = {}
-    for agent, law, sensing in (("arm_2link", "ct", None), ("arm_2link", "smc", None), ("arm_6dof", "ct", None),
-                                ("arm_2link", "ct", "kalman"), ("arm_6dof", "smc", "differentiation")):
+    for agent, law, sensing, kind in (("arm_2link", "ct", None, "integrated"), ("arm_2link", "smc", None, "integrated"),
+                                      ("arm_6dof", "ct", None, "integrated"), ("arm_2link", "smc", None, "holonomic"),
+                                      ("arm_2link", "ct", "kalman", "integrated"),
+                                      ("arm_6dof", "smc", "differentiation", "integrated")):
         pair = []
         for steps in (10, 60):
-            d = _arm(agent, law, "integrated")
+            d = _arm(agent, law, kind)
             d["duration"] = steps * d["sim"]["timestep"]
             if sensing is not None:
                 m = len(d["agents"]["initial_positions"][0])
                 d["sensing"] = {"rate": 100.0, "position_noise": [0.001] * m, "velocity": sensing}
             pair.append(d)
-        cases[f"{agent} {law} {sensing}"] = (*pair, str(SCENARIOS))
+        cases[f"{agent} {law} {sensing} {kind}"] = (*pair, str(SCENARIOS))
     proc = subprocess.run([sys.executable, "-c", _ALLOC_PROBE, json.dumps(cases)], capture_output=True, text=True,
                           cwd=ROOT, env={**os.environ, "NUMBA_NRT_STATS": "1"}, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
