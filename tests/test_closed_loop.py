@@ -301,3 +301,54 @@ def test_sampled_at_the_timestep_holds_over_each_step():
     samp = _run(seed(duration=2.0, sim={"control": "sampled", "control_period": 0.01}))
     assert np.abs(samp.e - cont.e).max() > 1e-6
     assert np.abs(samp.e[-1]).max() < 0.5 * np.abs(samp.e[0]).max()
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "python"])
+def test_mujoco_profiling_timer_is_off_during_a_run_and_restored_after(native, monkeypatch):
+    """The bindings' default ``mjcb_time`` reads the clock at each of a step's 82 timer calls;
+    a run sets it to NULL (simulation._native.timer_off): the run's data counts its timed
+    sections with zero duration, the timer is back after the run (a step then has a
+    duration) and after a run that raised, and the run's arrays are those of a run with the
+    timer on, bit for bit."""
+    import ctypes
+    import contextlib
+
+    import mujoco
+
+    from formation_mj import controllers
+    from formation_mj.simulation import _native
+    from formation_mj.simulation.sim import simulate
+
+    sc = formation_mj.scenario_from_dict(seed(duration=0.5))
+    plant = formation_mj.build_plant(sc)
+    slot = ctypes.c_void_p.in_dll(_native._library(), "mjcb_time")
+    default = slot.value
+    assert default, "the bindings no longer install a default timer: timer_off has nothing to do"
+    kw = dict(controller=controllers.get(sc.controller), params=sc.controller_params, reference=sc.reference,
+              estimate=None, q0=sc.agents.initial_positions, v0=sc.agents.initial_velocities, duration=sc.duration,
+              native=native)
+    d = mujoco.MjData(plant.model)
+    off = simulate(plant.model, plant.layout, data=d, **kw)
+    assert off.control_path == ("compiled" if native else "python")
+    step = d.timer[mujoco.mjtTimer.mjTIMER_STEP]
+    assert step.number == 50 and step.duration == 0.0
+    assert slot.value == default
+    mujoco.mj_step(plant.model, d)
+    assert d.timer[mujoco.mjtTimer.mjTIMER_STEP].duration > 0.0  # the bindings' timer is back
+
+    class Broken:
+        def sample(self, times, out=None):
+            raise RuntimeError("boom")
+
+        __call__ = sample
+
+    with pytest.raises(RuntimeError, match="boom"):
+        simulate(plant.model, plant.layout, **{**kw, "reference": Broken()})
+    assert slot.value == default
+
+    monkeypatch.setattr(_native, "timer_off", contextlib.nullcontext)
+    d_on = mujoco.MjData(plant.model)
+    on = simulate(plant.model, plant.layout, data=d_on, **kw)
+    assert d_on.timer[mujoco.mjtTimer.mjTIMER_STEP].duration > 0.0  # (this run was timed)
+    for k, v in on.arrays().items():
+        np.testing.assert_array_equal(off.arrays()[k], v, err_msg=k)

@@ -42,6 +42,7 @@ the data after a bad state, reports the divergence).
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import re
@@ -218,6 +219,32 @@ def function_address(name: str) -> int | None:
     if lib is None or not hasattr(lib, name):
         return None
     return ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
+
+
+@contextlib.contextmanager
+def timer_off():
+    """MuJoCo's profiling timer off for the block, restored after (also on an exception).
+
+    ``mjcb_time`` is a global of MuJoCo's C API that every timed section of a step reads at
+    its start and end (``TM_START`` / ``TM_END``: 41 sections, so 82 calls, in an RK4 step of
+    the seed's 4 point masses). The Python bindings install a default timer there (a function
+    of their ``_callbacks`` module that reads the clock); ``mujoco.set_mjcb_time(None)`` leaves
+    it in place, so the global of the library the bindings use (:func:`_library`) is set to
+    NULL here. MuJoCo then skips the clock readings: only the durations in ``mjData.timer``
+    stay 0 (their counts still grow), which formation_mj never reads, and the physics is the
+    same, bit for bit. Without that library the timer is left as it is (same results, slower).
+    """
+    lib = _library()
+    if lib is None:
+        yield
+        return
+    slot = ctypes.c_void_p.in_dll(lib, "mjcb_time")
+    saved = slot.value
+    slot.value = None
+    try:
+        yield
+    finally:
+        slot.value = saved
 
 
 # The arguments (names, in order) that the bindings give MuJoCo's C functions the compiled

@@ -1,5 +1,6 @@
-"""The step loop: ``mj_step`` N times with the law stage installed as ``mjcb_control`` for the
-run only (the previous callback and warning handler are restored on every exit path), the
+"""The step loop: ``mj_step`` N times with the law stage installed as ``mjcb_control`` and
+MuJoCo's profiling timer off (:func:`formation_mj.simulation._native.timer_off`) for the run
+only (the previous callback, timer and warning handler are restored on every exit path), the
 divergence checks, contacts between agents, progress and Ctrl-C.
 
 With the compiled callback the steps themselves run in compiled code too
@@ -72,9 +73,10 @@ class StepLoop:
         _native.install_context(self.C)
         mujoco.set_mjcb_control(self.callback)
         # MuJoCo's own warnings are kept: an instability one for the divergence reason, the others
-        # (a full contact arena, ...) in ``notes``, not printed nor appended to MUJOCO_LOG.TXT
+        # (a full contact arena, ...) in ``notes``, not printed nor appended to MUJOCO_LOG.TXT.
+        # MuJoCo's profiling timer is off (the bindings' default costs ~30 % of a small model's step).
         try:
-            with captured(self.warnings):
+            with captured(self.warnings), _native.timer_off():
                 self._steps()
         except KeyboardInterrupt:
             if not self.catch_interrupt:
