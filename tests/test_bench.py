@@ -36,7 +36,7 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
     assert doc["versions"]["mujoco"] and doc["versions"]["numpy"]
 
     seed = doc["seed"]
-    for k in ("ratio_full", "ratio_sim", "bare_s", "full_s", "sim_s"):
+    for k in ("ratio_full", "ratio_sim", "bare_s", "full_s", "sim_s", "bare_timer_s", "ratio_sim_vs_timer"):
         assert _positive_finite(seed[k]), (k, seed[k])
     sizes = [p["n"] for p in doc["scaling"]["points"]]
     assert len(sizes) == 3 and sizes == sorted(sizes)

@@ -11,7 +11,9 @@ Sections (keys of the JSON document):
   start-up (build the plant, :func:`formation_mj.run`, write the rrd to a temporary file) ÷
   bare ``mujoco.mj_step`` of the same compiled model for the same number of steps (fresh
   MjData, same initial state, no controller); the simulation-only ratio (``run`` with the plant
-  already built) separately.
+  already built) separately. Both again ÷ the bare loop with the bindings' default profiling
+  timer on (``*_vs_timer``): every other bare figure has it off, as a run has (see
+  :func:`bare_steps`), so that the ratios compare the same physics.
 * ``scaling``: point-mass groups at n = 10, 100, 1000 (computed torque, 10 s, dt 0.01, RK4,
   continuous): ratio to bare physics, microseconds per step, and the growth t(1000)/t(100);
   also the ratio with every array the run derives on access (qa, qa_des, e, edot, u, T_a;
@@ -54,6 +56,7 @@ comparable with the targets and are marked n/a.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import gc
 import json
@@ -75,6 +78,7 @@ from ..controllers import get as get_controller
 from ..controllers import computed_torque as _ct
 from ..maths.decomposition import block_diag, dense_S
 from ..model.scenario import read_toml
+from ..simulation import _native
 from ..simulation.runner import build_estimate
 from ..simulation.sim import simulate
 from ..model.terms import ModelTerms
@@ -85,6 +89,10 @@ SEED_SCENARIO = ROOT / "scenarios" / "seed_ch6_ct.toml"
 TARGETS = {
     "seed_ratio": ("<=", 2.0),  # (issue 17 raised these: 3x and 1.3x before)
     "seed_sim_ratio": ("<=", 1.2),
+    # the same two ÷ a bare loop with the bindings' default profiling timer on (a plain user loop; the
+    # figures above divide by bare physics with the timer off, as in a run: the same physics)
+    "seed_ratio_vs_timer": ("<=", 2.0),
+    "seed_sim_ratio_vs_timer": ("<=", 1.2),
     "n1000_ratio": ("<=", 1.2),
     "growth_1000_100": ("<=", 12.0),
     "peak_rss_bytes": ("<=", 1e9),
@@ -264,21 +272,25 @@ def _timed(fn):
     return time.perf_counter() - t0, out
 
 
-def bare_steps(model: mujoco.MjModel, layout, q0, v0, nsteps: int) -> float:
+def bare_steps(model: mujoco.MjModel, layout, q0, v0, nsteps: int, *, timer: bool = False) -> float:
     """Wall time of ``nsteps`` bare ``mj_step`` calls (fresh MjData, the scenario's initial
-    state, no controller, no control callback)."""
+    state, no controller, no control callback), with MuJoCo's profiling timer off as in a
+    run (:func:`formation_mj.simulation._native.timer_off`), so that a ratio compares the same
+    physics; ``timer=True``: with the bindings' default timer on, as a plain ``mj_step`` loop
+    of the user's own runs it."""
     d = mujoco.MjData(model)
     d.qpos[np.asarray(layout.qpos_adr).ravel()] = np.asarray(q0, dtype=float).ravel()
     d.qvel[np.asarray(layout.dof_adr).ravel()] = np.asarray(v0, dtype=float).ravel()
     previous = mujoco.get_mjcb_control()
     mujoco.set_mjcb_control(None)
     try:
-        gc.collect()
-        step = mujoco.mj_step
-        t0 = time.perf_counter()
-        for _ in range(nsteps):
-            step(model, d)
-        return time.perf_counter() - t0
+        with contextlib.nullcontext() if timer else _native.timer_off():
+            gc.collect()
+            step = mujoco.mj_step
+            t0 = time.perf_counter()
+            for _ in range(nsteps):
+                step(model, d)
+            return time.perf_counter() - t0
     finally:
         mujoco.set_mjcb_control(previous)
 
@@ -297,7 +309,7 @@ def bench_seed(cfg: Config) -> dict:
 
     probe = build_plant(sc)
     nsteps = _nsteps(sc)
-    bare, full, sim, build, rec = [], [], [], [], []
+    bare, full, sim, build, rec, timed = [], [], [], [], [], []
     # Repetition 0 is the process's first use of the plant builder, the simulation loop and
     # rerun (one-time initialisation that a `formation-mj run` process pays once): reported as
     # the cold figure; the figure is the best of the next SEED_REPEATS (at least cfg.repeats)
@@ -307,6 +319,8 @@ def bench_seed(cfg: Config) -> dict:
         for r in range(warm + 1):
             bare.append(bare_steps(probe.model, probe.layout, sc.agents.initial_positions,
                                    sc.agents.initial_velocities, nsteps))
+            timed.append(bare_steps(probe.model, probe.layout, sc.agents.initial_positions,
+                                    sc.agents.initial_velocities, nsteps, timer=True))
             path = Path(tmp) / f"seed_{r}.rrd"
             gc.collect()
             t0 = time.perf_counter()
@@ -334,13 +348,18 @@ def bench_seed(cfg: Config) -> dict:
         "bare_s": b, "full_s": min(full), "sim_s": min(sim),
         "build_s": min(build), "recording_s": min(rec), "rrd_bytes": rrd_bytes,
         "ratio_full": min(full) / b, "ratio_sim": min(sim) / b,
+        "bare_timer_s": min(timed), "ratio_full_vs_timer": min(full) / min(timed),
+        "ratio_sim_vs_timer": min(sim) / min(timed),
         "full_s_first": cold, "ratio_full_first": cold / b, "warm_repetitions": warm,
         "us_per_step_full": min(full) / nsteps * 1e6, "us_per_step_bare": b / nsteps * 1e6,
-        "samples": {"bare_s": bare, "full_s": full, "sim_s": sim, "build_s": build, "recording_s": rec},
+        "samples": {"bare_s": bare, "bare_timer_s": timed, "full_s": full, "sim_s": sim, "build_s": build,
+                    "recording_s": rec},
         "control_path": _path(result),
         "what": "full = build_plant + formation_mj.run + write_recording (rrd to a temp file); "
                 "sim = formation_mj.run with the plant built; bare = mj_step loop, same model, "
-                "same steps, fresh MjData, same initial state, no controller",
+                "same steps, fresh MjData, same initial state, no controller, MuJoCo's profiling timer "
+                "off as in the run; bare_timer = the same loop with the bindings' default timer on "
+                "(a plain mj_step loop): *_vs_timer ratios divide by it",
     }
 
 
@@ -766,6 +785,10 @@ def _seed_rows(doc: dict) -> list:
         ("seed_ratio", f"seed ({seed['n']} agents, {seed['duration_s']:g} s): full run / bare", seed["ratio_full"], "x",
          seed["control_path"]),
         ("seed_sim_ratio", "seed: simulation alone / bare", seed["ratio_sim"], "x", seed["control_path"]),
+        ("seed_ratio_vs_timer", "seed: full run / bare with the bindings' timer on", seed["ratio_full_vs_timer"], "x",
+         seed["control_path"]),
+        ("seed_sim_ratio_vs_timer", "seed: simulation alone / bare with the bindings' timer on",
+         seed["ratio_sim_vs_timer"], "x", seed["control_path"]),
     ]
 
 
