@@ -147,6 +147,70 @@ def _vec3(xyz: np.ndarray, component=rr.components.Position3D) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(flat, type=component.arrow_type())
 
 
+class _ArrowBatch:
+    """An arrow array as a ``rr.ComponentBatchLike`` (the array as it is)."""
+
+    __slots__ = ("_values",)
+
+    def __init__(self, values: pa.Array):
+        self._values = values
+
+    def as_arrow_array(self) -> pa.Array:
+        return self._values
+
+
+class _Components:
+    """Component arrays logged as they are through rerun's ``AsComponents`` interface:
+    ``rec.log(path, _style(rr.Points3D, colors=..., radii=...))`` stores what
+    ``rec.log(path, rr.Points3D.from_fields(colors=..., radii=...))`` stores for the same arrays,
+    without the archetype's per-field converters and attrs checks (~50 us a log)."""
+
+    __slots__ = ("_batches",)
+
+    def __init__(self, pairs):
+        self._batches = [rr.DescribedComponentBatch(_ArrowBatch(values), descriptor) for descriptor, values in pairs]
+
+    def as_component_batches(self) -> list:
+        return self._batches
+
+
+_DESCRIPTORS: dict = {}
+
+
+def _style(archetype, **arrays) -> _Components:
+    """The components ``arrays`` (name -> arrow array of the component's type; None: left out)
+    under ``archetype``'s own descriptors (``archetype.descriptor_<name>()``)."""
+    pairs = []
+    for name, values in arrays.items():
+        if values is None:
+            continue
+        key = (archetype, name)
+        if key not in _DESCRIPTORS:
+            _DESCRIPTORS[key] = getattr(archetype, f"descriptor_{name}")()
+        pairs.append((_DESCRIPTORS[key], values))
+    return _Components(pairs)
+
+
+def _texts(labels, component=rr.components.Text) -> pa.Array:
+    """Strings -> rerun's ``Text`` (or ``component``: ``Name``), utf8."""
+    return pa.array(list(labels), type=component.arrow_type())
+
+
+def _floats(values, component) -> pa.Array:
+    """Numbers -> a float32 component (``StrokeWidth``, ``Radius``)."""
+    return pa.array(np.asarray(values, dtype=np.float32).reshape(-1), type=component.arrow_type())
+
+
+def _radius(ui_points: float) -> pa.Array:
+    """One radius in UI points (rerun's ``Radius.ui_points``: stored negative)."""
+    return _floats([rr.Radius.ui_points(ui_points)], rr.components.Radius)
+
+
+def _flag(value: bool) -> pa.Array:
+    """One ``ShowLabels``."""
+    return pa.array([bool(value)], type=rr.components.ShowLabels.arrow_type())
+
+
 class _Batch:
     """Component columns of several entities on one time index, sent with one
     ``rr.send_record_batch``: rerun makes one chunk per entity from each column's ``rerun:*``
@@ -253,7 +317,8 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
         dmin = min_agent_distance(result.q)
         if np.isfinite(dmin).all():
             path = entity_path("contacts", "min_distance")
-            rec.log(path, rr.SeriesLines(names=["min agent distance"], colors=[(200, 40, 40)], widths=[1.5]),
+            rec.log(path, _style(rr.SeriesLines, names=_texts(["min agent distance"], rr.components.Name),
+                                 colors=_colors([(200, 40, 40)]), widths=_floats([1.5], rr.components.StrokeWidth)),
                     static=True, strict=True)
             rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
                              columns=rr.Scalars.columns(scalars=dmin), strict=True)
@@ -482,29 +547,29 @@ def _log_paths(rec, frames: _Batch, n, pos, pos_des, tv, scale) -> None:
     rgb = _agent_colors(n)
     colors = _colors(rgb)
     light = _colors((rgb.astype(np.float32) * 0.5 + 127.5).astype(np.uint8))
-    labels = _agent_labels(n)
+    labels = _texts(_agent_labels(n))
     show = n <= MAX_LABELLED_AGENTS
     F = len(tv)
-    rec.log("/world/trails", rr.LineStrips3D(_strips(pos.transpose(1, 0, 2)), colors=colors,
-                                             radii=rr.Radius.ui_points(1.5), labels=labels, show_labels=False),
+    rec.log("/world/trails", _style(rr.LineStrips3D, strips=_strips(pos.transpose(1, 0, 2)), colors=colors,
+                                    radii=_radius(1.5), labels=labels, show_labels=_flag(False)),
             static=True, strict=True)
-    rec.log("/world/desired_trails", rr.LineStrips3D(_strips(pos_des.transpose(1, 0, 2)), colors=light,
-                                                     radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
-    rec.log("/world/desired", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0), labels=labels,
-                                                      show_labels=False), static=True, strict=True)
+    rec.log("/world/desired_trails", _style(rr.LineStrips3D, strips=_strips(pos_des.transpose(1, 0, 2)), colors=light,
+                                            radii=_radius(1.0)), static=True, strict=True)
+    rec.log("/world/desired", _style(rr.Points3D, colors=colors, radii=_radius(6.0), labels=labels,
+                                     show_labels=_flag(False)), static=True, strict=True)
     positions = rr.Points3D.descriptor_positions()
     frames.add_rows("/world/desired", positions, _vec3(pos_des), n)
 
     z = (tv * scale).astype(np.float32)
     xyt = np.concatenate([pos[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
     xyt_des = np.concatenate([pos_des[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
-    rec.log("/xyt/trajectories", rr.LineStrips3D(_strips(xyt.transpose(1, 0, 2)), colors=colors,
-                                                 radii=rr.Radius.ui_points(2.0), labels=labels, show_labels=False),
+    rec.log("/xyt/trajectories", _style(rr.LineStrips3D, strips=_strips(xyt.transpose(1, 0, 2)), colors=colors,
+                                        radii=_radius(2.0), labels=labels, show_labels=_flag(False)),
             static=True, strict=True)
-    rec.log("/xyt/desired", rr.LineStrips3D(_strips(xyt_des.transpose(1, 0, 2)), colors=light,
-                                            radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
-    rec.log("/xyt/now", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(5.0), labels=labels,
-                                                show_labels=show), static=True, strict=True)
+    rec.log("/xyt/desired", _style(rr.LineStrips3D, strips=_strips(xyt_des.transpose(1, 0, 2)), colors=light,
+                                   radii=_radius(1.0)), static=True, strict=True)
+    rec.log("/xyt/now", _style(rr.Points3D, colors=colors, radii=_radius(5.0), labels=labels,
+                               show_labels=_flag(show)), static=True, strict=True)
     frames.add_rows("/xyt/now", positions, _vec3(xyt), n)
 
 
@@ -521,13 +586,13 @@ def _log_agents(rec, frames: _Batch, n, pos) -> None:
     not on the middle of their trails); ``world/group``: the group's centroid as a transform
     (with a point at its origin) that the 3-D view's eye tracks."""
     colors = _colors(_agent_colors(n))
-    rec.log("/world/agents", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(4.0),
-                                                     labels=_agent_labels(n), show_labels=n <= MAX_LABELLED_AGENTS),
+    rec.log("/world/agents", _style(rr.Points3D, colors=colors, radii=_radius(4.0), labels=_texts(_agent_labels(n)),
+                                    show_labels=_flag(n <= MAX_LABELLED_AGENTS)),
             static=True, strict=True)
     frames.add_rows("/world/agents", rr.Points3D.descriptor_positions(), _vec3(pos), n)
     centroid = pos.astype(np.float64).mean(axis=1).astype(np.float32)
-    rec.log("/world/group/centre", rr.Points3D([[0.0, 0.0, 0.0]], radii=rr.Radius.ui_points(2.0),
-                                               colors=_colors([(90, 90, 90)])), static=True, strict=True)
+    rec.log("/world/group/centre", _style(rr.Points3D, positions=_vec3(np.zeros((1, 3))), radii=_radius(2.0),
+                                          colors=_colors([(90, 90, 90)])), static=True, strict=True)
     frames.add_rows("/world/group", rr.Transform3D.descriptor_translation(),
                     _vec3(centroid, rr.components.Translation3D), 1)
 
@@ -542,10 +607,10 @@ def _log_formation(rec, frames: _Batch, n, rel, rel_des) -> None:
     labels = _agent_labels(n)
     show = n <= MAX_LABELLED_AGENTS
     r = 7.0 if show else 4.0  # many agents: smaller dots, so neighbours stay apart
-    rec.log("/formation/agents", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(r),
-                                                         labels=labels, show_labels=show), static=True, strict=True)
-    rec.log("/formation/desired", rr.Points3D.from_fields(colors=light, radii=rr.Radius.ui_points(1.6 * r),
-                                                          labels=[f"{x} desired" for x in labels], show_labels=False),
+    rec.log("/formation/agents", _style(rr.Points3D, colors=colors, radii=_radius(r), labels=_texts(labels),
+                                        show_labels=_flag(show)), static=True, strict=True)
+    rec.log("/formation/desired", _style(rr.Points3D, colors=light, radii=_radius(1.6 * r),
+                                         labels=_texts(f"{x} desired" for x in labels), show_labels=_flag(False)),
             static=True, strict=True)
     positions = rr.Points3D.descriptor_positions()
     frames.add_rows("/formation/agents", positions, _vec3(rel), n)
@@ -555,8 +620,7 @@ def _log_formation(rec, frames: _Batch, n, rel, rel_des) -> None:
     descriptor = rr.LineStrips3D.descriptor_strips()
     for ent, pts, color, width in (("/formation/links", rel, (60, 60, 60), 1.5),
                                    ("/formation/desired_links", rel_des, (170, 170, 170), 1.0)):
-        rec.log(ent, rr.LineStrips3D.from_fields(colors=_colors([color]), radii=rr.Radius.ui_points(width)),
-                static=True, strict=True)
+        rec.log(ent, _style(rr.LineStrips3D, colors=_colors([color]), radii=_radius(width)), static=True, strict=True)
         frames.add_rows(ent, descriptor, _strips(pts), 1)  # one strip per frame, the chain 0-1-...-(n-1)
 
 
@@ -590,7 +654,8 @@ def _log_scalar_groups(rec, groups, ns) -> None:
         widths = np.full(K, 1.5, dtype=np.float32)
         if labels[-1].startswith("settling threshold"):
             colors[-1], widths[-1] = (0, 0, 0), 1.0
-        rec.log(path, rr.SeriesLines(names=labels, colors=_colors(colors), widths=widths), static=True, strict=True)
+        rec.log(path, _style(rr.SeriesLines, names=_texts(labels, rr.components.Name), colors=_colors(colors),
+                             widths=_floats(widths, rr.components.StrokeWidth)), static=True, strict=True)
 
 
 # -- time series ------------------------------------------------------------------------------
