@@ -196,6 +196,12 @@ def _texts(labels, component=rr.components.Text) -> pa.Array:
     return pa.array(list(labels), type=component.arrow_type())
 
 
+def _rgba(rgba) -> pa.Array:
+    """(K, 4) RGBA (0-255) -> K packed colours (rerun's ``Color``: 0xRRGGBBAA)."""
+    c = np.asarray(rgba, dtype=np.uint32).reshape(-1, 4)
+    return pa.array((c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | c[:, 3], type=rr.components.Color.arrow_type())
+
+
 def _floats(values, component) -> pa.Array:
     """Numbers -> a float32 component (``StrokeWidth``, ``Radius``)."""
     return pa.array(np.asarray(values, dtype=np.float32).reshape(-1), type=component.arrow_type())
@@ -448,6 +454,11 @@ def _body_poses(model, layout, d, q, rows, roots, root_pos):
     return table, xpos, xmat.reshape(len(rows), len(ids), 3, 3)
 
 
+_BODY_ARCHETYPES = {"ellipsoids": rr.Ellipsoids3D, "boxes": rr.Boxes3D, "capsules": rr.Capsules3D,
+                    "cylinders": rr.Cylinders3D}
+_FILL_SOLID = rr.components.FillModeBatch(rr.components.FillMode.Solid).as_arrow_array()
+
+
 def _log_bodies(rec, model, layout, poses, vns) -> None:
     table, xpos_all, xmat_all = poses
     if not table:
@@ -455,16 +466,15 @@ def _log_bodies(rec, model, layout, poses, vns) -> None:
     F, K = xpos_all.shape[:2]
     block = max(1, _MAX_POSE_VALUES // max(K, 1))
     for kind, g in table.items():
-        ent = BODY_ENTITIES[kind]
         size = g["size"].astype(np.float32)
-        common = dict(colors=g["color"], labels=g["label"], show_labels=False)
+        common = dict(colors=_rgba(g["color"]), labels=_texts(g["label"]), show_labels=_flag(False))
         if kind in ("ellipsoids", "boxes"):
-            static = (rr.Ellipsoids3D if kind == "ellipsoids" else rr.Boxes3D).from_fields(
-                half_sizes=size, fill_mode=rr.components.FillMode.Solid, **common)
+            static = _style(_BODY_ARCHETYPES[kind], half_sizes=_vec3(size, rr.components.HalfSize3D),
+                            fill_mode=_FILL_SOLID, **common)
         else:
-            static = (rr.Capsules3D if kind == "capsules" else rr.Cylinders3D).from_fields(
-                lengths=size[:, 0], radii=size[:, 1], **common)
-        rec.log(ent, static, static=True, strict=True)
+            static = _style(_BODY_ARCHETYPES[kind], lengths=_floats(size[:, 0], rr.components.Length),
+                            radii=_floats(size[:, 1], rr.components.Radius), **common)
+        rec.log(BODY_ENTITIES[kind], static, static=True, strict=True)
 
     for start in range(0, F, block):
         xpos = xpos_all[start:start + block]
