@@ -315,19 +315,18 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     threshold = float(scenario.metrics.threshold)
     series = series_layout(result, names)
     log_series = _log_error_layout(result, threshold)
-    _log_scalar_groups(rec, series + log_series, ns)
     from .metrics import min_agent_distance, planar_positions
 
     distances = n > 1 and planar_positions(scenario)
-    if distances:
-        dmin = min_agent_distance(result.q)
-        if np.isfinite(dmin).all():
-            path = entity_path("contacts", "min_distance")
-            rec.log(path, _style(rr.SeriesLines, names=_texts(["min agent distance"], rr.components.Name),
-                                 colors=_colors([(200, 40, 40)]), widths=_floats([1.5], rr.components.StrokeWidth)),
-                    static=True, strict=True)
-            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
-                             columns=rr.Scalars.columns(scalars=dmin), strict=True)
+    dmin = min_agent_distance(result.q) if distances else None
+    contacts = []  # (the smallest agent distance goes in the series' batch, with its own styling)
+    if dmin is not None and np.isfinite(dmin).all():
+        contacts = [(entity_path("contacts", "min_distance"), dmin.reshape(-1, 1))]
+    _log_scalar_groups(rec, series + log_series, ns, unstyled=contacts)
+    for path, _ in contacts:
+        rec.log(path, _style(rr.SeriesLines, names=_texts(["min agent distance"], rr.components.Name),
+                             colors=_colors([(200, 40, 40)]), widths=_floats([1.5], rr.components.StrokeWidth)),
+                static=True, strict=True)
 
     # Positions of the agents' root bodies at the visual frames, actual and desired.
     roots = np.array([b[0] for b in layout.body_ids], dtype=int)
@@ -647,16 +646,16 @@ def _log_error_layout(result, threshold: float):
     return out
 
 
-def _log_scalar_groups(rec, groups, ns) -> None:
+def _log_scalar_groups(rec, groups, ns, unstyled=()) -> None:
     """The time series: every entity's ``Scalars`` (all N steps) in one record batch on the one
     ``sim_time`` index (one call instead of one ``send_columns`` per entity), sent before their
-    static ``SeriesLines`` are logged so that rerun starts encoding the bulk of the file sooner."""
+    static ``SeriesLines`` are logged so that rerun starts encoding the bulk of the file sooner.
+    ``unstyled``: (path, values (N, K)) sent in the same batch, styled by the caller."""
     columns = _Batch(ns)
     descriptor = rr.Scalars.descriptor_scalars()
-    for path, values, labels in groups:
+    for path, values, K in [(p, v, len(labels)) for p, v, labels in groups] + [(p, v, v.shape[1]) for p, v in unstyled]:
         # (N, K) values: N rows of K scalars, float64 (rerun's Scalar), as one flat arrow array
-        columns.add_rows(path, descriptor, pa.array(np.ascontiguousarray(values, dtype=np.float64).reshape(-1)),
-                         len(labels))
+        columns.add_rows(path, descriptor, pa.array(np.ascontiguousarray(values, dtype=np.float64).reshape(-1)), K)
     columns.send(rec)
     for path, values, labels in groups:
         K = len(labels)
