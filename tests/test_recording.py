@@ -600,3 +600,44 @@ def test_prefixed_run_equals_the_reference_writer(runs, reference_writer, tmp_pa
     for entity in want:
         assert ({repr(k): repr(rows) for k, rows in got[entity].items()}
                 == {repr(k): repr(rows) for k, rows in want[entity].items()}), entity
+
+
+def test_style_stores_what_the_archetype_stores():
+    """The static styling rows are logged as arrow arrays under the archetypes' descriptors
+    (``R._style``) instead of through the archetypes' constructors: for every archetype and
+    field the writer uses, the descriptors (component, component type, archetype), the arrow
+    types and the values are the constructor's (without needing git history, as the reference
+    comparison above does)."""
+    def batches(arch):
+        return sorted((str(b.component_descriptor()), b.component_descriptor().component_type,
+                       b.component_descriptor().archetype, str(b.as_arrow_array().type),
+                       b.as_arrow_array().to_pylist()) for b in arch.as_component_batches())
+
+    rgb = np.array([(31, 119, 180), (255, 127, 14)], dtype=np.uint8)
+    rgba = np.array([(10, 20, 30, 255), (40, 50, 60, 128)], dtype=np.uint8)
+    strips = R._strips(np.arange(12, dtype=np.float32).reshape(2, 2, 3))
+    size = np.array([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]], dtype=np.float32)
+    cases = [
+        (rr.SeriesLines(names=["a", "b"], colors=rgb, widths=[1.5, 1.0]),
+         R._style(rr.SeriesLines, names=R._texts(["a", "b"], rr.components.Name), colors=R._colors(rgb),
+                  widths=R._floats([1.5, 1.0], rr.components.StrokeWidth))),
+        (rr.LineStrips3D(strips, colors=rgb, radii=rr.Radius.ui_points(1.5), labels=["x", "y"], show_labels=False),
+         R._style(rr.LineStrips3D, strips=strips, colors=R._colors(rgb), radii=R._radius(1.5),
+                  labels=R._texts(["x", "y"]), show_labels=R._flag(False))),
+        (rr.Points3D.from_fields(colors=rgb, radii=rr.Radius.ui_points(6.0), labels=["x", "y"], show_labels=True),
+         R._style(rr.Points3D, colors=R._colors(rgb), radii=R._radius(6.0), labels=R._texts(["x", "y"]),
+                  show_labels=R._flag(True))),
+        (rr.Points3D([[0.0, 0.0, 0.0]], radii=rr.Radius.ui_points(2.0), colors=[(90, 90, 90)]),
+         R._style(rr.Points3D, positions=R._vec3(np.zeros((1, 3))), radii=R._radius(2.0),
+                  colors=R._colors([(90, 90, 90)]))),
+        (rr.Ellipsoids3D.from_fields(half_sizes=size, fill_mode=rr.components.FillMode.Solid, colors=rgba,
+                                     labels=["g0", "g1"], show_labels=False),
+         R._style(rr.Ellipsoids3D, half_sizes=R._vec3(size, rr.components.HalfSize3D), fill_mode=R._FILL_SOLID,
+                  colors=R._rgba(rgba), labels=R._texts(["g0", "g1"]), show_labels=R._flag(False))),
+        (rr.Capsules3D.from_fields(lengths=size[:, 0], radii=size[:, 1], colors=rgba, labels=["g0", "g1"]),
+         R._style(rr.Capsules3D, lengths=R._floats(size[:, 0], rr.components.Length),
+                  radii=R._floats(size[:, 1], rr.components.Radius), colors=R._rgba(rgba),
+                  labels=R._texts(["g0", "g1"]))),
+    ]
+    for archetype, styled in cases:
+        assert batches(styled) == batches(archetype), type(archetype).__name__

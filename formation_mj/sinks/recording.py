@@ -54,6 +54,8 @@ Write order and speed. rerun compresses and writes the file on its own thread; t
 of the bytes) are sent first, the blueprint (~45 chunks of Python-built archetypes) last, so that
 the two overlap. Line strips, colours, positions and scalars are built as arrow arrays of
 rerun's own component types (``Component.arrow_type()``), which rerun takes as they are; the
+static styling rows are logged as those arrays under the archetypes' own descriptors
+(:func:`_style`, rerun's ``AsComponents`` interface), without an archetype's converters; the
 per-frame columns of several entities on one index go in one ``send_record_batch`` (one chunk
 per entity, as ``send_columns`` makes). tests/test_recording.py compares the stored content, bit
 for bit, with the writer before these changes.
