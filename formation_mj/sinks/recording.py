@@ -492,16 +492,13 @@ def _log_bodies(rec, model, layout, poses, vns) -> None:
             kk = k1 - c0
             centres = centres.reshape(-1, 3).astype(np.float32)
             quats = quats.reshape(-1, 4).astype(np.float32)
-            if kind == "ellipsoids":
-                cols = rr.Ellipsoids3D.columns(centers=centres, quaternions=quats)
-            elif kind == "boxes":
-                cols = rr.Boxes3D.columns(centers=centres, quaternions=quats)
-            elif kind == "capsules":
-                cols = rr.Capsules3D.columns(translations=centres, quaternions=quats)
-            else:
-                cols = rr.Cylinders3D.columns(centers=centres, quaternions=quats)
-            rec.send_columns(BODY_ENTITIES[kind], indexes=index, columns=cols.partition(np.full(B, kk)),
-                             strict=True)
+            # (the archetype's columns, built as arrow arrays: Archetype.columns would convert them)
+            cols = _style(_BODY_ARCHETYPES[kind], quaternions=_vec3(quats, rr.components.RotationQuat),
+                          **{"translations" if kind == "capsules" else "centers":
+                             _vec3(centres, rr.components.Translation3D)})
+            lengths = np.full(B, kk)
+            rec.send_columns(BODY_ENTITIES[kind], indexes=index,
+                             columns=[batch.partition(lengths) for batch in cols.as_component_batches()], strict=True)
             c0 = k1
 
 
