@@ -54,6 +54,8 @@ Write order and speed. rerun compresses and writes the file on its own thread; t
 of the bytes) are sent first, the blueprint (~45 chunks of Python-built archetypes) last, so that
 the two overlap. Line strips, colours, positions and scalars are built as arrow arrays of
 rerun's own component types (``Component.arrow_type()``), which rerun takes as they are; the
+static styling rows are logged as those arrays under the archetypes' own descriptors
+(:func:`_style`, rerun's ``AsComponents`` interface), without an archetype's converters; the
 per-frame columns of several entities on one index go in one ``send_record_batch`` (one chunk
 per entity, as ``send_columns`` makes). tests/test_recording.py compares the stored content, bit
 for bit, with the writer before these changes.
@@ -145,6 +147,76 @@ def _vec3(xyz: np.ndarray, component=rr.components.Position3D) -> pa.Array:
     """(..., 3) -> rerun's 3-vector component ``component`` (Position3D, Translation3D; float32)."""
     flat = pa.array(np.ascontiguousarray(xyz, dtype=np.float32).reshape(-1))
     return pa.FixedSizeListArray.from_arrays(flat, type=component.arrow_type())
+
+
+class _ArrowBatch:
+    """An arrow array as a ``rr.ComponentBatchLike`` (the array as it is)."""
+
+    __slots__ = ("_values",)
+
+    def __init__(self, values: pa.Array):
+        self._values = values
+
+    def as_arrow_array(self) -> pa.Array:
+        return self._values
+
+
+class _Components:
+    """Component arrays logged as they are through rerun's ``AsComponents`` interface:
+    ``rec.log(path, _style(rr.Points3D, colors=..., radii=...))`` stores what
+    ``rec.log(path, rr.Points3D.from_fields(colors=..., radii=...))`` stores for the same arrays,
+    without the archetype's per-field converters and attrs checks (~50 us a log)."""
+
+    __slots__ = ("_batches",)
+
+    def __init__(self, pairs):
+        self._batches = [rr.DescribedComponentBatch(_ArrowBatch(values), descriptor) for descriptor, values in pairs]
+
+    def as_component_batches(self) -> list:
+        return self._batches
+
+
+_DESCRIPTORS: dict = {}
+
+
+def _style(archetype, **arrays) -> _Components:
+    """The components ``arrays`` (name -> arrow array of the component's type; None: left out)
+    under ``archetype``'s own descriptors (``archetype.descriptor_<name>()``)."""
+    pairs = []
+    for name, values in arrays.items():
+        if values is None:
+            continue
+        key = (archetype, name)
+        if key not in _DESCRIPTORS:
+            _DESCRIPTORS[key] = getattr(archetype, f"descriptor_{name}")()
+        pairs.append((_DESCRIPTORS[key], values))
+    return _Components(pairs)
+
+
+def _texts(labels, component=rr.components.Text) -> pa.Array:
+    """Strings -> rerun's ``Text`` (or ``component``: ``Name``), utf8."""
+    return pa.array(list(labels), type=component.arrow_type())
+
+
+def _rgba(rgba) -> pa.Array:
+    """(K, 4) RGBA (0-255) -> K packed colours (rerun's ``Color``: 0xRRGGBBAA)."""
+    c = np.asarray(rgba, dtype=np.uint32).reshape(-1, 4)
+    return pa.array((c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | c[:, 3], type=rr.components.Color.arrow_type())
+
+
+def _floats(values, component) -> pa.Array:
+    """Numbers -> a float32 component (``StrokeWidth``, ``Radius``)."""
+    return pa.array(np.asarray(values, dtype=np.float32).reshape(-1), type=component.arrow_type())
+
+
+def _radius(ui_points: float) -> pa.Array:
+    """One radius in UI points (rerun's ``Radius.ui_points``: stored negative)."""
+    return _floats([rr.Radius.ui_points(ui_points)], rr.components.Radius)
+
+
+def _flag(value: bool) -> pa.Array:
+    """One ``ShowLabels``."""
+    return pa.array([bool(value)], type=rr.components.ShowLabels.arrow_type())
 
 
 class _Batch:
@@ -245,18 +317,18 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     threshold = float(scenario.metrics.threshold)
     series = series_layout(result, names)
     log_series = _log_error_layout(result, threshold)
-    _log_scalar_groups(rec, series + log_series, ns)
     from .metrics import min_agent_distance, planar_positions
 
     distances = n > 1 and planar_positions(scenario)
-    if distances:
-        dmin = min_agent_distance(result.q)
-        if np.isfinite(dmin).all():
-            path = entity_path("contacts", "min_distance")
-            rec.log(path, rr.SeriesLines(names=["min agent distance"], colors=[(200, 40, 40)], widths=[1.5]),
-                    static=True, strict=True)
-            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
-                             columns=rr.Scalars.columns(scalars=dmin), strict=True)
+    dmin = min_agent_distance(result.q) if distances else None
+    contacts = []  # (the smallest agent distance goes in the series' batch, with its own styling)
+    if dmin is not None and np.isfinite(dmin).all():
+        contacts = [(entity_path("contacts", "min_distance"), dmin.reshape(-1, 1))]
+    _log_scalar_groups(rec, series + log_series, ns, unstyled=contacts)
+    for path, _ in contacts:
+        rec.log(path, _style(rr.SeriesLines, names=_texts(["min agent distance"], rr.components.Name),
+                             colors=_colors([(200, 40, 40)]), widths=_floats([1.5], rr.components.StrokeWidth)),
+                static=True, strict=True)
 
     # Positions of the agents' root bodies at the visual frames, actual and desired.
     roots = np.array([b[0] for b in layout.body_ids], dtype=int)
@@ -383,6 +455,11 @@ def _body_poses(model, layout, d, q, rows, roots, root_pos):
     return table, xpos, xmat.reshape(len(rows), len(ids), 3, 3)
 
 
+_BODY_ARCHETYPES = {"ellipsoids": rr.Ellipsoids3D, "boxes": rr.Boxes3D, "capsules": rr.Capsules3D,
+                    "cylinders": rr.Cylinders3D}
+_FILL_SOLID = rr.components.FillModeBatch(rr.components.FillMode.Solid).as_arrow_array()
+
+
 def _log_bodies(rec, model, layout, poses, vns) -> None:
     table, xpos_all, xmat_all = poses
     if not table:
@@ -390,16 +467,15 @@ def _log_bodies(rec, model, layout, poses, vns) -> None:
     F, K = xpos_all.shape[:2]
     block = max(1, _MAX_POSE_VALUES // max(K, 1))
     for kind, g in table.items():
-        ent = BODY_ENTITIES[kind]
         size = g["size"].astype(np.float32)
-        common = dict(colors=g["color"], labels=g["label"], show_labels=False)
+        common = dict(colors=_rgba(g["color"]), labels=_texts(g["label"]), show_labels=_flag(False))
         if kind in ("ellipsoids", "boxes"):
-            static = (rr.Ellipsoids3D if kind == "ellipsoids" else rr.Boxes3D).from_fields(
-                half_sizes=size, fill_mode=rr.components.FillMode.Solid, **common)
+            static = _style(_BODY_ARCHETYPES[kind], half_sizes=_vec3(size, rr.components.HalfSize3D),
+                            fill_mode=_FILL_SOLID, **common)
         else:
-            static = (rr.Capsules3D if kind == "capsules" else rr.Cylinders3D).from_fields(
-                lengths=size[:, 0], radii=size[:, 1], **common)
-        rec.log(ent, static, static=True, strict=True)
+            static = _style(_BODY_ARCHETYPES[kind], lengths=_floats(size[:, 0], rr.components.Length),
+                            radii=_floats(size[:, 1], rr.components.Radius), **common)
+        rec.log(BODY_ENTITIES[kind], static, static=True, strict=True)
 
     for start in range(0, F, block):
         xpos = xpos_all[start:start + block]
@@ -416,16 +492,13 @@ def _log_bodies(rec, model, layout, poses, vns) -> None:
             kk = k1 - c0
             centres = centres.reshape(-1, 3).astype(np.float32)
             quats = quats.reshape(-1, 4).astype(np.float32)
-            if kind == "ellipsoids":
-                cols = rr.Ellipsoids3D.columns(centers=centres, quaternions=quats)
-            elif kind == "boxes":
-                cols = rr.Boxes3D.columns(centers=centres, quaternions=quats)
-            elif kind == "capsules":
-                cols = rr.Capsules3D.columns(translations=centres, quaternions=quats)
-            else:
-                cols = rr.Cylinders3D.columns(centers=centres, quaternions=quats)
-            rec.send_columns(BODY_ENTITIES[kind], indexes=index, columns=cols.partition(np.full(B, kk)),
-                             strict=True)
+            # (the archetype's columns, built as arrow arrays: Archetype.columns would convert them)
+            cols = _style(_BODY_ARCHETYPES[kind], quaternions=_vec3(quats, rr.components.RotationQuat),
+                          **{"translations" if kind == "capsules" else "centers":
+                             _vec3(centres, rr.components.Translation3D)})
+            lengths = np.full(B, kk)
+            rec.send_columns(BODY_ENTITIES[kind], indexes=index,
+                             columns=[batch.partition(lengths) for batch in cols.as_component_batches()], strict=True)
             c0 = k1
 
 
@@ -482,29 +555,29 @@ def _log_paths(rec, frames: _Batch, n, pos, pos_des, tv, scale) -> None:
     rgb = _agent_colors(n)
     colors = _colors(rgb)
     light = _colors((rgb.astype(np.float32) * 0.5 + 127.5).astype(np.uint8))
-    labels = _agent_labels(n)
+    labels = _texts(_agent_labels(n))
     show = n <= MAX_LABELLED_AGENTS
     F = len(tv)
-    rec.log("/world/trails", rr.LineStrips3D(_strips(pos.transpose(1, 0, 2)), colors=colors,
-                                             radii=rr.Radius.ui_points(1.5), labels=labels, show_labels=False),
+    rec.log("/world/trails", _style(rr.LineStrips3D, strips=_strips(pos.transpose(1, 0, 2)), colors=colors,
+                                    radii=_radius(1.5), labels=labels, show_labels=_flag(False)),
             static=True, strict=True)
-    rec.log("/world/desired_trails", rr.LineStrips3D(_strips(pos_des.transpose(1, 0, 2)), colors=light,
-                                                     radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
-    rec.log("/world/desired", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(6.0), labels=labels,
-                                                      show_labels=False), static=True, strict=True)
+    rec.log("/world/desired_trails", _style(rr.LineStrips3D, strips=_strips(pos_des.transpose(1, 0, 2)), colors=light,
+                                            radii=_radius(1.0)), static=True, strict=True)
+    rec.log("/world/desired", _style(rr.Points3D, colors=colors, radii=_radius(6.0), labels=labels,
+                                     show_labels=_flag(False)), static=True, strict=True)
     positions = rr.Points3D.descriptor_positions()
     frames.add_rows("/world/desired", positions, _vec3(pos_des), n)
 
     z = (tv * scale).astype(np.float32)
     xyt = np.concatenate([pos[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
     xyt_des = np.concatenate([pos_des[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
-    rec.log("/xyt/trajectories", rr.LineStrips3D(_strips(xyt.transpose(1, 0, 2)), colors=colors,
-                                                 radii=rr.Radius.ui_points(2.0), labels=labels, show_labels=False),
+    rec.log("/xyt/trajectories", _style(rr.LineStrips3D, strips=_strips(xyt.transpose(1, 0, 2)), colors=colors,
+                                        radii=_radius(2.0), labels=labels, show_labels=_flag(False)),
             static=True, strict=True)
-    rec.log("/xyt/desired", rr.LineStrips3D(_strips(xyt_des.transpose(1, 0, 2)), colors=light,
-                                            radii=rr.Radius.ui_points(1.0)), static=True, strict=True)
-    rec.log("/xyt/now", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(5.0), labels=labels,
-                                                show_labels=show), static=True, strict=True)
+    rec.log("/xyt/desired", _style(rr.LineStrips3D, strips=_strips(xyt_des.transpose(1, 0, 2)), colors=light,
+                                   radii=_radius(1.0)), static=True, strict=True)
+    rec.log("/xyt/now", _style(rr.Points3D, colors=colors, radii=_radius(5.0), labels=labels,
+                               show_labels=_flag(show)), static=True, strict=True)
     frames.add_rows("/xyt/now", positions, _vec3(xyt), n)
 
 
@@ -521,13 +594,13 @@ def _log_agents(rec, frames: _Batch, n, pos) -> None:
     not on the middle of their trails); ``world/group``: the group's centroid as a transform
     (with a point at its origin) that the 3-D view's eye tracks."""
     colors = _colors(_agent_colors(n))
-    rec.log("/world/agents", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(4.0),
-                                                     labels=_agent_labels(n), show_labels=n <= MAX_LABELLED_AGENTS),
+    rec.log("/world/agents", _style(rr.Points3D, colors=colors, radii=_radius(4.0), labels=_texts(_agent_labels(n)),
+                                    show_labels=_flag(n <= MAX_LABELLED_AGENTS)),
             static=True, strict=True)
     frames.add_rows("/world/agents", rr.Points3D.descriptor_positions(), _vec3(pos), n)
     centroid = pos.astype(np.float64).mean(axis=1).astype(np.float32)
-    rec.log("/world/group/centre", rr.Points3D([[0.0, 0.0, 0.0]], radii=rr.Radius.ui_points(2.0),
-                                               colors=_colors([(90, 90, 90)])), static=True, strict=True)
+    rec.log("/world/group/centre", _style(rr.Points3D, positions=_vec3(np.zeros((1, 3))), radii=_radius(2.0),
+                                          colors=_colors([(90, 90, 90)])), static=True, strict=True)
     frames.add_rows("/world/group", rr.Transform3D.descriptor_translation(),
                     _vec3(centroid, rr.components.Translation3D), 1)
 
@@ -542,10 +615,10 @@ def _log_formation(rec, frames: _Batch, n, rel, rel_des) -> None:
     labels = _agent_labels(n)
     show = n <= MAX_LABELLED_AGENTS
     r = 7.0 if show else 4.0  # many agents: smaller dots, so neighbours stay apart
-    rec.log("/formation/agents", rr.Points3D.from_fields(colors=colors, radii=rr.Radius.ui_points(r),
-                                                         labels=labels, show_labels=show), static=True, strict=True)
-    rec.log("/formation/desired", rr.Points3D.from_fields(colors=light, radii=rr.Radius.ui_points(1.6 * r),
-                                                          labels=[f"{x} desired" for x in labels], show_labels=False),
+    rec.log("/formation/agents", _style(rr.Points3D, colors=colors, radii=_radius(r), labels=_texts(labels),
+                                        show_labels=_flag(show)), static=True, strict=True)
+    rec.log("/formation/desired", _style(rr.Points3D, colors=light, radii=_radius(1.6 * r),
+                                         labels=_texts(f"{x} desired" for x in labels), show_labels=_flag(False)),
             static=True, strict=True)
     positions = rr.Points3D.descriptor_positions()
     frames.add_rows("/formation/agents", positions, _vec3(rel), n)
@@ -555,8 +628,7 @@ def _log_formation(rec, frames: _Batch, n, rel, rel_des) -> None:
     descriptor = rr.LineStrips3D.descriptor_strips()
     for ent, pts, color, width in (("/formation/links", rel, (60, 60, 60), 1.5),
                                    ("/formation/desired_links", rel_des, (170, 170, 170), 1.0)):
-        rec.log(ent, rr.LineStrips3D.from_fields(colors=_colors([color]), radii=rr.Radius.ui_points(width)),
-                static=True, strict=True)
+        rec.log(ent, _style(rr.LineStrips3D, colors=_colors([color]), radii=_radius(width)), static=True, strict=True)
         frames.add_rows(ent, descriptor, _strips(pts), 1)  # one strip per frame, the chain 0-1-...-(n-1)
 
 
@@ -573,16 +645,16 @@ def _log_error_layout(result, threshold: float):
     return out
 
 
-def _log_scalar_groups(rec, groups, ns) -> None:
+def _log_scalar_groups(rec, groups, ns, unstyled=()) -> None:
     """The time series: every entity's ``Scalars`` (all N steps) in one record batch on the one
     ``sim_time`` index (one call instead of one ``send_columns`` per entity), sent before their
-    static ``SeriesLines`` are logged so that rerun starts encoding the bulk of the file sooner."""
+    static ``SeriesLines`` are logged so that rerun starts encoding the bulk of the file sooner.
+    ``unstyled``: (path, values (N, K)) sent in the same batch, styled by the caller."""
     columns = _Batch(ns)
     descriptor = rr.Scalars.descriptor_scalars()
-    for path, values, labels in groups:
+    for path, values, K in [(p, v, len(labels)) for p, v, labels in groups] + [(p, v, v.shape[1]) for p, v in unstyled]:
         # (N, K) values: N rows of K scalars, float64 (rerun's Scalar), as one flat arrow array
-        columns.add_rows(path, descriptor, pa.array(np.ascontiguousarray(values, dtype=np.float64).reshape(-1)),
-                         len(labels))
+        columns.add_rows(path, descriptor, pa.array(np.ascontiguousarray(values, dtype=np.float64).reshape(-1)), K)
     columns.send(rec)
     for path, values, labels in groups:
         K = len(labels)
@@ -590,7 +662,8 @@ def _log_scalar_groups(rec, groups, ns) -> None:
         widths = np.full(K, 1.5, dtype=np.float32)
         if labels[-1].startswith("settling threshold"):
             colors[-1], widths[-1] = (0, 0, 0), 1.0
-        rec.log(path, rr.SeriesLines(names=labels, colors=_colors(colors), widths=widths), static=True, strict=True)
+        rec.log(path, _style(rr.SeriesLines, names=_texts(labels, rr.components.Name), colors=_colors(colors),
+                             widths=_floats(widths, rr.components.StrokeWidth)), static=True, strict=True)
 
 
 # -- time series ------------------------------------------------------------------------------
