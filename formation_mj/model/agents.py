@@ -331,16 +331,28 @@ def inspect_agent(path: Path, *, underactuated: bool = False, adaptation: Adapta
     Raises:
         ModelError: naming the file and every reason the agent cannot be used (one line).
     """
-    info = examine_agent(path, underactuated=underactuated, adaptation=adaptation)
+    return inspected_agent(path, underactuated=underactuated, adaptation=adaptation)[0]
+
+
+def inspected_agent(path: Path, *, underactuated: bool = False,
+                    adaptation: Adaptation = AS_PUBLISHED) -> tuple[AgentInfo, mujoco.MjModel]:
+    """As :func:`inspect_agent`, with the agent file's compiled model (the one checked: the
+    builder needs it too, and a second parse and compile cost as much as the first)."""
+    info, model = _examined(path, underactuated=underactuated, adaptation=adaptation)
     if info.problems:
         raise ModelError(Path(path), "; ".join(info.problems))
-    return info
+    return info, model
 
 
 def examine_agent(path: Path, *, underactuated: bool = False, adaptation: Adaptation = AS_PUBLISHED) -> AgentInfo:
     """As :func:`inspect_agent`, but the problems are listed in ``AgentInfo.problems`` rather
     than raised (what ``formation-mj info`` prints). A file that cannot be read, parsed,
     compiled or that has not one root body still raises :class:`ModelError`."""
+    return _examined(path, underactuated=underactuated, adaptation=adaptation)[0]
+
+
+def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation) -> tuple[AgentInfo, mujoco.MjModel]:
+    """:func:`examine_agent`'s AgentInfo and the compiled model it was read from."""
     path = Path(path)
     spec, outcome = _parse(path, adaptation)
     try:
@@ -356,7 +368,7 @@ def examine_agent(path: Path, *, underactuated: bool = False, adaptation: Adapta
         raise ModelError(path, reason) from None
     info = _check_model(model, path, underactuated, problems=list(outcome.problems), renamed=outcome.renamed)
     return dataclasses.replace(info, ignored_options=option_settings(spec), adaptation=adaptation,
-                               notes=tuple(outcome.notes))
+                               notes=tuple(outcome.notes)), model
 
 
 def option_settings(spec: mujoco.MjSpec) -> tuple[str, ...]:

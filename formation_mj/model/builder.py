@@ -28,7 +28,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .agents import AgentInfo, compile_spec, inspect_agent, parse_agent, root_body
+from .agents import AgentInfo, compile_spec, inspected_agent, parse_agent, root_body
 from ..errors import ModelError
 from ..mujoco_warnings import captured
 from ..maths.obstacles import add_to_spec as _add_obstacles
@@ -301,8 +301,8 @@ def reusing_agents():
 
 
 def _agent(path: Path, underactuated: bool, adaptation: Adaptation):
-    """(AgentInfo, the compiled agent file alone): :func:`inspect_agent` (which raises on an
-    unusable file) and a fresh parse compiled, or their earlier results (:func:`reusing_agents`)."""
+    """(AgentInfo, the compiled agent file alone): :func:`inspected_agent` (which raises on an
+    unusable file), or its earlier result (:func:`reusing_agents`)."""
     key = None
     if _REUSE[0]:
         try:
@@ -313,8 +313,7 @@ def _agent(path: Path, underactuated: bool, adaptation: Adaptation):
             key = None
         if key in _AGENTS:
             return _AGENTS[key]
-    found = (inspect_agent(path, underactuated=underactuated, adaptation=adaptation),
-             compile_spec(parse_agent(path, adaptation)))
+    found = inspected_agent(path, underactuated=underactuated, adaptation=adaptation)
     if key is not None:
         while len(_AGENTS) >= _AGENTS_KEPT:
             _AGENTS.pop(next(iter(_AGENTS)))
