@@ -60,19 +60,44 @@ def test_the_run_command_announces_a_long_compile_on_stderr(tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     code = main(["run", "seed_ch6_ct", "--set", "duration=0.1", "--out", "out", "--no-rerun", "--no-plot"])
     err = capsys.readouterr().err
-    assert code == 0 and "compiling the control kernels" in err and "compiled the control kernels in" in err
+    assert code == 0 and "compiling the step-loop and result kernels" in err
+    assert "compiled the step-loop and result kernels in" in err
     assert compile_notice._LISTENERS == []
 
 
-def _console_opening(gate):
-    """compile_notice.console with no delay, which opens ``gate`` once it has said its line."""
+def test_a_run_announces_the_compile_of_its_control_callback_by_law_family(tmp_path, monkeypatch, capsys):
+    """The control callback is compiled when the run's law family is known (the seed's:
+    point-mass computed torque), under its own notice; cached here, so it is made slow."""
+    from formation_mj.commands.cli import main
+    from formation_mj.simulation import _kernels
+
+    gate = threading.Event()
+    real = _kernels._compile_control
+
+    def slow(family=_kernels.GENERAL):
+        gate.wait(60)
+        return real(family)
+
+    monkeypatch.setattr(_kernels, "_compile_control", slow)
+    monkeypatch.setattr(compile_notice, "console", _console_opening(gate, "compiling the control kernels"))
+    monkeypatch.chdir(tmp_path)
+    code = main(["run", "seed_ch6_ct", "--set", "duration=0.1", "--out", "out", "--no-rerun", "--no-plot"])
+    err = capsys.readouterr().err
+    assert code == 0 and "compiling the control kernels (point-mass computed torque) (once" in err
+    assert "compiled the control kernels (point-mass computed torque) in" in err
+    assert compile_notice._LISTENERS == []
+
+
+def _console_opening(gate, opens="compiling"):
+    """compile_notice.console with no delay, which opens ``gate`` once it has said a line that
+    starts with ``opens``."""
     real = compile_notice.console
 
     def console(stream, *, after=2.0):
         class Opening(io.TextIOBase):
             def write(self, s):
                 stream.write(s)
-                if s.startswith("compiling"):
+                if s.startswith(opens):
                     gate.set()
                 return len(s)
 

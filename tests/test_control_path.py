@@ -126,20 +126,23 @@ def test_run_reports_the_path_in_its_json_and_console_table(tmp_path, capsys):
     assert "control path" in out and "compiled" in out
 
 
-def test_the_callback_ignores_an_mjdata_that_is_not_its_runs():
-    """The context is process-global (as mjcb_control is): the callback acts only on the
-    mjData the context names, so stepping another model while a run's context is installed
-    leaves that model's ctrl alone."""
+@pytest.mark.parametrize("switching", [0, 10], ids=["general", "point-mass"])
+def test_the_callback_ignores_an_mjdata_that_is_not_its_runs(switching):
+    """The context is process-global (as mjcb_control is): the callback (of either law family)
+    acts only on the mjData the context names, so stepping another model while a run's context
+    is installed leaves that model's ctrl alone."""
     sc = formation_mj.scenario_from_dict(seed(duration=0.2))
     plant = formation_mj.build_plant(sc)
     other = mujoco.MjData(plant.model)
     C = np.zeros(len(_kernels.SLOTS), dtype=np.int64)
     C[_native.S["data"]] = other._address + 8  # some other mjData
     C[_native.S["wtime"]] = _native.time_word()[0]
+    C[_native.S["switching"]] = switching
+    assert _kernels.family_of(C) == (_kernels.GENERAL if switching == 0 else _kernels.POINT_MASS_CT)
     previous = mujoco.get_mjcb_control()
     try:
         _native.install_context(C)
-        mujoco.set_mjcb_control(_native.control.ctypes)
+        mujoco.set_mjcb_control(_native.callback(C)[0].ctypes)
         other.ctrl[:] = 7.0
         mujoco.mj_step(plant.model, other)
         assert (other.ctrl == 7.0).all() and C[_native.S["miss"]] == 0

@@ -5,4 +5,4 @@ from .. import _gl  # noqa: F401  (before mujoco: MUJOCO_GL)
 from ..simulation import _native, runner  # noqa: F401  (not sweep: it imports this module)
 from ..sinks import metrics  # noqa: F401  (not sweep: it imports this module)
 
-_native.warm_up()
+_native.warm_up_all()

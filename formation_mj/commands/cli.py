@@ -226,10 +226,10 @@ def cmd_run(args) -> int:
         from ..sinks.video import check_gl
 
         check_gl()
-    with compile_notice.compiling("the control kernels"):  # (the first run on a machine: a minute or so)
+    with compile_notice.compiling("the step-loop and result kernels"):  # (the first run on a machine: seconds)
         from ..simulation import _native
 
-        _native.warm_up()
+        _native.warm_up()  # (a run's control callback: when its law family is known, with its own notice)
     status = EXIT_OK
     for sc, video in zip(scenarios, video_wanted):
         code = _run_one(sc, out, video=video, rerun=sc.output.rerun and not args.no_rerun, quiet=args.quiet,

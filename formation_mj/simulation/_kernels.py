@@ -15,6 +15,7 @@ Conventions as in :mod:`formation_mj.maths.decomposition`: per-agent and decompo
 from __future__ import annotations
 
 import ctypes
+import types as pytypes
 
 import numpy as np
 import llvmlite.binding as _llvm
@@ -536,25 +537,46 @@ def unhealthy(qpos, qvel, act, limit):
     return False
 
 
-_WARM = [False]
+_WARM = [False, False]  # warm_up, warm_up_stage
 
 
 def warm_up() -> float:
-    """Compiles (or loads from numba's on-disk cache) every kernel for the argument types the
-    runner uses, so the first simulated stage is not charged with it. Returns the seconds it
-    took (0 after the first call in a process)."""
+    """Compiles (or loads from numba's on-disk cache) the kernels every kernel run uses for the
+    argument types the runner uses, so the first simulated stage is not charged with it (the
+    Python callback's :func:`stage`: :func:`warm_up_stage`; the compiled callback:
+    :func:`formation_mj.simulation._native.callback`). Returns the seconds it took (0 after the first call in a process)."""
     if _WARM[0]:
         return 0.0
     import time
 
     start = time.perf_counter()
     n, m = 2, 1
+    M = np.ones((n, m, m))
+    phi, Ms_inv = np.empty((n, m, m)), np.empty((m, m))
+    phi_of(M, phi, Ms_inv)
+    unhealthy(np.zeros(2), np.zeros(2), np.zeros(1), 1e8)
+    # what the results, the metrics and the recording call afterwards (no frames: no C call)
+    S_inv_T_rows(phi, np.zeros((1, n, m)), np.zeros((1, n, m)))
+    min_pair_distance(np.zeros((1, 2, 2)))
+    none = np.zeros(0, dtype=np.int64)
+    kinematics_frames(0, 0, 0, np.zeros(2), np.zeros((1, 2)), none, np.zeros((1, 3)), np.zeros((1, 9)),
+                      np.zeros((1, 3)), none, none, np.zeros((0, 0, 3)), np.zeros((0, 0, 9)), np.zeros((0, 0, 3)))
+    _WARM[0] = True
+    return time.perf_counter() - start
+
+
+def warm_up_stage() -> None:
+    """Compiles (or loads from numba's cache) :func:`stage` and :func:`phidot_of` for the
+    argument types of the kernel's Python callback
+    (:class:`formation_mj.simulation.law_stage.KernelStage`), where a run takes it."""
+    if _WARM[1]:
+        return
+    n, m = 2, 1
     f2 = np.zeros((n, m))
     M = np.ones((n, m, m))
     phi, Ms_inv = np.empty((n, m, m)), np.empty((m, m))
     phi_of(M, phi, Ms_inv)
-    phidot_of(M, M, phi, Ms_inv, np.empty((n, m, m)))
-    unhealthy(np.zeros(2), np.zeros(2), np.zeros(1), 1e8)
+    phidot_of(M, M, phi, Ms_inv, np.empty((n, m, m)))  # (that callback's terms of an evaluated model)
     P = np.ones((5, n, m))
     IX = np.zeros((2, n, m), dtype=np.int64)
     JX = np.zeros((2, m), dtype=np.int64)
@@ -567,14 +589,7 @@ def warm_up() -> float:
     for minus in (f2, None):
         stage(CT, SIGN, False, True, False, 0, 0.0, 1.0, f2, f2, np.zeros(1), ctrl, f2, minus, M, M, ref, P, IX,
               JX, PH, OUT, REC, RS)
-    # what the results, the metrics and the recording call afterwards (no frames: no C call)
-    S_inv_T_rows(phi, np.zeros((1, n, m)), np.zeros((1, n, m)))
-    min_pair_distance(np.zeros((1, 2, 2)))
-    none = np.zeros(0, dtype=np.int64)
-    kinematics_frames(0, 0, 0, np.zeros(2), np.zeros((1, 2)), none, np.zeros((1, 3)), np.zeros((1, 9)),
-                      np.zeros((1, 3)), none, none, np.zeros((0, 0, 3)), np.zeros((0, 0, 9)), np.zeros((0, 0, 3)))
-    _WARM[0] = True
-    return time.perf_counter() - start
+    _WARM[1] = True
 
 
 # ---- the native control callback (see formation_mj.simulation._native) ----------------------------------
@@ -812,6 +827,50 @@ def _ct_diag_stage(C, n, m, q, act, h, minus, phi, ref, apply, need_ta, row, t):
                    carray(_ptr(C[_RS]), (2 + 2 * m, C[_NROWS]), np.float64))
 
 
+@njit(cache=True, inline="always")
+def _rate_stage(C, n, m, phi):
+    """The stage of the SENSED_STAGES callback: qdot_L = sum_i phi_i qdot_i (n, m, m) into the
+    q_L integrators' ctrl, in the order of the first pass of :func:`law_stage` (no diagonal
+    flags, no Mdot), which is all that pass writes with the law not applied and no row
+    recorded (the general callback on a sensed run's context)."""
+    qdot = carray(_ptr(C[_QVEL]), (n, m), np.float64)
+    d_ctrl = carray(_ptr(C[_CTRL]), (n * m + m,), np.float64)
+    ql_actuators = carray(_ptr(C[_JX]), (2, m), np.int64)[1]
+    qLd = carray(_ptr(C[_OUT]), (14, n, m), np.float64)[6][0]  # law_stage's scratch row for it
+    qLd[:] = 0.0
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for c in range(m):
+                acc += phi[i, a, c] * qdot[i, c]
+            qLd[a] += acc
+    for a in range(m):
+        d_ctrl[ql_actuators[a]] = qLd[a]
+
+
+# The callback is one cfunc per law family, compiled (or loaded from numba's cache) when a run
+# first needs it, so that a run compiles only the paths its context takes. ``_control`` is the
+# general one; the point-mass computed-torque one is the same function compiled with _FAMILY =
+# POINT_MASS_CT, a constant on which numba prunes the branches the point-mass test excludes
+# (inertia_stage, stage / law_stage: sliding mode, Mdot, the general passes): the same source,
+# so a point-mass run does the same operations on either. The third, SENSED_STAGES, is the
+# callback of a sensed run's integrator stages (formation_mj.simulation.sensed_path: the law
+# never applied, no row recorded), which writes the q_L integrators' qdot_L alone
+# (:func:`_rate_stage`); the sensed path asks for it by name.
+POINT_MASS_CT, GENERAL, SENSED_STAGES = 0, 1, 2
+FAMILIES = ("point-mass computed torque", "general", "sensed integrator stages")
+_FAMILY = GENERAL
+
+
+def family_of(C) -> int:
+    """The callback family for the context ``C``: POINT_MASS_CT where the callback takes the
+    point-mass computed-torque path (:func:`_ct_diag_stage`: computed torque, diagonal
+    constant inertia blocks, no Mdot, no inertia stage), else GENERAL."""
+    if C[_LAW] == CT and ((C[_SWITCHING] // 10) & 1) == 1 and C[_MDOT] == 0 and C[_INERTIA] == 0:
+        return POINT_MASS_CT
+    return GENERAL
+
+
 def _control(m_ptr, d_ptr):
     ctx = _context_address()
     if ctx == 0:  # no run installed a context
@@ -894,10 +953,19 @@ def _control(m_ptr, d_ptr):
     else:
         Mdot = carray(_ptr(C[_NOMDOT]), (1, 1, 1), np.float64)
     PH = carray(_ptr(C[_PH]), (2, n, m, m), np.float64)
-    if C[_INERTIA] != 0:
+    if _FAMILY != POINT_MASS_CT and C[_INERTIA] != 0:  # (a point-mass context has constant inertia)
         inertia_stage(C, n, m, q, act, M, Mdot, PH)
+    if _FAMILY == SENSED_STAGES:
+        if apply or boundary or has_mdot:  # not a sensed run's integrator stage
+            C[_MISS] = 1
+            return
+        _rate_stage(C, n, m, PH[0])
+        return
     if C[_LAW] == CT and ((C[_SWITCHING] // 10) & 1) == 1 and not has_mdot:  # point masses: see _ct_diag_stage
         _ct_diag_stage(C, n, m, q, act, h_or_bias, minus, PH[0], ref, apply, need_ta, row, t)
+        return
+    if _FAMILY == POINT_MASS_CT:  # not a point-mass context (family_of picks by the test above)
+        C[_MISS] = 1
         return
     stage(C[_LAW], C[_SWITCHING], has_mdot, apply, need_ta, row, t, F[0],
           q, carray(_ptr(C[_QVEL]), (n, m), np.float64),
@@ -910,17 +978,32 @@ def _control(m_ptr, d_ptr):
           carray(_ptr(C[_RS]), (2 + 2 * m, C[_NROWS]), np.float64))
 
 
-def _compile_control():
-    """The compiled callback (numba ``cfunc``, cached on disk), or None with the reason."""
+def _family_function(family: int):
+    """``_control`` for ``family``: the general one itself, else a copy of it whose globals say
+    ``_FAMILY = family`` (its own name, so numba's cache keeps it apart)."""
+    if family == GENERAL:
+        return _control
+    fn = pytypes.FunctionType(_control.__code__, {**globals(), "_FAMILY": family}, f"_control_{family}")
+    fn.__qualname__ = fn.__name__
+    return fn
+
+
+_CONTROLS: dict = {}
+
+
+def _compile_control(family: int = GENERAL):
+    """The compiled callback of ``family`` (numba ``cfunc``, cached on disk; compiled or loaded
+    at the first call in a process), or None with the reason."""
     if CONTEXT_ERROR is not None:
         return None, CONTEXT_ERROR
-    try:
-        return cfunc(types.void(types.voidptr, types.voidptr), cache=True)(_control), None
-    except Exception as exc:  # noqa: BLE001 - reported as the reason the compiled path is off
-        return None, f"numba could not compile the control callback ({type(exc).__name__}: {exc})"
-
-
-control, CONTROL_ERROR = _compile_control()
+    if family not in _CONTROLS:
+        try:
+            fn = cfunc(types.void(types.voidptr, types.voidptr), cache=True)(_family_function(family))
+            _CONTROLS[family] = fn, None
+        except Exception as exc:  # noqa: BLE001 - reported as the reason the compiled path is off
+            _CONTROLS[family] = None, (f"numba could not compile the control callback ({FAMILIES[family]}: "
+                                       f"{type(exc).__name__}: {exc})")
+    return _CONTROLS[family]
 
 
 # ---- the compiled step loop (see formation_mj.simulation._native) ------------------------------------------
@@ -959,9 +1042,15 @@ def kinematics_frames(fn, m_addr, d_addr, qpos, q, rows, geom_xpos, geom_xmat, x
     address), then the world positions (F, K, 3) and rotation matrices (F, K, 9) of the geoms
     ``ids`` into ``out_pos`` / ``out_mat`` and the positions of the bodies ``roots`` into
     ``out_root`` (F, R, 3). ``qpos``, ``geom_xpos``, ``geom_xmat`` and ``xpos`` are the data's
-    own arrays; ``q`` is (N, nq)."""
+    own arrays; ``q`` is (N, nq). (The copy into qpos is a loop: numpy's broadcasting assignment
+    compiles its shape-error messages, seconds of the first compile.)"""
+    nq = qpos.shape[0]
+    if q.shape[1] != nq:
+        raise ValueError("kinematics_frames: q must be (N, nq)")
     for f in range(rows.shape[0]):
-        qpos[:] = q[rows[f]]
+        r = rows[f]
+        for c in range(nq):
+            qpos[c] = q[r, c]
         _call_mj(fn, m_addr, d_addr)
         for k in range(ids.shape[0]):
             g = ids[k]

@@ -5,7 +5,8 @@ module compiles one with numba (``cfunc``, cached on disk) that reads the stage'
 ``mjData`` and runs :func:`formation_mj.simulation._kernels.stage`, the same kernel the Python callback
 calls. The Python loop in :mod:`formation_mj.simulation.sim` still calls ``mj_step`` once per step and
 keeps the per-step bookkeeping (step index, record row, reference chunks) in the context
-array, so a stage costs the kernel alone.
+array, so a stage costs the kernel alone. It is one cfunc per law family (:func:`callback`),
+compiled when a run first needs it, so that a run compiles the paths its context takes only.
 
 It is used only where it is exactly equivalent to the Python path, for the laws the kernels
 implement: with the exact model it reads the plant's own terms (the stage's ``qfrc_bias`` and
@@ -51,8 +52,9 @@ import mujoco
 import numpy as np
 
 from . import _kernels
+from ..compile_notice import compiling
 from ..model.agents import no_control_callback
-from ._kernels import SLOTS, control  # noqa: F401  (one source file, see there)
+from ._kernels import SLOTS
 
 S = {name: i for i, name in enumerate(SLOTS)}
 
@@ -100,8 +102,8 @@ def _find_time(data, bound: int) -> int | None:
 def time_word() -> tuple[int | None, str | None]:
     """(word offset of ``mjData.time`` in this MuJoCo, None) or (None, the reason it was not
     found). Probed once per process on two mjData of different models."""
-    if _kernels.CONTROL_ERROR is not None:
-        return None, _kernels.CONTROL_ERROR
+    if _kernels.CONTEXT_ERROR is not None:
+        return None, _kernels.CONTEXT_ERROR
     with no_control_callback():  # (the compiler runs a forward pass: not through a caller's callback)
         datas = [mujoco.MjData(mujoco.MjModel.from_xml_string(_PROBE_XML)),
                  mujoco.MjData(mujoco.MjModel.from_xml_string("<mujoco/>"))]
@@ -157,11 +159,29 @@ def install_context(C: np.ndarray | None) -> None:
     _kernels.CONTEXT_SLOT.value = 0 if C is None else C.ctypes.data
 
 
+def callback(C: np.ndarray, *, sensed: bool = False):
+    """(the compiled callback for the context ``C``, None), or (None, the reason it is not
+    available): the cfunc of C's law family (:func:`formation_mj.simulation._kernels.family_of`;
+    ``sensed``: the integrator stages of a sensed run, :mod:`formation_mj.simulation.sensed_path`),
+    compiled, or loaded from numba's cache, at its first use in a process."""
+    family = _kernels.SENSED_STAGES if sensed else _kernels.family_of(C)
+    with compiling(f"the control kernels ({_kernels.FAMILIES[family]})"):  # (once on a machine: 10-40 s)
+        return _kernels._compile_control(family)
+
+
+def warm_up_all() -> None:
+    """:func:`warm_up`, every law family's control callback and the kernel's Python callback:
+    what a process that forks workers for runs of any kind loads first (the sweep's fork server)."""
+    warm_up()
+    _kernels.warm_up_stage()
+    for family in range(len(_kernels.FAMILIES)):
+        _kernels._compile_control(family)
+
+
 def warm_up() -> None:
-    """Loads the compiled callback and step loop (numba's cache) so the first run is not
-    charged with them."""
+    """Loads the kernels every compiled run uses and the step loop (numba's cache) so the
+    first run is not charged with them (the control callback itself: :func:`callback`)."""
     _kernels.warm_up()
-    control.address  # noqa: B018 - forces compilation / cache load
     z = np.zeros(1)
     _kernels.step_loop(0, 0, 0, np.zeros(len(SLOTS), dtype=np.int64), 0, 0, 1, z, z, z, 1e8,
                        np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.int64), 0, -1)

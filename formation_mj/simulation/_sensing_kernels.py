@@ -43,7 +43,7 @@ from ._kernels import _call_mj
 # the file whose hash is recorded here (then a change of this line invalidates them); else they
 # are compiled afresh in each process (correct, but ~25 s more at the first sensed run of a
 # process). tests/test_sensed_kernels.py fails, with the new value, until it is updated.
-KERNELS_SHA = "16c313842ad713bf"
+KERNELS_SHA = "e2e301a7ce7bc950"
 KERNELS_CURRENT = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16] == KERNELS_SHA
 calls_kernels = njit(cache=KERNELS_CURRENT)
 

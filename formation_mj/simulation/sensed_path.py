@@ -15,7 +15,8 @@ and its output is held in between. What changes at every integrator stage is onl
 
 So the run takes the compiled callback (:mod:`formation_mj.simulation._native`) for the integrator
 stages, with a context whose law is never applied (``hold`` > 0 and no boundary flag): it
-writes those two and nothing else, from the same reference and disturbance tables. The
+writes those two and nothing else, from the same reference and disturbance tables (its own
+callback family, ``_kernels.SENSED_STAGES``, compiles nothing else). The
 boundary of each step, where the Python callback would sense, estimate, run the law and
 record the row, is taken by the very same :class:`~formation_mj.simulation.law_stage.PythonStage`,
 called by the step loop just before ``mj_step`` on the state that step starts from (the state
@@ -111,6 +112,9 @@ def probe(C: np.ndarray, plant, phi: np.ndarray, *, refs, dist, tries: int = 16,
     """Runs the compiled callback on the plant's data at t = 0 for ``tries`` velocities (the
     initial one and seeded random ones of its scale) and compares the q_L ctrl it writes with
     numpy's (S qdot)_L; the data is restored. None when every one is equal bit for bit, else the reason."""
+    control, why = _native.callback(C, sensed=True)
+    if control is None:
+        return why
     d, layout = plant.data, plant.layout
     n, m = layout.n, layout.m
     saved = (d.qvel.copy(), d.ctrl.copy(), d.qfrc_applied.copy(), d.time)
@@ -126,7 +130,7 @@ def probe(C: np.ndarray, plant, phi: np.ndarray, *, refs, dist, tries: int = 16,
             v = saved[0].reshape(n, m) if k == 0 else rng.standard_normal((n, m)) * scale
             d.qvel[:] = v.ravel()
             d.time = refs.T0[0]
-            _native.control.ctypes(plant.model._address, d._address)
+            control.ctypes(plant.model._address, d._address)
             want = rate(phi, d.qvel.reshape(n, m))
             if C[_native.S["miss"]] or not np.array_equal(d.ctrl[layout.ql_actuators], want):
                 return ("runs with sensing use the Python callback: the compiled qdot_L does not sum in numpy's "

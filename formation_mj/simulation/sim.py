@@ -183,10 +183,14 @@ def _law_stage(plant, timing, *, controller, params, refs, dist, native: bool, s
         ok, gap = _native.available(plant.model, plant.data)
         if not ok:
             _warn_fallback(gap)
-    if gap is not None:
-        return _Stage(part, callback=part, clock=clock, gap=gap)
-    C, keep = _native_context(part, plant, refs=refs, dist=dist, hold=timing.hold, est_fns=est_fns)
-    return _Stage(part, callback=_native.control.ctypes, clock=_native.NativeClock(C, refs, dist, keep=keep), gap=None)
+    if gap is None:
+        C, keep = _native_context(part, plant, refs=refs, dist=dist, hold=timing.hold, est_fns=est_fns)
+        control, gap = _native.callback(C)  # (the callback of C's law family)
+        if control is not None:
+            return _Stage(part, callback=control.ctypes, clock=_native.NativeClock(C, refs, dist, keep=keep), gap=None)
+        _warn_fallback(gap)
+    _kernels.warm_up_stage()  # the kernel's Python callback
+    return _Stage(part, callback=part, clock=clock, gap=gap)
 
 
 def _sensed_kernel_part(plant, timing, *, controller, params, refs, dist, clock, recorder, sensing, seed):
@@ -217,7 +221,8 @@ def _sensed_stage(part: PythonStage, plant, *, refs, dist, hold: int, why: str |
         return _Stage(part, callback=part, clock=part.clock, gap=_numpy_note(gap, why))
     reason = (None if why is None else
               f"the sensor, estimator and law run in Python at each sample ({why}); the stages between are compiled")
-    return _Stage(part, callback=_native.control.ctypes, clock=sensed_path.SensedClock(C, part, refs, dist, keep=keep),
+    return _Stage(part, callback=_native.callback(C, sensed=True)[0].ctypes,
+                  clock=sensed_path.SensedClock(C, part, refs, dist, keep=keep),
                   gap=reason)
 
 
