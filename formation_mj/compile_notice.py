@@ -1,7 +1,9 @@
 """Notices of numba compiling the kernels.
 
-The first run on a machine compiles the control, step-loop and sensing kernels (a minute or so
-on 2 cores); numba caches them on disk, so later runs load them in about a second. The code
+The first run on a machine compiles the kernels it needs: the step loop and result kernels, the
+control callback of its law family, a sensed run's sensing kernels (from about 12 s for the seed
+scenario to under a minute for a sensed one, on 2 cores); numba caches them on disk, so later
+runs load them in about a second. The code
 that may compile marks the block with :func:`compiling`; it prints nothing itself. A front end
 that wants the user told (the CLI) adds a listener, e.g. :func:`console`, which says so only
 when a block takes long.
