@@ -309,6 +309,7 @@ from numba.core.runtime import rtsys
 def allocs():
     return rtsys.get_allocation_stats().alloc
 
+K.warm_up()  # (loads kernels: numba's runtime, and its statistics, start with the first one)
 try:
     allocs()
 except RuntimeError as exc:  # numba ignored NUMBA_NRT_STATS=1
