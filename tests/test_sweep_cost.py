@@ -75,12 +75,12 @@ def test_runs_reusing_the_checked_agent_file_give_the_fresh_arrays_bit_for_bit()
     _arrays(a, reuse=True)
     assert len(builder._AGENTS) == 1  # the agent file, checked once
     calls = []
-    real = builder.inspect_agent
-    builder.inspect_agent = lambda *x, **k: calls.append(1) or real(*x, **k)
+    real = builder.inspected_agent
+    builder.inspected_agent = lambda *x, **k: calls.append(1) or real(*x, **k)
     try:
         again = _arrays(b, reuse=True)
     finally:
-        builder.inspect_agent = real
+        builder.inspected_agent = real
     assert calls == []  # taken from the earlier build
     _equal(fresh, again)
 
