@@ -512,6 +512,15 @@ class OutputSet:
         """{suffix: final path} of the members staged so far."""
         return {s: self.final(s) for s in self._written}
 
+    def superseded(self) -> list[Path]:
+        """The earlier set's members that the commit will remove because this run has not
+        written them (an ``.rrd`` when this run has ``--no-rerun``): a complete set's own
+        suffixes only (a partial set never touches the complete one)."""
+        if self.partial:
+            return []
+        return [self.out / f"{self.stem}{s}" for s in self.suffixes
+                if s not in self._written and os.path.lexists(self.out / f"{self.stem}{s}")]
+
     def _commit(self) -> None:
         files = [f"{self.target}{s}" for s in self._written]
         remove = [f"{self.target}{s}" for s in self.suffixes if s not in self._written]

@@ -422,3 +422,22 @@ def test_a_relative_model_path_is_relative_to_the_scenario_s_folder(tmp_path, mo
     monkeypatch.chdir(tmp_path / "work")
     assert main(["validate", str(scen), "--set", "agents.model=robots/arm.xml"]) == 0, capsys.readouterr().err
     assert "4 x arm.xml" in capsys.readouterr().out
+
+
+def test_a_run_says_which_earlier_members_it_removed(tmp_path, capsys):
+    """A set in --out is always one run's: a run without a recording removes the earlier run's
+    .rrd, and says so on stderr, naming it (nothing is said when nothing was removed, or with
+    --quiet)."""
+    out = tmp_path / "runs"
+    assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--no-plot"]) == 0
+    assert "note: removed" not in capsys.readouterr().err
+    assert (out / "seed_ch6_ct.rrd").exists()
+    assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--no-rerun", "--no-plot"]) == 0
+    err = capsys.readouterr().err
+    assert "note: removed seed_ch6_ct.rrd of the earlier seed_ch6_ct run" in err, err
+    assert not (out / "seed_ch6_ct.rrd").exists()
+    assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--no-plot"]) == 0
+    capsys.readouterr()
+    assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--no-rerun", "--no-plot",
+                 "--quiet"]) == 0
+    assert capsys.readouterr().err == ""

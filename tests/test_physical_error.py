@@ -294,3 +294,29 @@ def test_the_reference_rows_kept_by_the_run_are_a_fresh_sample_of_them(log_every
     assert again._derive.inner.kept is None
     for k in ("qa_des", "e", "edot", "q_des", "qvel_des", "e_q", "edot_q"):
         np.testing.assert_array_equal(getattr(again, k), getattr(r, k), err_msg=k)
+
+
+def test_the_distance_figures_are_the_farthest_agents_euclidean_distance_from_its_target():
+    """For point masses (slide joints: positions) the metrics report how far the farthest agent
+    is from where it should be, max_i ||q_i - q^d_i||, beside the largest coordinate error: the
+    seed starts its agents off target in x and y at once, so the distance exceeds the largest
+    coordinate error there. An arm (hinge joints) gets no distance figures (its coordinates are
+    angles)."""
+    from conftest import seed
+
+    sc = scenario_from_dict(seed(duration=6.0))
+    r = formation_mj.run(sc)
+    m = metrics.compute(r, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration, scenario=sc)
+    dist = np.sqrt(((r.q - r.q_des) ** 2).sum(axis=2)).max(axis=1)
+    w = r.t >= m["steady_window_start"]
+    assert m["max_distance_e_q"] == dist.max() and m["distance_e_q_final"] == dist[-1]
+    assert m["max_distance_e_q_after"] == dist[w].max()
+    assert m["max_abs_e_q"] < m["max_distance_e_q"] <= np.sqrt(2) * m["max_abs_e_q"]
+    assert "max distance to q^d" in metrics.table(m, "x")
+
+    arm = read_toml(ROOT / "scenarios" / "arms_sync.toml")
+    arm["duration"] = 0.2
+    sa = scenario_from_dict(arm, base_dir=ROOT / "scenarios")
+    ma = metrics.compute(formation_mj.run(sa), threshold=sa.metrics.threshold, after=sa.metrics.after,
+                         duration=sa.duration, scenario=sa)
+    assert "max_abs_e_q" in ma and "max_distance_e_q" not in ma

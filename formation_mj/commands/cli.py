@@ -249,7 +249,13 @@ def check_memory(sc) -> None:
 
 def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool, plot: bool = True) -> int:
     with OutputSet(out, sc.name, RUN_SUFFIXES) as outs:
-        return _run_into(sc, outs, video=video, rerun=rerun, quiet=quiet, plot=plot)
+        code = _run_into(sc, outs, video=video, rerun=rerun, quiet=quiet, plot=plot)
+        gone = outs.superseded()
+    if gone and not quiet:  # (committed: the set in --out is one run's, an earlier run's extra members went)
+        names = ", ".join(p.name for p in gone)
+        print(f"note: removed {names} of the earlier {sc.name} run from {out}: this run did not write "
+              f"{'it' if len(gone) == 1 else 'them'} (the files in {out} are always from one run)", file=sys.stderr)
+    return code
 
 
 def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plot: bool) -> int:

@@ -93,7 +93,8 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         "control_path": getattr(result, "control_path", "python"),
         "control_path_reason": getattr(result, "control_path_reason", None),
     }
-    out.update(physical_error(result, threshold, w, after))
+    positions = scenario is not None and all(j == "slide" for j in scenario.agents.info.joint_types)
+    out.update(physical_error(result, threshold, w, after, distances=positions))
     if result.q_hat is not None:  # sensing: how good were the controller's estimates
         out["estimation_rms_q"] = float(np.sqrt(np.mean((result.q_hat - result.q) ** 2)))
         out["estimation_rms_qvel"] = float(np.sqrt(np.mean((result.qvel_hat - result.qvel) ** 2)))
@@ -143,18 +144,23 @@ def _own_error(result: Result, scenario):
     return "e = q_a - q_a^d (decomposed)", None
 
 
-def physical_error(result: Result, threshold: float, w: np.ndarray, after: float | None) -> dict:
+def physical_error(result: Result, threshold: float, w: np.ndarray, after: float | None, *,
+                   distances: bool = False) -> dict:
     """The physical error e_q = q - q^d: its maximum, its maximum in the run's steady window
     ``w`` (the same rows as the other ``_after`` figures), its own settling time (``threshold``)
     and the steady band from there (from ``after`` when given; the last 20 % of the run when
-    it never settles), and the velocity error edot_q in the window."""
+    it never settles), and the velocity error edot_q in the window. These are of its largest
+    coordinate, max_i,k |q_ik - q^d_ik|. With ``distances`` (agents whose coordinates are all
+    slide joints: positions), also the farthest agent's distance from where it should be,
+    max_i ||q_i - q^d_i|| (Euclidean over its coordinates): over the run, in the window and at
+    the end."""
     t = result.t
     eq = row_max(np.abs(result.e_q))
     eqd = row_max(np.abs(result.edot_q))
     ts = settling_time(t, eq, threshold)
     start = after if after is not None else (ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0]))
     wq = t >= start
-    return {
+    out = {
         "max_abs_e_q": float(eq.max()),
         "max_abs_e_q_after": float(eq[w].max()) if w.any() else None,
         "max_abs_edot_q_after": float(eqd[w].max()) if w.any() else None,
@@ -162,6 +168,12 @@ def physical_error(result: Result, threshold: float, w: np.ndarray, after: float
         "steady_band_e_q": float(eq[wq].max()) if wq.any() else None,
         "e_q_final": float(eq[-1]),
     }
+    if distances:
+        dist = np.sqrt(np.sum(np.square(result.e_q), axis=2)).max(axis=1)  # (N,) the farthest agent's
+        out.update(max_distance_e_q=float(dist.max()),
+                   max_distance_e_q_after=float(dist[w].max()) if w.any() else None,
+                   distance_e_q_final=float(dist[-1]))
+    return out
 
 
 def planar_positions(scenario) -> bool:
@@ -216,6 +228,9 @@ ROWS = [
     ("settling time e_q [s]", "settling_time_e_q", "{:.3f}"),
     ("steady band e_q", "steady_band_e_q", "{:.3g}"),
     ("max |e_q| final", "e_q_final", "{:.3g}"),
+    ("max distance to q^d", "max_distance_e_q", "{:.3g}"),
+    ("max distance after", "max_distance_e_q_after", "{:.3g}"),
+    ("distance to q^d final", "distance_e_q_final", "{:.3g}"),
     ("max |e_L|", "max_abs_e_L", "{:.3g}"),
     ("max |e_E|", "max_abs_e_E", "{:.3g}"),
     ("settling time [s]", "settling_time", "{:.3f}"),
@@ -312,6 +327,8 @@ def _extra_rows(metrics: dict) -> list[str]:
 def table(metrics: dict, title: str) -> str:
     """A compact console table: what the thresholds are, then the rows the run has."""
     lines = [title, "  (errors and s in m, or rad for hinge DOFs; effort in N^2 s)"]
+    if "max_distance_e_q" in metrics:
+        lines.append("  (|e_q|: the largest coordinate of q - q^d; distance: the farthest agent's |q_i - q_i^d|)")
     if "hand_error_final" in metrics:  # lawton: its own coordinates are the hand points
         lines.append("  (this law controls hand points, not q_L and q_E: read the hand-point rows)")
     follows = metrics.get("tracks_reference", True)  # False: a task law (REFERENCE = False)
