@@ -237,8 +237,19 @@ def test_estimate_model_must_match_the_agent(tmp_path, capsys):
 
 
 def test_overrides_are_validated_too(tmp_path, capsys):
-    _expect(capsys, SEED_FILE, "controller.kp", "must be positive", "--set", "controller.kp=-7")
-    _expect(capsys, SEED_FILE, "duration", "must be positive", "--set", "duration=0")
+    # an error a --set caused names it: the key is on the command line, not in the file
+    _expect(capsys, SEED_FILE, "--set controller.kp=-7: controller.kp", "must be positive", "--set", "controller.kp=-7")
+    _expect(capsys, SEED_FILE, "--set duration=0: duration", "must be positive", "--set", "duration=0")
+    _expect(capsys, SEED_FILE, "--set controler.kp=3: controler", "unknown key; did you mean 'controller'?",
+            "--set", "controler.kp=3")  # (a table the override made)
+    _expect(capsys, SEED_FILE, "--set agents.masses[1]=-3: agents.masses", "must be positive",
+            "--set", "agents.masses[1]=-3")  # (an element of the list in error)
+    _expect(capsys, SEED_FILE, "--set controller.kp=abc: controller.kp", "'abc'", "--set", "controller.kp=3",
+            "--set", "controller.kp=abc")  # (the last override of the key)
+    # an error in the file itself is the file's, whatever the overrides: its table exists there
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SEED_FILE.read_text().replace('kind = "computed_torque"', 'kind = "computed_torque"\nkpp = 1', 1))
+    _expect(capsys, bad, "controller.kpp", "unknown key", "--set", "controller.kp=3")
     _expect(capsys, SEED_FILE, "--set controller.kp", "not a TOML value", "--set", "controller.kp=[1,")
     _expect(capsys, SEED_FILE, "--set nokey", "expected KEY=VALUE", "--set", "nokey")
     assert main(["validate", str(SEED_FILE), "--set", "agents.initial_positions=[[1,1],[-3,0],[-2,4],[0,2]]",

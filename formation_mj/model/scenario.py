@@ -158,9 +158,47 @@ def load_scenario(path, overrides=None) -> Scenario:
         ScenarioError: with file, key path and problem.
     """
     path = Path(path)
-    data = read_scenario_toml(path)
-    data = apply_overrides(data, overrides or (), source=path)
-    return scenario_from_dict(data, source=path, base_dir=path.parent)
+    original = read_scenario_toml(path)
+    data = apply_overrides(original, overrides or (), source=path)
+    try:
+        return scenario_from_dict(data, source=path, base_dir=path.parent)
+    except ScenarioError as exc:
+        item = override_of(exc.key, overrides or (), original)
+        if item is None or type(exc) is not ScenarioError:
+            raise
+        raise ScenarioError(exc.source, f"--set {item}: {exc.key}", exc.problem) from None
+
+
+def override_of(key: str | None, overrides, original: dict) -> str | None:
+    """The last ``KEY=VALUE`` override an error at ``key`` (a dotted path, ``[i]`` indices
+    allowed) comes from: one that set ``key`` or a table holding it, or one that made ``key``
+    itself (a table the file does not have, e.g. a misspelt one), or an element of the list at
+    ``key``; or None."""
+    if not key:
+        return None
+    found = None
+    for item in overrides:
+        name = item.split("=", 1)[0].strip()
+        inside = key == name or (len(key) > len(name) and key.startswith(name) and key[len(name)] in ".[")
+        below = len(name) > len(key) and name.startswith(key) and name[len(key)] in ".["
+        # (a list whose element it set, or a table it made: a misspelt one the file does not have)
+        if inside or (below and (name[len(key)] == "[" or not _has(original, key))):
+            found = item
+    return found
+
+
+def _has(data, key: str) -> bool:
+    """True when the dotted path ``key`` (``[i]`` indices allowed) is in ``data``."""
+    for seg in key.split("."):
+        mt = _SEGMENT.match(seg)
+        if not mt or not isinstance(data, dict) or mt.group(1) not in data:
+            return False
+        data = data[mt.group(1)]
+        for i in (int(x) for x in re.findall(r"\[(\d+)\]", mt.group(2))):
+            if not isinstance(data, list) or i >= len(data):
+                return False
+            data = data[i]
+    return True
 
 
 def read_scenario_toml(path: Path) -> dict:
