@@ -553,32 +553,31 @@ def _xyt_scale(pos, pos_des, duration: float):
 
 def _log_paths(rec, frames: _Batch, n, pos, pos_des, tv, scale) -> None:
     rgb = _agent_colors(n)
-    colors = _colors(rgb)
-    light = _colors((rgb.astype(np.float32) * 0.5 + 127.5).astype(np.uint8))
-    labels = _texts(_agent_labels(n))
-    show = n <= MAX_LABELLED_AGENTS
+    style = dict(colors=_colors(rgb), light=_colors((rgb.astype(np.float32) * 0.5 + 127.5).astype(np.uint8)),
+                 labels=_texts(_agent_labels(n)))
     F = len(tv)
-    rec.log("/world/trails", _style(rr.LineStrips3D, strips=_strips(pos.transpose(1, 0, 2)), colors=colors,
-                                    radii=_radius(1.5), labels=labels, show_labels=_flag(False)),
-            static=True, strict=True)
-    rec.log("/world/desired_trails", _style(rr.LineStrips3D, strips=_strips(pos_des.transpose(1, 0, 2)), colors=light,
-                                            radii=_radius(1.0)), static=True, strict=True)
-    rec.log("/world/desired", _style(rr.Points3D, colors=colors, radii=_radius(6.0), labels=labels,
-                                     show_labels=_flag(False)), static=True, strict=True)
-    positions = rr.Points3D.descriptor_positions()
-    frames.add_rows("/world/desired", positions, _vec3(pos_des), n)
-
+    _log_view_paths(rec, frames, n, "/world", ("trails", "desired_trails", "desired"), pos, pos_des,
+                    widths=(1.5, 6.0), show=False, markers_at=pos_des, **style)
     z = (tv * scale).astype(np.float32)
     xyt = np.concatenate([pos[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
     xyt_des = np.concatenate([pos_des[..., :2], np.broadcast_to(z[:, None, None], (F, n, 1))], axis=2)
-    rec.log("/xyt/trajectories", _style(rr.LineStrips3D, strips=_strips(xyt.transpose(1, 0, 2)), colors=colors,
-                                        radii=_radius(2.0), labels=labels, show_labels=_flag(False)),
-            static=True, strict=True)
-    rec.log("/xyt/desired", _style(rr.LineStrips3D, strips=_strips(xyt_des.transpose(1, 0, 2)), colors=light,
-                                   radii=_radius(1.0)), static=True, strict=True)
-    rec.log("/xyt/now", _style(rr.Points3D, colors=colors, radii=_radius(5.0), labels=labels,
-                               show_labels=_flag(show)), static=True, strict=True)
-    frames.add_rows("/xyt/now", positions, _vec3(xyt), n)
+    _log_view_paths(rec, frames, n, "/xyt", ("trajectories", "desired", "now"), xyt, xyt_des,
+                    widths=(2.0, 5.0), show=n <= MAX_LABELLED_AGENTS, markers_at=xyt, **style)
+
+
+def _log_view_paths(rec, frames: _Batch, n, origin, names, actual, desired, *, widths, show, markers_at, colors,
+                    light, labels) -> None:
+    """One view's paths: ``origin/names[0]`` the actual ones (F, n, 3) as strips of radius
+    ``widths[0]``, ``origin/names[1]`` the desired ones, thinner and lighter, and
+    ``origin/names[2]`` a point per agent (radius ``widths[1]``) at ``markers_at`` per frame."""
+    trail, desired_trail, marker = (f"{origin}/{name}" for name in names)
+    rec.log(trail, _style(rr.LineStrips3D, strips=_strips(actual.transpose(1, 0, 2)), colors=colors,
+                          radii=_radius(widths[0]), labels=labels, show_labels=_flag(False)), static=True, strict=True)
+    rec.log(desired_trail, _style(rr.LineStrips3D, strips=_strips(desired.transpose(1, 0, 2)), colors=light,
+                                  radii=_radius(1.0)), static=True, strict=True)
+    rec.log(marker, _style(rr.Points3D, colors=colors, radii=_radius(widths[1]), labels=labels,
+                           show_labels=_flag(show)), static=True, strict=True)
+    frames.add_rows(marker, rr.Points3D.descriptor_positions(), _vec3(markers_at), n)
 
 
 # -- agents' labels, the tracked group, the formation view -------------------------------------
