@@ -85,22 +85,33 @@ def test_ordered_times_give_the_same_samples_as_unordered_ones_bit_for_bit():
     np.testing.assert_array_equal(f.sample(times[::-1])[0][::-1], ordered[0])
 
 
-def test_polynomial_derivatives_are_the_power_rule_bit_for_bit():
-    """The derivatives reuse the position's powers: the same numbers as k t^(k-1) and
-    k (k-1) t^(k-2) evaluated on their own."""
+def test_polynomial_is_numpys_polyval_of_polyders_coefficients_bit_for_bit():
+    """The average polynomial and its derivatives are Horner's rule, the values numpy's own
+    numpy.polynomial.polynomial.polyval gives for polyder's coefficients (an implementation
+    nobody here wrote), bit for bit, for every degree, at MuJoCo's step times and anywhere."""
+    from numpy.polynomial import polynomial as P
+
     rng = np.random.default_rng(5)
-    t = np.concatenate([np.add.accumulate(np.full(3000, 0.01)), rng.uniform(-40, 40, 2000)])
-    for K in (1, 2, 3, 5):
+    t = np.concatenate([np.add.accumulate(np.full(3000, 0.01)), rng.uniform(-40, 40, 2000), [0.0, -0.0]])
+    for K in (1, 2, 3, 5, 8):
         c = rng.normal(size=(2, K))
-        k = np.arange(K)
-        tt = t[:, None]
-        d1, d2 = np.zeros((len(t), K)), np.zeros((len(t), K))
-        d1[:, 1:] = k[1:] * tt ** (k[1:] - 1)
-        d2[:, 2:] = k[2:] * (k[2:] - 1) * tt ** (k[2:] - 2)
         p, v, a = Polynomial(c).sample(t)
-        np.testing.assert_array_equal(p, (tt ** k) @ c.T)
-        np.testing.assert_array_equal(v, d1 @ c.T)
-        np.testing.assert_array_equal(a, d2 @ c.T)
+        for d in range(2):
+            c1 = P.polyder(c[d])
+            np.testing.assert_array_equal(p[:, d], P.polyval(t, c[d]))
+            np.testing.assert_array_equal(v[:, d], P.polyval(t, c1))
+            np.testing.assert_array_equal(a[:, d], P.polyval(t, P.polyder(c1)))
+
+
+def test_polynomial_is_accurate_to_its_rounding():
+    """Horner's value of the seed's 0.05 t^2 is within an ulp or two of the exact square (a
+    correctly rounded t * t times 0.05): no pow from the machine's vector library in between."""
+    t = np.add.accumulate(np.concatenate([[0.0], np.full(5000, 0.01)]))
+    p, v, a = Polynomial(np.array([[0.0, 0.0, 0.05]])).sample(t)
+    exact = 0.05 * (t * t)
+    assert np.all(np.abs(p[:, 0] - exact) <= 2 * np.spacing(np.maximum(exact, 1e-300)))
+    np.testing.assert_array_equal(a[:, 0], 0.1)
+    np.testing.assert_array_equal(v[:, 0], 0.1 * t)
 
 
 def _ref3_both_formulas(tau):
@@ -111,9 +122,10 @@ def _ref3_both_formulas(tau):
     x = np.where(tau <= 0.5, tau, 1.0 - tau)
     first = x <= q
     y = x - q
-    p_half = np.where(first, j * x ** 3 / 6.0, j * q ** 3 / 6.0 + j * q ** 2 / 2.0 * y + j * q * y ** 2 / 2.0
-                      - j * y ** 3 / 6.0)
-    v_half = np.where(first, j * x ** 2 / 2.0, j * q ** 2 / 2.0 + j * q * y - j * y ** 2 / 2.0)
+    # powers as products (pow's last bit would be the vector library's, not IEEE's)
+    p_half = np.where(first, j * (x * x * x) / 6.0, j * q ** 3 / 6.0 + j * q ** 2 / 2.0 * y + j * q * (y * y) / 2.0
+                      - j * (y * y * y) / 6.0)
+    v_half = np.where(first, j * (x * x) / 2.0, j * q ** 2 / 2.0 + j * q * y - j * (y * y) / 2.0)
     a_half = np.where(first, j * x, j * q - j * y)
     upper = tau > 0.5
     return np.where(upper, 1.0 - p_half, p_half), v_half, np.where(upper, -a_half, a_half)

@@ -18,6 +18,25 @@ import dataclasses
 import numpy as np
 
 
+def derivative(c: np.ndarray) -> np.ndarray:
+    """The coefficients (m, K-1) of d/dt sum_k c[d, k] t^k (``c`` (m, K), ascending powers), as
+    numpy.polynomial.polynomial.polyder computes them: j c_j; a constant's derivative is c_0 0."""
+    K = c.shape[1]
+    if K <= 1:
+        return c[:, :1] * 0.0
+    return c[:, 1:] * np.arange(1, K, dtype=float)
+
+
+def horner(c: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """sum_k c[d, k] t^k by Horner's rule, (len(t), m) for ``c`` (m, K) and ``t`` (N, 1): the
+    operations of numpy.polynomial.polynomial.polyval (c_{K-1} + 0 t, then c_k + acc t)."""
+    K = c.shape[1]
+    acc = c[:, K - 1] + t * 0.0
+    for k in range(K - 2, -1, -1):
+        acc = c[:, k] + acc * t
+    return acc
+
+
 @dataclasses.dataclass(frozen=True)
 class Polynomial:
     """q(t) = sum_k c[d, k] t^k per DOF d; ``coefficients`` (m, K), ascending powers (6.3)."""
@@ -25,20 +44,19 @@ class Polynomial:
     coefficients: np.ndarray
 
     def sample(self, times: np.ndarray):
-        """(position, velocity, acceleration), each (len(times), m)."""
-        c = np.asarray(self.coefficients, dtype=float)
-        K = c.shape[1]
+        """(position, velocity, acceleration), each (len(times), m): Horner's rule on the
+        coefficients and on their first and second derivatives, element by element (the
+        values numpy.polynomial.polynomial.polyval gives with polyder's coefficients), so each
+        time's value is the same whatever times it is sampled with, on any machine: only IEEE
+        multiplications and additions (no pow, no BLAS)."""
         t = np.asarray(times, dtype=float)[:, None]
-        k = np.arange(K)
-        powers = t ** k
-        dpow = np.zeros_like(powers)
-        ddpow = np.zeros_like(powers)
-        # t ** (k - 1) and t ** (k - 2) are columns of ``powers`` (the same powers, not recomputed)
-        if K > 1:
-            dpow[:, 1:] = k[1:] * powers[:, :-1]
-        if K > 2:
-            ddpow[:, 2:] = k[2:] * (k[2:] - 1) * powers[:, :-2]
-        return powers @ c.T, dpow @ c.T, ddpow @ c.T
+        return tuple(horner(c, t) for c in self.derivatives())
+
+    def derivatives(self) -> tuple:
+        """The (m, K) coefficients of q, qdot and qddot (polyder's: j c_j, applied twice)."""
+        c = np.asarray(self.coefficients, dtype=float)
+        c1 = derivative(c)
+        return c, c1, derivative(c1)
 
     def __call__(self, t: float):
         p, v, a = self.sample(np.array([t]))
@@ -67,29 +85,37 @@ class Sinusoids:
         return p[0], v[0], a[0]
 
 
+#: The unit profile's jerk and quarter, and its position, velocity and acceleration at the
+#: first quarter's end (Python floats: the compiled table fill uses the same constants).
+REF3_J, REF3_Q = 32.0, 0.25
+REF3_PQ, REF3_VQ, REF3_AQ = REF3_J * REF3_Q ** 3 / 6.0, REF3_J * REF3_Q ** 2 / 2.0, REF3_J * REF3_Q
+
+
 def ref3_profile(tau: np.ndarray | float):
     """The unit rest-to-rest third-order profile on tau in [0, 1].
 
     Returns (p, dp/dtau, d2p/dtau2) with p(0) = 0, p(1) = 1 and zero first and second
     derivatives at both ends; the third derivative is +-32 (jerk J = D / (2 (T/4)^3)).
-    Each element is computed by its own quarter's formula only (the operations of the
-    ``np.where`` over both formulas that this replaces, on half the elements: the same values).
+    Each element is computed by its own quarter's formula only, with multiplications and
+    additions alone (powers as products: no pow, whose last bit depends on the machine's
+    vector library), so the compiled table fill repeats it bit for bit.
     """
     tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
-    j = 32.0
+    j, q = REF3_J, REF3_Q
     x = np.where(tau <= 0.5, tau, 1.0 - tau)  # use the odd symmetry about tau = 1/2
-    q = 0.25
     first = x <= q
     p_half, v_half, a_half = np.empty_like(x), np.empty_like(x), np.empty_like(x)
     xf = x[first]
-    p_half[first] = j * xf ** 3 / 6.0
-    v_half[first] = j * xf ** 2 / 2.0
+    x2 = xf * xf
+    p_half[first] = j * (x2 * xf) / 6.0
+    v_half[first] = j * x2 / 2.0
     a_half[first] = j * xf
     rest = ~first
     y = x[rest] - q
-    p_half[rest] = j * q ** 3 / 6.0 + j * q ** 2 / 2.0 * y + j * q * y ** 2 / 2.0 - j * y ** 3 / 6.0
-    v_half[rest] = j * q ** 2 / 2.0 + j * q * y - j * y ** 2 / 2.0
-    a_half[rest] = j * q - j * y
+    y2 = y * y
+    p_half[rest] = REF3_PQ + REF3_VQ * y + REF3_AQ * y2 / 2.0 - j * (y2 * y) / 6.0
+    v_half[rest] = REF3_VQ + REF3_AQ * y - j * y2 / 2.0
+    a_half[rest] = REF3_AQ - j * y
     upper = tau > 0.5
     p = np.where(upper, 1.0 - p_half, p_half)
     v = v_half
@@ -157,13 +183,28 @@ class Formation:
     def _moving(t: np.ndarray, tr: Transition, prev: np.ndarray, to: np.ndarray, out, where) -> None:
         """The transition ``tr`` from ``prev`` to ``to`` at times ``t`` (inside it), into ``out[where]``."""
         T = tr.end - tr.start
+        T2 = T * T  # (a product, not T ** 2: pow's last bit is the library's)
         p, v, a = ref3_profile((t - tr.start) / T)
         # (rows x DOFs, times) products: long inner loops; then one transposing copy each
         delta = (to - prev).reshape(-1, 1)
         shape = (len(t),) + prev.shape
         out[0][where] = (prev.reshape(-1, 1) + delta * p).T.reshape(shape)
         out[1][where] = (delta * (v / T)).T.reshape(shape)
-        out[2][where] = (delta * (a / T ** 2)).T.reshape(shape)
+        out[2][where] = (delta * (a / T2)).T.reshape(shape)
+
+    def arrays(self) -> tuple:
+        """The formation as arrays, for the compiled table fill: initial (r, m), the
+        transitions' starts, ends, durations T and T * T (k,), and their targets (k, r, m)."""
+        initial = np.asarray(self.initial, dtype=float)
+        k = len(self.transitions)
+        starts, ends, T, T2 = (np.empty(k) for _ in range(4))
+        tos = np.empty((k,) + initial.shape)
+        for i, tr in enumerate(self.transitions):
+            starts[i], ends[i] = tr.start, tr.end
+            T[i] = tr.end - tr.start
+            T2[i] = T[i] * T[i]
+            tos[i] = np.asarray(tr.to, dtype=float)
+        return initial, starts, ends, T, T2, tos
 
     def __call__(self, t: float):
         p, v, a = self.sample(np.array([t]))

@@ -52,7 +52,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from . import _kernels
+from . import _kernels, _reference_kernels
 from ..compile_notice import compiling
 from ..model.agents import no_control_callback
 from ._kernels import SLOTS
@@ -183,6 +183,7 @@ def warm_up() -> None:
     """Loads the kernels every compiled run uses and the step loop (numba's cache) so the
     first run is not charged with them (the control callback itself: :func:`callback`)."""
     _kernels.warm_up()
+    _reference_kernels.warm_up()
     z = np.zeros(1)
     _kernels.step_loop(0, 0, 0, np.zeros(len(SLOTS), dtype=np.int64), 0, 0, 1, z, z, z, 1e8,
                        np.zeros(1, dtype=np.int32), np.zeros(1, dtype=np.int64), 0, -1)

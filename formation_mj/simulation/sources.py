@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._reference_kernels import TableFill
+
 
 class ReferenceTable:
     """q_a^d sampled ahead, a chunk of steps at a time, at the times MuJoCo's stages will have.
@@ -25,6 +27,10 @@ class ReferenceTable:
 
     def __init__(self, reference, dt: float, nsteps: int, shape: tuple, chunk: int | None = None):
         self.reference = reference
+        # ``sample(times, out)``: compiled for a polynomial or any average with a formation
+        # (the same values as ``reference.sample``, bit for bit), else the reference's own.
+        fill = TableFill.of(reference)
+        self.sample = fill if fill is not None else (lambda times, out: reference.sample(times, out=out))
         self.kept, self.keep_every = None, 0
         self.dt = dt
         if chunk is None:
@@ -51,9 +57,9 @@ class ReferenceTable:
         TH[:] = np.nan
         T0[:L0] = self.times[step:step + L0]
         TH[:L0 - 1] = T0[:L0 - 1] + 0.5 * self.dt
-        self.reference.sample(T0[:L0], out=self.R0[:L0])
+        self.sample(T0[:L0], self.R0[:L0])
         if L0 > 1:
-            self.reference.sample(TH[:L0 - 1], out=self.RH[:L0 - 1])
+            self.sample(TH[:L0 - 1], self.RH[:L0 - 1])
         if self.kept is not None:  # the recorded steps k0, k0 + e, ... of this chunk, as slices
             e = self.keep_every
             k0, k1 = -(-step // e) * e, min(step + L0, len(self.kept[0]) * e)
