@@ -11,6 +11,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from formation_mj.commands.cli import main
 from conftest import ROOT, seed, cli as _cli
@@ -402,9 +403,12 @@ def test_mujoco_s_parse_errors_keep_their_reason(tmp_path, capsys):
     assert err.count("\n") == 1 and "'foo'" in err and "line 1" in err, err
 
 
-def test_view_of_a_file_that_is_not_a_recording_says_so_once(tmp_path, capsys):
+@pytest.mark.parametrize("content", ["this is text, not a recording\n", "hello\n", ""])
+def test_view_of_a_file_that_is_not_a_recording_says_so_once(tmp_path, capsys, content):
+    """Also a file shorter than the RRD header (which ``rerun rrd verify`` passes as an empty
+    stream) or empty: not "truncated"."""
     text = tmp_path / "some.txt"
-    text.write_text("this is text, not a recording\n")
+    text.write_text(content)
     assert main(["view", str(text)]) == 2
     err = capsys.readouterr().err
     assert err == f"error: {text}: not a Rerun recording (it does not start with rerun's RRD header; " \

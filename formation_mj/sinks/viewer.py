@@ -218,11 +218,14 @@ def _view(path: Path, *, web: bool, port: int, open_browser: bool) -> int:
             stop(proc)
 
 
+NOT_RRD = "not a Rerun recording (it does not start with rerun's RRD header; `formation-mj run` writes NAME.rrd)"
+
+
 def _verify_failure(output: str, code: int) -> str:
     """What ``rerun rrd verify``'s failure means, in one line: a file without the RRD header is
     not a recording at all; otherwise its first error, each part of rerun's chained message once."""
     if "Not an RRD file" in output:
-        return "not a Rerun recording (it does not start with rerun's RRD header; `formation-mj run` writes NAME.rrd)"
+        return NOT_RRD
     lines = [ln.strip() for ln in output.splitlines() if ln.strip() and "Verification failed" not in ln]
     why = next((ln for ln in lines if "rror" in ln), lines[0] if lines else f"exit {code}")
     why = re.sub(r'^"[^"]*":\s*', "", why)  # (the file's name, which the line already starts with)
@@ -253,14 +256,17 @@ def check_recording(path, timeout: float = 300.0) -> None:
     # `rrd verify` accepts a stream cut between two messages. A recording written to its end
     # closes with a footer; which bytes that is, is the SDK's business, so it is learnt at run
     # time from a recording this rerun writes, and checked only when one is found.
-    tail = _footer_tail()
+    head, tail = _probe_magic()
+    with open(path, "rb") as f:
+        start = f.read(len(head or b""))
+        f.seek(max(0, os.fstat(f.fileno()).st_size - 64))
+        end = f.read()
+    if head is not None and start != head:  # (`rrd verify` passes a file shorter than its header)
+        raise FormationError(f"{path}: {NOT_RRD}")
     if tail is None:
         print("warning: this rerun-sdk writes no recognisable footer; a truncated recording cannot be told "
               "from a complete one", file=sys.stderr)
         return
-    with open(path, "rb") as f:
-        f.seek(max(0, os.fstat(f.fileno()).st_size - 64))
-        end = f.read()
     if tail not in end:
         raise FormationError(f"{path}: not a complete Rerun recording (it ends without the footer every "
                              "finished recording has: truncated?)")
@@ -269,9 +275,10 @@ def check_recording(path, timeout: float = 300.0) -> None:
 _FOOTER = []
 
 
-def _footer_tail() -> bytes | None:
-    """The last 12 bytes of a tiny recording written by the installed rerun-sdk when they hold
-    an ASCII magic (0.41: ``RRF2FOOT`` + version), else None. Cached per process."""
+def _probe_magic() -> tuple:
+    """(head, tail): the first 4 bytes and 8 of the last 12 (the footer's magic, before its
+    version) of a tiny recording written by the installed rerun-sdk, each None unless ASCII
+    upper-case letters and digits (0.41: ``RRF2`` and ``RRF2FOOT``). Cached per process."""
     if _FOOTER:
         return _FOOTER[0]
     import tempfile
@@ -286,7 +293,7 @@ def _footer_tail() -> bytes | None:
         rec.flush()
         rec.disconnect()
         data = probe.read_bytes()
-    tail = data[-12:-4]
-    value = tail if len(tail) == 8 and tail.isalnum() and tail.isupper() else None
+    head, tail = data[:4], data[-12:-4]
+    value = tuple(b if len(b) == k and b.isalnum() and b.isupper() else None for b, k in ((head, 4), (tail, 8)))
     _FOOTER.append(value)
     return value
