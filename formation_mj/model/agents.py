@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import re
 import sys
@@ -85,12 +86,27 @@ class AgentInfo:
     damping: np.ndarray | None = None
     frictionloss: np.ndarray | None = None
     force_range: np.ndarray | None = None
-    inertia_diag: np.ndarray | None = None
-    inertia_min: float = float("nan")
     adaptation: Adaptation = AS_PUBLISHED
     notes: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
     problems: tuple[str, ...] = ()
+    #: the compiled agent file, for the inertia at qpos0 (computed when first asked for: a
+    #: build needs neither, and the MjData it takes costs the bindings ~1.5 ms)
+    model: object = dataclasses.field(default=None, repr=False, compare=False)
+
+    @functools.cached_property
+    def _inertia_at_qpos0(self) -> tuple:
+        return _inertia(self.model) if self.model is not None else (None, float("nan"))
+
+    @property
+    def inertia_diag(self) -> np.ndarray | None:
+        """(m,) the diagonal of the joint-space inertia M at qpos0."""
+        return self._inertia_at_qpos0[0]
+
+    @property
+    def inertia_min(self) -> float:
+        """The smallest eigenvalue of M at qpos0 (the lightest direction)."""
+        return self._inertia_at_qpos0[1]
 
     @property
     def n_act(self) -> int:
@@ -519,7 +535,6 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     for j in range(model.njnt):
         if model.jnt_limited[j] and types[j] in ("slide", "hinge"):
             jr[model.jnt_dofadr[j]] = model.jnt_range[j]
-    diag, lowest = _inertia(model)
     armature, damping = model.dof_armature.copy(), model.dof_damping.copy()
     for a in good:  # the actuators' own rotor inertia and damping act on their joint
         dof = model.jnt_dofadr[model.actuator_trnid[a, 0]]
@@ -546,8 +561,7 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
         damping=damping,
         frictionloss=model.dof_frictionloss.copy(),
         force_range=_force_range(model, good, act_dof),
-        inertia_diag=diag,
-        inertia_min=lowest,
+        model=model,
         warnings=tuple(_warnings(model, dof_names)),
         problems=tuple(problems),
     )
