@@ -139,7 +139,7 @@ class AgentInfo:
             "  actuators: " + (", ".join(
                 f"{a or '(unnamed)'} -> {(self.dof_labels or self.joint_names)[d]} (force/ctrl {self.ctrl_gain[d]:.6g})"
                 for a, d in zip(self.actuator_names, self.act_dof)) or "none on joints"),
-            f"  inertia: {'constant' if self.constant_inertia else 'configuration-dependent'}",
+            f"  inertia: {self._inertia_text()}",
         ]
         lines += self._gain_lines(timestep, integrator)
         if self.ignored_options:
@@ -158,19 +158,41 @@ class AgentInfo:
                          "that handle it (lawton)")
         return "\n".join(lines)
 
+    def _inertia_text(self) -> str:
+        if self.constant_inertia:
+            return "constant (slide joints only)"
+        if self.model is not None and not _inertia_varies(self.model):
+            return (f"treated as configuration-dependent (hinge joints: the controllers evaluate M(q) at every "
+                    f"stage), though M(q) was the same at qpos0 and {_CONFIGURATIONS} random configurations")
+        return "configuration-dependent"
+
+    def _springs(self) -> tuple | None:
+        """(stiffness, spring reference) per DOF of a hinge or slide joint, None when no joint has a spring."""
+        model = self.model
+        if model is None or not np.any(model.jnt_stiffness):
+            return None
+        k, ref = np.zeros(self.dof), np.zeros(self.dof)
+        for d in range(self.dof):
+            j = model.dof_jntid[d]
+            if int(model.jnt_type[j]) in _HINGE_SLIDE:
+                k[d], ref[d] = model.jnt_stiffness[j], model.qpos_spring[model.jnt_qposadr[j]]
+        return k, ref
+
     def _joint_table(self) -> list:
         if self.joint_ranges is None or not self.dof:
             return []
         ctrl = ["-"] * self.dof  # the ctrl range of the actuator on each DOF, in its own units
         for a, d in enumerate(self.act_dof):
             ctrl[d] = _range(self.ctrlrange[a]) if self.ctrlrange is not None else "unlimited"
-        rows = [("joint", "body", "range", "armature", "damping", "frictionloss", "M_kk(qpos0)", "ctrl range",
-                 "force range")]
+        springs = self._springs()  # (columns only when a joint has a spring: the controllers compensate it)
+        rows = [("joint", "body", "range", "armature", "damping", "frictionloss")
+                + (("stiffness", "springref") if springs else ()) + ("M_kk(qpos0)", "ctrl range", "force range")]
         for k in range(self.dof):
             rows.append((self.dof_labels[k], self.joint_bodies[k],
                          _range(self.joint_ranges[k]), f"{self.armature[k]:.4g}", f"{self.damping[k]:.4g}",
-                         f"{self.frictionloss[k]:.4g}", f"{self.inertia_diag[k]:.4g}", ctrl[k],
-                         _range(self.force_range[k])))
+                         f"{self.frictionloss[k]:.4g}")
+                        + ((f"{springs[0][k]:.4g}", f"{springs[1][k]:.4g}") if springs else ())
+                        + (f"{self.inertia_diag[k]:.4g}", ctrl[k], _range(self.force_range[k])))
         widths = [max(len(r[c]) for r in rows) for c in range(len(rows[0]))]
         return ["    " + "  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in rows]
 
@@ -573,6 +595,40 @@ def _dof_label(model: mujoco.MjModel, k: int) -> str:
     first = model.jnt_dofadr[j]
     multi = (model.jnt_dofadr[j + 1] if j + 1 < model.njnt else model.nv) - first > 1
     return f"{model.joint(j).name}[{k - first}]" if multi else model.joint(j).name
+
+
+_CONFIGURATIONS = 16
+_HINGE_SLIDE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+
+
+def _inertia_varies(model: mujoco.MjModel) -> bool:
+    """Whether the joint-space inertia differs (beyond 1e-12 relative) between qpos0 and any of
+    :data:`_CONFIGURATIONS` configurations drawn (a fixed seed: the answer is reproducible) in
+    the joints' ranges, +-pi for an unlimited hinge, +-1 m for an unlimited slide, any
+    orientation for a ball or free joint."""
+    rng = np.random.default_rng(0)
+    d = mujoco.MjData(model)
+    M0, M = np.zeros((model.nv, model.nv)), np.zeros((model.nv, model.nv))
+    with no_control_callback():
+        mujoco.mj_forward(model, d)
+        mujoco.mj_fullM(model, d, M0)
+        for _ in range(_CONFIGURATIONS):
+            d.qpos[:] = model.qpos0
+            for j in range(model.njnt):
+                a, kind = int(model.jnt_qposadr[j]), int(model.jnt_type[j])
+                if kind in _HINGE_SLIDE:
+                    span = np.pi if kind == int(mujoco.mjtJoint.mjJNT_HINGE) else 1.0
+                    lo, hi = model.jnt_range[j] if model.jnt_limited[j] else (-span, span)
+                    d.qpos[a] = rng.uniform(lo, hi)
+                else:
+                    w = 4 if kind == int(mujoco.mjtJoint.mjJNT_BALL) else 7
+                    quat = rng.normal(size=4)
+                    d.qpos[a + w - 4:a + w] = quat / np.linalg.norm(quat)
+            mujoco.mj_forward(model, d)
+            mujoco.mj_fullM(model, d, M)
+            if not np.allclose(M, M0, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(M0).max())):
+                return True
+    return False
 
 
 def _inertia(model: mujoco.MjModel):

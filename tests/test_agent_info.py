@@ -1,0 +1,47 @@
+"""`formation-mj info`'s account of an agent file: what its inertia does and the springs its
+controllers compensate (both from the compiled file, computed when the description asks)."""
+
+import numpy as np
+
+from conftest import ROOT
+from formation_mj.model.agents import _inertia_varies, inspect_agent
+
+
+def _xml(tmp_path, body: str):
+    path = tmp_path / "agent.xml"
+    path.write_text(f"<mujoco><worldbody>{body}</worldbody><actuator>"
+                    '<motor joint="a"/><motor joint="b"/></actuator></mujoco>')
+    return path
+
+
+def test_a_hinge_agent_whose_inertia_never_changes_is_said_to_be_treated_as_configuration_dependent():
+    """planar_body (x, y slides and a hinge through its centre of mass: M constant) is
+    described as such, while the two-link arm's M(q) does change with the elbow."""
+    flat = inspect_agent(ROOT / "assets" / "planar_body.xml")
+    arm = inspect_agent(ROOT / "assets" / "arm_2link.xml")
+    assert not flat.constant_inertia and not _inertia_varies(flat.model)
+    assert "though M(q) was the same at qpos0 and 16 random configurations" in flat.describe()
+    assert _inertia_varies(arm.model)
+    assert "inertia: configuration-dependent\n" in arm.describe()
+    assert "inertia: constant (slide joints only)" in inspect_agent(ROOT / "assets" / "point_mass.xml").describe()
+
+
+def test_an_off_centre_hinge_chain_varies(tmp_path):
+    """Two hinges, the second link's mass off its axis: M_11 depends on the second angle."""
+    path = _xml(tmp_path, '<body><joint name="a" type="hinge" axis="0 0 1"/><geom size=".1" mass="1"/>'
+                          '<body pos="1 0 0"><joint name="b" type="hinge" axis="0 0 1"/>'
+                          '<geom size=".1" pos=".5 0 0" mass="2"/></body></body>')
+    assert _inertia_varies(inspect_agent(path).model)
+
+
+def test_the_joint_table_lists_springs_when_a_joint_has_one(tmp_path):
+    path = _xml(tmp_path, '<body name="box"><joint name="a" type="slide" axis="1 0 0" stiffness="240" springref="0.3"/>'
+                          '<joint name="b" type="slide" axis="0 1 0"/><geom size=".1" mass="1"/></body>')
+    lines = inspect_agent(path).describe().splitlines()
+    head = next(ln for ln in lines if ln.split()[:1] == ["joint"])
+    assert "stiffness" in head and "springref" in head
+    row = next(ln.split() for ln in lines if ln.split()[:1] == ["a"])
+    col = head.split()
+    assert float(row[col.index("stiffness")]) == 240 and np.isclose(float(row[col.index("springref")]), 0.3)
+    plain = inspect_agent(ROOT / "assets" / "point_mass.xml").describe()
+    assert "stiffness" not in plain  # (no spring: no columns)
