@@ -90,3 +90,18 @@ def test_the_run_table_holds_the_reference_at_every_stage_time():
         np.testing.assert_array_equal(table.RH[:L - 1], sc.reference.sample(table.TH[:L - 1]))
         for k in (0, 7, L - 1):
             np.testing.assert_array_equal(table.R0[k], sc.reference(table.T0[k]))
+
+
+def test_a_large_group_is_sampled_by_numpy_and_a_small_one_by_the_kernel():
+    """From TableFill.LARGE formation values per time, numpy's vectorised sample is the faster
+    (the kernel's fill is still the same values: checked on such a group directly)."""
+    big = Reference(Polynomial(np.array([[0.0, 1.0], [2.0, 0.5]])),
+                    Formation(np.ones((TableFill.LARGE // 2, 2)), (Transition(0.1, 0.3, np.zeros((TableFill.LARGE // 2, 2))),)))
+    assert TableFill.of(big) is None
+    times = _steps(60, 0.01)
+    got = np.zeros((len(times), 3, TableFill.LARGE // 2 + 1, 2))
+    TableFill(big)(times, got)
+    np.testing.assert_array_equal(_bits(got), _bits(big.sample(times)))
+    table = ReferenceTable(big, 0.01, 60, (3, TableFill.LARGE // 2 + 1, 2))
+    table.load(0)
+    np.testing.assert_array_equal(table.R0[:61], big.sample(times))

@@ -99,7 +99,7 @@ class TableFill:
     """``fill(times, R)``: ``reference.sample(times, out=R)``, with the compiled kernels for
     the parts they cover (a :class:`Polynomial` average, the :class:`Formation`) and numpy's
     :meth:`sample` for any other average. :meth:`of` gives None for a reference that is not a
-    :class:`Reference` (then the table calls its ``sample``)."""
+    :class:`Reference`, or for a large group (:data:`LARGE`): then the table calls its ``sample``."""
 
     def __init__(self, reference: Reference):
         self.reference = reference
@@ -109,9 +109,16 @@ class TableFill:
         self.args = (self.poly,) + (avg.derivatives() if self.poly else (none, none, none)) + \
             reference.formation.arrays()
 
+    #: Formation values per time (rows x DOFs) from which numpy's vectorised sample, a few
+    #: calls over long rows, is the faster: measured 0.18 ms against the kernel's 0.33 ms for a
+    #: chunk of 1000 point masses (32 steps), while the kernel takes a quarter of numpy's time
+    #: for the seed's 4 (4096 steps).
+    LARGE = 256
+
     @classmethod
     def of(cls, reference) -> "TableFill | None":
-        if isinstance(reference, Reference) and isinstance(reference.formation, Formation):
+        if isinstance(reference, Reference) and isinstance(reference.formation, Formation) and \
+                np.asarray(reference.formation.initial).size < cls.LARGE:
             return cls(reference)
         return None
 
