@@ -105,3 +105,10 @@ def test_a_large_group_is_sampled_by_numpy_and_a_small_one_by_the_kernel():
     table = ReferenceTable(big, 0.01, 60, (3, TableFill.LARGE // 2 + 1, 2))
     table.load(0)
     np.testing.assert_array_equal(table.R0[:61], big.sample(times))
+
+
+def test_a_polynomial_without_coefficients_fills_zeros():
+    """(The kernel reads c[:, K-1]: an empty polynomial is given as one zero coefficient.)"""
+    ref = Reference(Polynomial(np.zeros((2, 0))), Formation(np.ones((1, 2))))
+    got = _check(ref, _steps(10, 0.01))
+    np.testing.assert_array_equal(got[:, :, 0], 0.0)

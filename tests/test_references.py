@@ -165,3 +165,9 @@ def test_formation_at_table_times_writes_every_time_once_with_the_overwriting_de
     for a, b in zip(out, shuffled):
         assert np.isfinite(a).all()  # every time written
         np.testing.assert_array_equal(a[perm], b)
+
+
+def test_a_polynomial_without_coefficients_is_zero():
+    p, v, a = Polynomial(np.zeros((2, 0))).sample(np.array([0.0, 1.5, 40.0]))
+    for x in (p, v, a):
+        np.testing.assert_array_equal(x, np.zeros((3, 2)))

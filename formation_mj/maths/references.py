@@ -55,6 +55,8 @@ class Polynomial:
     def derivatives(self) -> tuple:
         """The (m, K) coefficients of q, qdot and qddot (polyder's: j c_j, applied twice)."""
         c = np.asarray(self.coefficients, dtype=float)
+        if c.shape[1] == 0:  # (no terms: the zero polynomial)
+            c = np.zeros((c.shape[0], 1))
         c1 = derivative(c)
         return c, c1, derivative(c1)
 
