@@ -205,7 +205,10 @@ def test_sliding_mode_with_wrong_masses_keeps_the_physical_error_within_its_band
     Phi = 1, lambda = 2; gamma = m1 = 1 keeps the layer's linear gain k / (Phi M_a) inside RK4's
     stability region at h = 0.005, which gamma = 20 does not): once |s| <= Phi, every
     decomposed e_k is within Phi / lambda plus a transient decaying as exp(-lambda t), and
-    e_q = S^-1 e within ||S^-1||_inf Phi / lambda (measured: |s| 0.38, |e_q| 0.18)."""
+    S^-1 e (the distance from where the controller steers the agents, q - S_W^-1 q_a^d with its
+    believed weights) within ||S^-1||_inf Phi / lambda (measured: |s| 0.38, 0.243). The reported
+    e_q is against the true target (the plant's weights): that distance plus the offset of the
+    believed target from the true one (measured: |e_q| 0.245)."""
     data = copy.deepcopy(ARMS)
     data["duration"] = 10.0
     data["average"] = {"kind": "sinusoids", "offset": [-0.6, 0.8], "amplitude": [[0.5], [0.4]],
@@ -227,16 +230,19 @@ def test_sliding_mode_with_wrong_masses_keeps_the_physical_error_within_its_band
     mujoco.mj_fwdPosition(est.model, d)
     phi = weights_phi(est.layout.M_blocks(d).copy())
     band = _inf_norm_S_inv(phi) * phi_layer / lam
-    eq = np.abs(r.e_q[late]).max()
+    believed = desired_configuration(phi, r.qa_des)
+    eq = np.abs(r.q - believed)[late].max()
     assert eq <= band, (eq, band)
     # and the model error is felt: the error is not at the exact-model level
     assert eq > 1e-6
+    np.testing.assert_allclose(r.e_q, (r.q - believed) + (believed - r.q_des), rtol=0, atol=1e-12)
+    assert np.abs(believed - r.q_des).max() > 1e-3  # (the believed target is not the true one)
 
 
 def test_constant_inertia_runs_do_not_depend_on_the_decomposition_option():
     """Point masses (the report's chapter 6): one decomposition, so both kinds give the same
     run bit for bit (docs/reproduction_numbers.json is checked by test_reproduction), and
-    q_des is the inverse of (3.3) with (3.2) under the controller's masses."""
+    q_des is the inverse of (3.3) with (3.2) under the agents' (true) masses."""
     from conftest import seed
 
     data = seed(duration=3.0)

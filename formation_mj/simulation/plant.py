@@ -73,9 +73,12 @@ class PlantState:
     direct: the exact model of constant-inertia agents: the law reads the plant data's own
         terms (``plant_terms``) at each stage; else ``estimate`` is evaluated (the plant model
         itself when no estimate was given).
-    phi_W: (n, m, m) the constant weights of the position-level map q^d = S_W^-1 q_a^d (every
-        run) and, under the holonomic decomposition of configuration-dependent agents
-        (``holonomic``), of the law's S.
+    phi_W: (n, m, m) the controller's constant weights phi_i = W_s^-1 W_i from ``M0``: the law's
+        S under the holonomic decomposition of configuration-dependent agents (``holonomic``).
+    M0_plant, phi_plant: the plant's own (true) inertia blocks at the initial state (n, m, m)
+        and their weights, those of the position-level map q^d = S_W^-1 q_a^d of every run
+        (where the agents should be does not depend on what the controller believes); the
+        same arrays as ``M0`` and ``phi_W`` when the model is exact.
     constant_M: the law's inertia blocks are constant (its model's layout says so).
     warnings: MuJoCo's warnings of the forward pass at t = 0 (e.g. a full contact arena).
     """
@@ -89,6 +92,8 @@ class PlantState:
     exact: bool
     M0: np.ndarray
     phi_W: np.ndarray
+    M0_plant: np.ndarray
+    phi_plant: np.ndarray
     holonomic: bool
     constant_M: bool
     n_z: int
@@ -117,12 +122,14 @@ def start(model: mujoco.MjModel, layout: Layout, *, q0, v0, estimate: ModelTerms
         # (the exact model's M(q0) is in the plant's data, just computed: no second MjData for it)
         M0 = (plant_terms.read_from(d).M if direct else layout.M_blocks(d) if exact
               else estimate.evaluate(d.qpos, d.qvel).M)
+        M0_plant = M0 if exact else layout.M_blocks(d)  # (the plant's M(q0), as the exact model reads it)
     d.act[layout.ql_act] = average_position(M0, d.qpos.reshape(n, m))
     phi_W = weights_phi(M0.copy())
+    phi_plant = phi_W if exact else weights_phi(M0_plant.copy())
     if n_z:
         d.act[layout.z_act] = np.asarray(controller.initial_states(params, np.asarray(q0, dtype=float)), dtype=float)
     source = plant_terms or estimate
     return PlantState(model=model, layout=layout, data=d, direct=direct, estimate=estimate, plant_terms=plant_terms,
-                      exact=exact, M0=M0, phi_W=phi_W,
+                      exact=exact, M0=M0, phi_W=phi_W, M0_plant=M0_plant, phi_plant=phi_plant,
                       holonomic=decomposition == "holonomic" and not layout.constant_inertia,
                       constant_M=source.layout.constant_inertia, n_z=n_z, warnings=tuple(warned))

@@ -254,8 +254,10 @@ def sample_rows(reference, times: np.ndarray, chunk: int, log_every: int, rows: 
 
 class Physical:
     """The physical errors of a run, derived on access: q_des = S_W^-1 q_a^d and
-    qvel_des = S_W^-1 qdot_a^d with the run's constant phi_W (n, m, m), e_q = q - q_des,
-    edot_q = qvel - qvel_des. Wraps the run's other derivation (``inner``, or None)."""
+    qvel_des = S_W^-1 qdot_a^d with the run's constant weights ``phi`` (n, m, m), those of the
+    plant's true inertia blocks at the initial state (not the estimate's: where the agents
+    should be is the scenario's), e_q = q - q_des, edot_q = qvel - qvel_des. Wraps the run's
+    other derivation (``inner``, or None)."""
 
     NAMES = {"q_des", "qvel_des", "e_q", "edot_q"}
 

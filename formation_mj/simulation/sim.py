@@ -276,8 +276,8 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
                             act_dof=plant.layout.act_dof, ctrl_gain=plant.layout.ctrl_gain)
     else:
         derive = None
-    result = stage.rec.result(loop.rows, Physical(derive, phi=stage.phi_W, reference=reference, times=refs.times,
-                                                  chunk=refs.chunk, log_every=timing.log_every))
+    result = stage.rec.result(loop.rows, Physical(derive, phi=_physical_phi(stage, plant), reference=reference,
+                                                  times=refs.times, chunk=refs.chunk, log_every=timing.log_every))
     if dist is not None:
         result.F = dist.disturbances.sample(result.t)
     result.collisions = loop.collisions
@@ -291,6 +291,22 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
         stopped = loop.diverged is not None or loop.interrupted is not None  # (then the steps done)
         progress((loop.rows - 1) * timing.log_every if stopped else timing.nsteps, timing.nsteps)
     return result
+
+
+def _physical_phi(stage: _Stage, plant) -> np.ndarray:
+    """(n, m, m) the weights of the run's q^d = S_W^-1 q_a^d: those of the plant's true inertia
+    blocks at the initial state, whatever the controller believes (where the agents should be is
+    the scenario's, not the estimate's), formed as the exact-model run of the same scenario forms
+    them, so that its q^d and a wrong-estimate run's are the same bits. With the exact model they
+    are the law's own (the kernel stage's phi_of of constant blocks, else weights_phi)."""
+    if plant.exact:
+        return stage.phi_W
+    if isinstance(stage.part, KernelStage) and plant.layout.constant_inertia:
+        m = plant.layout.m
+        phi = np.zeros_like(plant.M0_plant)
+        _kernels.phi_of(plant.M0_plant, phi, np.empty((m, m)), np.zeros((2, m, m)))
+        return phi
+    return plant.phi_plant
 
 
 def _estimate_functions(estimate, model, nv, mdot=False):
