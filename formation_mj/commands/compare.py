@@ -173,7 +173,9 @@ def run_variants(variants: list[Variant], *, log=None) -> list[Run]:
 
     The metrics of all runs use one steady-state window, so that the "after" rows compare like
     with like: a variant's ``[metrics] after`` when it sets one, else the latest settling time
-    of all runs (when none settles, each run's default, its last 20 %).
+    of all runs (when none settles, each run's default, its last 20 %). The steady band of e_q
+    stays each run's own (from its e_q settling time, or its ``[metrics] after``), the figure
+    ``formation-mj run`` reports for that run.
     """
     from ..sinks import metrics as metrics_mod
     from ..simulation.runner import build_plant, run
@@ -194,10 +196,9 @@ def run_variants(variants: list[Variant], *, log=None) -> list[Run]:
         sc = r.variant.scenario
         if sc.metrics.after is None and common is not None:
             wall = r.metrics["wall_time_s"]
-            r.metrics = metrics_mod.compute(r.result, threshold=sc.metrics.threshold, after=common,
+            r.metrics = metrics_mod.compute(r.result, threshold=sc.metrics.threshold, window=common,
                                             duration=sc.duration)
             r.metrics["wall_time_s"] = wall
-            r.metrics["steady_window_rule"] = "common_settling_time"
     _add_leader_follower(runs)
     return runs
 
@@ -268,10 +269,25 @@ def _threshold_lines(runs: list[Run]) -> list[str]:
 
     thresholds = {r.metrics["settling_threshold"] for r in runs}
     if len(thresholds) == 1:
-        return window_text(runs[0].metrics) if len({r.metrics["steady_window_start"] for r in runs}) == 1 else \
-            window_text(runs[0].metrics)[:1] + ["  steady window: per variant (see the table)"]
+        lines = window_text(runs[0].metrics, e_q=False)
+        if len({r.metrics["steady_window_start"] for r in runs}) > 1:
+            lines = lines[:1] + ["  steady window: per variant (see the table)"]
+        return lines + _band_e_q_lines(runs)
     return [f"  settling thresholds differ: " + ", ".join(f"{r.variant.name} {r.metrics['settling_threshold']:g}"
-                                                         for r in runs)]
+                                                         for r in runs)] + _band_e_q_lines(runs)
+
+
+def _band_e_q_lines(runs: list[Run]) -> list[str]:
+    """The window of the 'steady band e_q' row: each run's own, as ``formation-mj run`` takes it."""
+    from ..sinks.metrics import band_e_q_text
+
+    texts = {band_e_q_text(r.metrics) for r in runs} - {None}
+    if not texts:
+        return []
+    if len(texts) == 1 and all(band_e_q_text(r.metrics) for r in runs):
+        return list(texts)
+    return ["  steady band e_q = max |e_q| from each variant's own e_q settling time (row 'settling time e_q'),",
+            "    its [metrics] after where set, its last 20 % where e_q never settles: as `run` reports it"]
 
 
 def markdown_table(runs: list[Run]) -> str:

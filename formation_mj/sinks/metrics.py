@@ -37,14 +37,19 @@ def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | N
 
 
 def compute(result: Result, *, threshold: float = 1e-3, after: float | None = None,
-            duration: float | None = None, scenario=None, ctrl_range=None) -> dict:
+            duration: float | None = None, scenario=None, ctrl_range=None, window: float | None = None) -> dict:
     """The metrics of one run as a JSON-ready dict.
 
     Args:
         result: the run.
         threshold: |e| level (m or rad) that defines the settling time.
-        after: start of the steady-state window (s); default the settling time, or the last
-            20 % of the run when it never settles.
+        after: start of the steady-state window (s), the scenario's ``[metrics] after``; default
+            the settling time, or the last 20 % of the run when it never settles. It also
+            starts e_q's steady band (see :func:`physical_error`).
+        window: a steady-window start shared with other runs (``formation-mj compare``: the
+            latest settling time of the compared runs), used where ``after`` is None by the
+            'after' rows and the steady-state band, not by e_q's steady band, which is the
+            run's own whichever command computes it.
         duration: the scenario's duration (for the real-time factor).
         scenario: optional; a controller module with ``extra_metrics(result, params)`` (e.g.
             ``lawton``'s hand-point errors) then adds its own figures, and the scenario's
@@ -60,8 +65,10 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     label, own = _own_error(result, scenario)
     per_row = np.maximum(eL, eE) if own is None else np.abs(own).max(axis=1)
     ts = settling_time(t, per_row, threshold)
-    start = after if after is not None else (ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0]))
-    rule = ("metrics.after" if after is not None else "settling_time" if ts is not None else "last_20_percent")
+    own_start = window if window is not None else ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0])
+    start = after if after is not None else own_start
+    rule = ("metrics.after" if after is not None else "common_settling_time" if window is not None
+            else "settling_time" if ts is not None else "last_20_percent")
     w = t >= start
     span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     T = result.T
@@ -148,8 +155,11 @@ def physical_error(result: Result, threshold: float, w: np.ndarray, after: float
                    distances: bool = False) -> dict:
     """The physical error e_q = q - q^d: its maximum, its maximum in the run's steady window
     ``w`` (the same rows as the other ``_after`` figures), its own settling time (``threshold``)
-    and the steady band from there (from ``after`` when given; the last 20 % of the run when
-    it never settles), and the velocity error edot_q in the window. These are of its largest
+    and the steady band from there (from ``after``, the scenario's ``[metrics] after``, when
+    given; the last 20 % of the run when it never settles; where it starts and why in
+    ``steady_band_e_q_window``), and the velocity error edot_q in the window. The band is the
+    run's own whatever window the 'after' rows use (a compare's shared one): run, compare,
+    sweep and tune report the same band for the same run. These are of its largest
     coordinate, max_i,k |q_ik - q^d_ik|. With ``distances`` (agents whose coordinates are all
     slide joints: positions), also the farthest agent's distance from where it should be,
     max_i ||q_i - q^d_i|| (Euclidean over its coordinates): over the run, in the window and at
@@ -159,6 +169,7 @@ def physical_error(result: Result, threshold: float, w: np.ndarray, after: float
     eqd = row_max(np.abs(result.edot_q))
     ts = settling_time(t, eq, threshold)
     start = after if after is not None else (ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0]))
+    rule = "metrics.after" if after is not None else "settling_time_e_q" if ts is not None else "last_20_percent"
     wq = t >= start
     out = {
         "max_abs_e_q": float(eq.max()),
@@ -166,6 +177,8 @@ def physical_error(result: Result, threshold: float, w: np.ndarray, after: float
         "max_abs_edot_q_after": float(eqd[w].max()) if w.any() else None,
         "settling_time_e_q": ts,
         "steady_band_e_q": float(eq[wq].max()) if wq.any() else None,
+        # (a table, not a scalar: a sweep's columns are the scalar figures)
+        "steady_band_e_q_window": {"start": float(start), "rule": rule},
         "e_q_final": float(eq[-1]),
     }
     if distances:
@@ -284,17 +297,36 @@ _WINDOW_RULES = {
     "last_20_percent": "never settles: the last 20 % of the run",
     "common_settling_time": "the latest settling time of the compared runs",
 }
+_BAND_E_Q_RULES = {
+    "metrics.after": "[metrics] after",
+    "settling_time_e_q": "e_q's own settling time",
+    "last_20_percent": "e_q never settles: the last 20 % of the run",
+}
 
 
-def window_text(metrics: dict) -> list[str]:
-    """What the settling time and the steady-state rows are measured against, in words."""
+def window_text(metrics: dict, *, e_q: bool = True) -> list[str]:
+    """What the settling time and the steady-state rows are measured against, in words (with
+    ``e_q``, also the window of the e_q band where the run has one)."""
     thr = metrics.get("settling_threshold")
     start = metrics.get("steady_window_start")
     rule = _WINDOW_RULES.get(metrics.get("steady_window_rule"), "")
     out = [f"  settling: the first time after which max |e| stays below {thr:g} ([metrics] threshold)"]
     if start is not None:
-        out.append(f"  steady window: t >= {start:.4g} s ({rule}); band = max |e| in it, 'after' rows too")
+        out.append(f"  steady window: t >= {start:.4g} s ({rule}); steady-state band = max |e| in it, "
+                   "'after' rows too")
+    band = band_e_q_text(metrics) if e_q else None
+    if band:
+        out.append(band)
     return out
+
+
+def band_e_q_text(metrics: dict) -> str | None:
+    """The window of the 'steady band e_q' row, in words (None: the run has no e_q)."""
+    w = metrics.get("steady_band_e_q_window")
+    if not w:
+        return None
+    return (f"  steady band e_q = max |e_q| for t >= {w['start']:.4g} s ({_BAND_E_Q_RULES[w['rule']]}); "
+            "settling time e_q at the same threshold")
 
 
 def _extra_rows(metrics: dict) -> list[str]:
@@ -337,7 +369,7 @@ def table(metrics: dict, title: str) -> str:
     own = bool(err) and not err.startswith(("e = ", "q_i - q_i^d"))  # the law's own error (its plan, hand points)
     hidden = set() if follows else (REFERENCE_KEYS if own else REFERENCE_KEYS | SETTLING_KEYS)
     if "settling_threshold" in metrics and "settling_time" not in hidden:
-        lines += window_text(metrics)
+        lines += window_text(metrics, e_q=tracks)
     # (above the first row it explains, not above the e_q rows, which are q - q^d whatever the law)
     err_line = f"  (settling time, steady band and RMS e of the law's own error: {err})" \
         if err and "settling_time" not in hidden else None
