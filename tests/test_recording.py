@@ -314,16 +314,18 @@ def test_desired_markers(runs, server):
 
 
 def test_desired_q_inverts_the_decomposition(runs):
-    # For constant inertia q_des = S^-1 q_a^d with the controller's masses (the inverse of
-    # (3.3) with (3.2)), and it equals q - S^-1 e (S is linear and constant).
+    # For constant inertia q_des = S^-1 q_a^d with the agents' true masses (the inverse of
+    # (3.3) with (3.2)), whatever the controller believes; the law's own target, with the
+    # believed masses, is q - S_est^-1 e (S is linear and constant).
     run = runs["smc"]
     r = run["result"]
-    masses = np.array([37.0, 24, 35, 9])
-    M = np.einsum("i,ab->iab", masses, np.eye(2))
-    D = formation_mj.maths.decomposition.Decomposition(M)
+    true = formation_mj.maths.decomposition.Decomposition(
+        np.einsum("i,ab->iab", np.array(run["scenario"].agents.masses, dtype=float), np.eye(2)))
+    believed = formation_mj.maths.decomposition.Decomposition(
+        np.einsum("i,ab->iab", np.array([37.0, 24, 35, 9]), np.eye(2)))
     for k in R.visual_rows(r.t):
-        np.testing.assert_allclose(r.q_des[k], D.S_inv(r.qa_des[k]), atol=1e-12)
-        np.testing.assert_allclose(r.q_des[k], r.q[k] - D.S_inv(r.e[k]), atol=1e-9)
+        np.testing.assert_allclose(r.q_des[k], true.S_inv(r.qa_des[k]), atol=1e-12)
+        np.testing.assert_allclose(believed.S_inv(r.qa_des[k]), r.q[k] - believed.S_inv(r.e[k]), atol=1e-9)
 
 
 def test_mat_to_quat_matches_mujoco():

@@ -28,6 +28,7 @@ def test_sliding_mode_copes_with_a_wrong_estimate_model():
     assert np.abs(smc.s[late]).max() < 1.0  # inside the boundary layer Phi = 1
     band_smc, band_ct = np.abs(smc.e[late]).max(), np.abs(ct.e[late]).max()
     assert band_smc < 0.5 * band_ct, (band_smc, band_ct)  # measured 0.194 vs 0.457 (holonomic)
-    # and so do the physical errors q - q^d (the holonomic decomposition: e = S_W e_q)
+    # and so do the physical errors q - q^d (q^d of the true model: the wrong estimate moves
+    # where the law steers the agents, so these are larger than S_W^-1 e of the law's weights)
     q_smc, q_ct = np.abs(smc.e_q[late]).max(), np.abs(ct.e_q[late]).max()
-    assert q_smc < 0.5 * q_ct, (q_smc, q_ct)  # measured 0.238 vs 0.801
+    assert q_smc < 0.5 * q_ct, (q_smc, q_ct)  # measured 0.355 vs 0.821 (0.238 vs 0.801 against the estimate's)

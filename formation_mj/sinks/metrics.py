@@ -65,8 +65,8 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     label, own = _own_error(result, scenario)
     per_row = np.maximum(eL, eE) if own is None else np.abs(own).max(axis=1)
     ts = settling_time(t, per_row, threshold)
-    own_start = window if window is not None else ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0])
-    start = after if after is not None else own_start
+    default = window if window is not None else ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0])
+    start = after if after is not None else default
     rule = ("metrics.after" if after is not None else "common_settling_time" if window is not None
             else "settling_time" if ts is not None else "last_20_percent")
     w = t >= start
