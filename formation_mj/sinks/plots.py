@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -26,12 +27,67 @@ def new_figure(width: float, height: float, nrows: int = 1, ncols: int = 1, *, l
                **kwargs):
     """A figure on its own Agg canvas and its axes (``Figure.subplots`` semantics). ``layout``
     None: fixed margins set by the caller (the constrained layout draws the figure twice)."""
-    fig = Figure(figsize=(width, height), layout=layout)
+    fig = Figure(figsize=(width, height), dpi=DPI, layout=layout)
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, **kwargs)
     return fig, axes
 
 
+def new_canvas(width: float, height: float):
+    """An empty figure (no axes) on its own Agg canvas, ``width`` x ``height`` inches at :data:`DPI`."""
+    fig = Figure(figsize=(width, height), dpi=DPI, layout=None)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def save(fig, path) -> None:
     """Writes the figure as a PNG (whatever the file's suffix: staged names end in .png)."""
     fig.savefig(Path(path), dpi=DPI, format="png", metadata={"Software": None})
+
+
+def m4_rows(columns: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The rows of a line to draw so that it covers the pixels the whole line covers (M4:
+    Jugel et al., "M4: a visualization-oriented time series data aggregation", VLDB 2014).
+
+    Per run of equal ``columns`` (one pixel column each): its first and last rows and the rows of
+    its smallest and largest finite ``y``, so every column keeps its peaks, its floor and its
+    joins to the neighbouring columns; every non-finite row is kept too (a NaN breaks the line,
+    as it did). Args: ``columns`` (N,) nondecreasing pixel columns (ints), ``y`` (N,). Returns
+    the sorted row indices (M,), M <= N (at most 4 per column plus the non-finite rows).
+    """
+    columns = np.asarray(columns)
+    y = np.asarray(y, dtype=np.float64)
+    N = len(y)
+    if N <= 2:
+        return np.arange(N)
+    starts = np.flatnonzero(np.r_[True, columns[1:] != columns[:-1]])
+    ends = np.r_[starts[1:], N] - 1
+    group = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, N]))
+    finite = np.isfinite(y)
+    keep = [starts, ends, np.flatnonzero(~finite)]
+    for fill, reduce in ((np.inf, np.minimum), (-np.inf, np.maximum)):
+        v = np.where(finite, y, fill)
+        hits = np.flatnonzero(v == reduce.reduceat(v, starts)[group])  # every row at its column's extreme
+        keep.append(hits[np.r_[True, group[hits[1:]] != group[hits[:-1]]]])  # the first in each column
+    return np.unique(np.concatenate(keep))
+
+
+def thin_lines(ax, *, dpi: float = DPI, factor: int = 2) -> None:
+    """Replaces every line of ``ax`` that has more than ``factor`` points per pixel column of
+    the saved figure by its :func:`m4_rows` (what is drawn stays what it was, at a fraction of
+    the points). Call it once the axes' x limits are final (every line added, linear x scale);
+    the data limits (hence the axis ranges) were taken from the whole lines and stay."""
+    x0, x1 = ax.get_xlim()
+    bbox = ax.get_window_extent()
+    scale = dpi / ax.get_figure(root=True).dpi  # the bbox is in the figure's own pixels
+    left, width = bbox.x0 * scale, bbox.width * scale
+    if not (x1 > x0 and width > 0):
+        return
+    for line in ax.get_lines():
+        if line.get_transform() is not ax.transData:  # (axhline, axvline: axes coordinates in x or y)
+            continue
+        x, y = np.asarray(line.get_xdata(), dtype=np.float64), np.asarray(line.get_ydata(), dtype=np.float64)
+        if x.ndim != 1 or x.shape != y.shape or len(x) <= factor * width or np.any(np.diff(x) < 0):
+            continue
+        rows = m4_rows(np.floor(left + (x - x0) / (x1 - x0) * width), y)
+        line.set_data(x[rows], y[rows])

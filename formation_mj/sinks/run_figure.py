@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..maths import shape
-from .plots import new_figure, save, series_color
+from .plots import new_canvas, save, series_color, thin_lines
 
 MAX_LINES_AGENTS = 8  # up to this many agents, one line per decomposed coordinate
 MAX_DRAWN_AGENTS = 40  # trajectories and snapshot chains drawn at most
@@ -55,8 +55,7 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     # Fixed margins rather than the constrained layout, which measures every tick label in a
     # first full draw (2.7 s of this figure's 4.2 s, measured under load): the page is always
     # these six panels at this size.
-    fig = new_figure(15, 8.6, layout=None)[0]
-    fig.clear()
+    fig = new_canvas(15, 8.6)
     grid = fig.add_gridspec(2, 3, left=0.045, right=0.985, bottom=0.06, top=0.9, wspace=0.2, hspace=0.3)
     fig.suptitle(f"{scenario.name}: {n} x {scenario.agents.info.path.stem}, {scenario.controller}", fontsize=11)
     _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, names)
@@ -145,6 +144,7 @@ def _log_errors(ax, result, scenario, metrics) -> None:
     ax.set_ylabel("|e|")
     ax.set_title("fig. 6.5 over its whole range: |e|, log scale", fontsize=9)
     ax.grid(True, alpha=0.3, which="both")
+    thin_lines(ax)
     ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
 
 
@@ -165,6 +165,7 @@ def _components(ax, t, arr, sym, title, ylabel, names) -> None:
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
+    thin_lines(ax)
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)
 
 
@@ -181,4 +182,5 @@ def _agent_inputs(ax, t, T, names) -> None:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("T_i")
     ax.grid(True, alpha=0.3)
+    thin_lines(ax)
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)

@@ -1,0 +1,173 @@
+"""The run figure (NAME.png, formation_mj/sinks/run_figure.py) and its drawing helpers
+(formation_mj/sinks/plots.py): what the page shows, that thinning a line to its per-pixel-column
+extremes keeps its peaks and its floor."""
+
+from __future__ import annotations
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+import formation_mj
+from formation_mj.maths import shape
+from formation_mj.sinks import metrics as metrics_mod
+from formation_mj.sinks import plots, run_figure
+from formation_mj.sinks.plots import m4_rows
+
+from conftest import ROOT
+
+SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
+
+
+# -- m4_rows: the rows a thinned line keeps ------------------------------------------------------
+def _column_extremes(columns, y):
+    out = {}
+    for c in np.unique(columns):
+        v = y[columns == c]
+        v = v[np.isfinite(v)]
+        out[c] = (v.min(), v.max()) if len(v) else None
+    return out
+
+
+def test_m4_rows_keep_every_columns_peak_floor_and_ends():
+    rng = np.random.default_rng(3)
+    N = 20_000
+    t = np.linspace(0.0, 50.0, N)
+    # an error decaying over 16 decades with isolated one-sample spikes and one-sample dips to
+    # the floor: the shapes a log-scale error panel shows and a plain subsampling loses
+    y = 10.0 ** (1.0 - 0.34 * t) * (1 + 0.5 * rng.random(N))
+    y = np.maximum(y, 1e-16)
+    spikes, dips = rng.choice(N, 40, replace=False), rng.choice(N, 40, replace=False)
+    y[spikes] = 1e3
+    y[dips] = 1e-16
+    columns = np.floor(t / 50.0 * 437.3)  # ~46 samples a pixel column
+    rows = m4_rows(columns, y)
+    assert np.all(np.diff(rows) > 0)  # sorted, no repeats
+    assert len(rows) <= 4 * len(np.unique(columns)) < N // 10
+    assert rows[0] == 0 and rows[-1] == N - 1
+    assert _column_extremes(columns[rows], y[rows]) == _column_extremes(columns, y)
+    kept = {c: y[rows][columns[rows] == c] for c in np.unique(columns)}
+    assert all(kept[columns[i]].max() == 1e3 for i in spikes if y[i] == 1e3)  # every spike's column keeps one
+    assert all(kept[columns[i]].min() == 1e-16 for i in dips)  # and every dip's its floor
+    assert y[rows].min() == 1e-16 and y[rows].max() == 1e3
+    # each column's first and last rows stay: the joins to the neighbouring columns
+    starts = np.flatnonzero(np.r_[True, columns[1:] != columns[:-1]])
+    assert set(starts) | set(np.r_[starts[1:] - 1, N - 1]) <= set(rows)
+
+
+def test_m4_rows_keep_non_finite_rows_so_gaps_stay_gaps():
+    y = np.sin(np.linspace(0, 20, 5000))
+    y[1000:1010] = np.nan
+    y[3000] = np.inf
+    columns = np.arange(5000) // 25
+    rows = m4_rows(columns, y)
+    assert set(range(1000, 1010)) | {3000} <= set(rows)
+    assert _column_extremes(columns[rows], y[rows]) == _column_extremes(columns, y)
+    assert m4_rows(np.zeros(2), np.array([1.0, 2.0])).tolist() == [0, 1]
+
+
+def test_thin_lines_thins_only_long_data_lines_and_keeps_the_limits():
+    fig = plots.new_canvas(5, 3)
+    ax = fig.add_subplot()
+    t = np.linspace(0, 10, 50_001)
+    y = np.sin(7 * t) * np.exp(-t / 4)
+    y[12_345] = 3.0  # one sample, far above the rest
+    long_line = ax.plot(t, y)[0]
+    short_line = ax.plot(t[::1000], y[::1000])[0]
+    hline = ax.axhline(0.5)
+    limits = (ax.get_xlim(), ax.get_ylim())
+    plots.thin_lines(ax)
+    assert (ax.get_xlim(), ax.get_ylim()) == limits
+    assert len(long_line.get_xdata()) < 50_001 // 10
+    assert long_line.get_ydata().max() == 3.0 and long_line.get_ydata().min() == y.min()
+    assert len(short_line.get_xdata()) == 51
+    assert hline.get_xdata() == [0, 1]
+    # per pixel column of the drawn canvas (measured through matplotlib's own transform), the
+    # thinned line spans what the whole line spans
+    fig.canvas.draw()
+    px_full = np.floor(ax.transData.transform(np.c_[t, y])[:, 0])
+    px_thin = np.floor(ax.transData.transform(np.c_[long_line.get_xdata(), long_line.get_ydata()])[:, 0])
+    assert _column_extremes(px_thin, long_line.get_ydata()) == _column_extremes(px_full, y)
+
+
+# -- the seed's run figure -----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def seed_figure(tmp_path_factory):
+    scenario = formation_mj.load_scenario(SEED_FILE)
+    plant = formation_mj.build_plant(scenario)
+    result = formation_mj.run(scenario, plant=plant)
+    m = metrics_mod.compute(result, threshold=scenario.metrics.threshold, after=scenario.metrics.after,
+                            duration=scenario.duration, scenario=scenario, ctrl_range=plant.ctrl_range())
+    tmp = tmp_path_factory.mktemp("run_figure")
+    figs = []
+    mp = pytest.MonkeyPatch()
+    real_save = run_figure.save
+    mp.setattr(run_figure, "save", lambda fig, path, **kw: (figs.append(fig), real_save(fig, path, **kw)))
+    try:
+        for name in ("a.png", "b.png"):
+            run_figure.write_run_figure(tmp / name, scenario, plant, result, m)
+    finally:
+        mp.undo()
+    return {"fig": figs[0], "result": result, "metrics": m, "paths": (tmp / "a.png", tmp / "b.png")}
+
+
+def test_seed_figure_has_its_panels_titles_labels_and_legends(seed_figure):
+    fig = seed_figure["fig"]
+    axes = fig.axes
+    assert len(axes) == 6 and axes[0].name == "3d"
+    assert fig.get_suptitle() == "seed_ch6_ct: 4 x point_mass, computed_torque"
+    assert [ax.get_title() for ax in axes] == [
+        "fig. 6.4: trajectories, formation at snapshots\n(dark: the agents' chain, dashed: desired)",
+        "formation in the group's frame: q_i - q_L (dots), desired slots (rings)",
+        "fig. 6.5 over its whole range: |e|, log scale",
+        "fig. 6.5: errors e", "figs. 6.6-6.8: inputs T_a", "the agents' inputs T_i"]
+    assert [ax.get_ylabel() for ax in axes[2:]] == ["|e|", "e", "T_a", "T_i"]
+    assert all(ax.get_xlabel() == "t [s]" for ax in axes[2:])
+    assert axes[0].get_zlabel() == "t [s]"
+    log_legend = [t.get_text() for t in axes[2].get_legend().get_texts()]
+    ts = seed_figure["metrics"]["settling_time"]
+    assert log_legend == ["max|e_L|", "max|e_E|", "max|e_q|", "settling threshold 0.001",
+                          f"settling time {ts:.3g} s", f"steady window from {seed_figure['metrics']['steady_window_start']:.3g} s"]
+    names = ("x", "y")
+    assert [t.get_text() for t in axes[3].get_legend().get_texts()] == [
+        f"e_{r}.{c}" for r in ("L", "E[1]", "E[2]", "E[3]") for c in names]
+    assert [t.get_text() for t in axes[5].get_legend().get_texts()] == [
+        f"agent{i}.{c}" for i in range(4) for c in names]
+    # the drawn artists: 4 trajectories + 5 chains + 5 desired chains; 5 snapshots x (2 lines, 2 scatters)
+    assert len(axes[0].lines) == 14
+    assert len(axes[1].lines) == 10 and len(axes[1].collections) == 10 and len(axes[1].texts) == 5
+    assert [len(ax.lines) for ax in axes[2:]] == [5, 8, 8, 8]
+
+
+def test_seed_figure_draws_every_series_to_its_peaks_and_floor(seed_figure):
+    fig, result = seed_figure["fig"], seed_figure["result"]
+    t = result.t
+    N = len(t)
+    for ax, arr in ((fig.axes[3], result.e), (fig.axes[4], result.ua), (fig.axes[5], result.T)):
+        series = arr.reshape(N, -1)
+        for line, y in zip(ax.lines, series.T):
+            drawn = np.asarray(line.get_ydata())
+            assert len(drawn) < N  # thinned ...
+            assert drawn.max() == y.max() and drawn.min() == y.min()  # ... to the same extremes
+            assert line.get_xdata()[0] == t[0] and line.get_xdata()[-1] == t[-1]
+    floor = 10.0 ** shape.LOG_FLOOR
+    expected = [10.0 ** c for name, err, kind in shape.error_series(result)
+                for c in shape.log_error_lines(name, err, rows=kind, per_row_limit=0)[0].T]
+    log_ax = fig.axes[2]
+    for line, y in zip(log_ax.lines, expected):
+        drawn = np.asarray(line.get_ydata())
+        assert drawn.max() == y.max() and drawn.min() == y.min()
+        # per pixel column of the saved canvas, the drawn line spans what the whole series spans
+        px_full = np.floor(log_ax.transData.transform(np.c_[t, y])[:, 0])
+        px_drawn = np.floor(log_ax.transData.transform(np.c_[line.get_xdata(), drawn])[:, 0])
+        assert _column_extremes(px_drawn, drawn) == _column_extremes(px_full, y)
+    assert min(y.min() for y in expected) == floor  # the seed's e_E reaches the floor ...
+    assert log_ax.get_ylim()[0] == floor  # ... and the axis goes down to it
+
+
+def test_seed_figure_png_is_deterministic_and_drawn(seed_figure):
+    a, b = seed_figure["paths"]
+    assert a.read_bytes() == b.read_bytes()
+    img = iio.imread(a)
+    assert img.shape == (860, 1500, 4)
+    assert len(np.unique(img[..., :3].reshape(-1, 3), axis=0)) > 500
