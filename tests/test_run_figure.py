@@ -4,6 +4,8 @@ extremes keeps its peaks and its floor."""
 
 from __future__ import annotations
 
+import math
+
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -17,6 +19,7 @@ from formation_mj.sinks.plots import m4_rows
 from conftest import ROOT
 
 SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
+SUP = str.maketrans("-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079")
 
 
 # -- m4_rows: the rows a thinned line keeps ------------------------------------------------------
@@ -88,6 +91,13 @@ def test_thin_lines_thins_only_long_data_lines_and_keeps_the_limits():
     px_full = np.floor(ax.transData.transform(np.c_[t, y])[:, 0])
     px_thin = np.floor(ax.transData.transform(np.c_[long_line.get_xdata(), long_line.get_ydata()])[:, 0])
     assert _column_extremes(px_thin, long_line.get_ydata()) == _column_extremes(px_full, y)
+
+
+# -- the superscript log labels ------------------------------------------------------------------
+def test_superscript_log_formatter_writes_matplotlibs_decades_in_plain_text():
+    f = plots.SuperscriptLogFormatter()
+    assert [f(v) for v in (1e-16, 1e-3, 1.0, 10.0, 1e3)] == ["10⁻¹⁶", "10⁻³", "10⁰", "10¹", "10³"]
+    assert "$" not in f(1e-16)
 
 
 # -- the seed's run figure -----------------------------------------------------------------------
@@ -163,6 +173,16 @@ def test_seed_figure_draws_every_series_to_its_peaks_and_floor(seed_figure):
         assert _column_extremes(px_drawn, drawn) == _column_extremes(px_full, y)
     assert min(y.min() for y in expected) == floor  # the seed's e_E reaches the floor ...
     assert log_ax.get_ylim()[0] == floor  # ... and the axis goes down to it
+
+
+def test_seed_figure_log_axis_labels_are_its_decades(seed_figure):
+    log_ax = seed_figure["fig"].axes[2]
+    lo, hi = log_ax.get_ylim()
+    shown = [(tk.get_loc(), tk.label1.get_text()) for tk in log_ax.yaxis.get_major_ticks()
+             if lo <= tk.get_loc() <= hi]
+    assert len(shown) >= 8  # 1e-16 .. 1e1, every other decade
+    for loc, text in shown:
+        assert text == "10" + str(round(math.log10(loc))).translate(SUP)
 
 
 def test_seed_figure_png_is_deterministic_and_drawn(seed_figure):

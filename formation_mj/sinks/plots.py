@@ -7,11 +7,13 @@ under 300 KB.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatterSciNotation
 
 # Tableau 10, as in the rerun recordings.
 COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
@@ -21,6 +23,22 @@ DPI = 100
 
 def series_color(k: int) -> str:
     return COLORS[k % len(COLORS)]
+
+
+_DECADE = re.compile(r"\$\\mathdefault\{10\^\{(-?\d+)\}\}\$")
+_SUPERSCRIPT = str.maketrans("-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079")
+
+
+class SuperscriptLogFormatter(LogFormatterSciNotation):
+    """matplotlib's log-axis labels, the decades written 10⁻¹⁶ in plain text rather than as
+    mathtext ``$\\mathdefault{10^{-16}}$``: the same labels on the same ticks, without parsing
+    TeX (about 15 ms a label, a tenth of the run figure). Any other label (2×10⁻⁵ on a short
+    axis) stays matplotlib's own."""
+
+    def __call__(self, x, pos=None):
+        label = super().__call__(x, pos)
+        decade = _DECADE.fullmatch(label)
+        return "10" + decade.group(1).translate(_SUPERSCRIPT) if decade else label
 
 
 def new_figure(width: float, height: float, nrows: int = 1, ncols: int = 1, *, layout: str | None = "constrained",

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..maths import shape
-from .plots import new_canvas, save, series_color, thin_lines
+from .plots import SuperscriptLogFormatter, new_canvas, save, series_color, thin_lines
 
 MAX_LINES_AGENTS = 8  # up to this many agents, one line per decomposed coordinate
 MAX_DRAWN_AGENTS = 40  # trajectories and snapshot chains drawn at most
@@ -140,6 +140,7 @@ def _log_errors(ax, result, scenario, metrics) -> None:
             ax.axvspan(start, t[-1], color="0.5", alpha=0.08, lw=0,
                        label=f"steady window from {start:.3g} s")
     ax.set_ylim(floor, None)
+    ax.yaxis.set_major_formatter(SuperscriptLogFormatter())
     ax.set_xlabel("t [s]")
     ax.set_ylabel("|e|")
     ax.set_title("fig. 6.5 over its whole range: |e|, log scale", fontsize=9)
