@@ -185,6 +185,19 @@ def test_seed_figure_log_axis_labels_are_its_decades(seed_figure):
         assert text == "10" + str(round(math.log10(loc))).translate(SUP)
 
 
+def test_seed_figure_titles_sit_where_matplotlib_puts_them(seed_figure):
+    fig = seed_figure["fig"]
+    # the time panels' titles were placed at once (no y offset text to avoid); redrawn with
+    # matplotlib's own placement they do not move
+    placed = [ax.title.get_window_extent().bounds for ax in fig.axes[2:]]
+    assert all(ax.title.get_position()[1] == 1.0 for ax in fig.axes[2:])
+    assert all(not ax.yaxis.get_offset_text().get_text() for ax in fig.axes[2:])
+    for ax in fig.axes[2:]:
+        ax.set_title(ax.get_title(), fontsize=9, y=None)  # matplotlib's search
+    fig.canvas.draw()
+    assert [ax.title.get_window_extent().bounds for ax in fig.axes[2:]] == placed
+
+
 def test_seed_figure_png_is_deterministic_and_drawn(seed_figure):
     a, b = seed_figure["paths"]
     assert a.read_bytes() == b.read_bytes()

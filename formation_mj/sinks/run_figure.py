@@ -70,6 +70,17 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     save(fig, path)
 
 
+def _title(ax, text: str) -> None:
+    """The panel's title, at the height matplotlib would choose. Left to itself, matplotlib
+    measures every tick label of the axes a second time before each draw to find it (a tenth
+    of this figure's time); with the x ticks below the axes only a y offset text ("1e-6",
+    above the axis) can push a title up, so without one the title is placed at once (y = 1)."""
+    fmt = ax.yaxis.get_major_formatter()
+    fmt.set_locs(ax.yaxis.get_majorticklocs())  # (what the draw does; the limits are final here)
+    below = ax.xaxis.get_ticks_position() == "bottom" and ax.xaxis.get_label_position() == "bottom"
+    ax.set_title(text, fontsize=9, y=1.0 if below and not fmt.get_offset() else None)
+
+
 def _axis_names(names, m):
     return [f"{names[k]} " if k < len(names) else f"q{k} " for k in range(min(m, 2))]
 
@@ -143,9 +154,9 @@ def _log_errors(ax, result, scenario, metrics) -> None:
     ax.yaxis.set_major_formatter(SuperscriptLogFormatter())
     ax.set_xlabel("t [s]")
     ax.set_ylabel("|e|")
-    ax.set_title("fig. 6.5 over its whole range: |e|, log scale", fontsize=9)
     ax.grid(True, alpha=0.3, which="both")
     thin_lines(ax)
+    _title(ax, "fig. 6.5 over its whole range: |e|, log scale")
     ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
 
 
@@ -162,11 +173,11 @@ def _components(ax, t, arr, sym, title, ylabel, names) -> None:
         ax.plot(t, np.abs(arr[:, 1:]).max(axis=(1, 2)), lw=0.9, color=series_color(m), label=f"max |{sym}_E|")
         ax.plot(t, np.sqrt(np.mean(arr[:, 1:] ** 2, axis=(1, 2))), lw=0.9, color=series_color(m + 1),
                 label=f"rms {sym}_E")
-    ax.set_title(title, fontsize=9)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     thin_lines(ax)
+    _title(ax, title)
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)
 
 
@@ -179,9 +190,9 @@ def _agent_inputs(ax, t, T, names) -> None:
     else:
         ax.plot(t, np.abs(T).max(axis=(1, 2)), lw=0.9, color=series_color(0), label="max |T_i|")
         ax.plot(t, np.sqrt(np.mean(T ** 2, axis=(1, 2))), lw=0.9, color=series_color(1), label="rms T_i")
-    ax.set_title("the agents' inputs T_i", fontsize=9)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("T_i")
     ax.grid(True, alpha=0.3)
     thin_lines(ax)
+    _title(ax, "the agents' inputs T_i")
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)
