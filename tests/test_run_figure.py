@@ -1,6 +1,6 @@
 """The run figure (NAME.png, formation_mj/sinks/run_figure.py) and its drawing helpers
 (formation_mj/sinks/plots.py): what the page shows, that thinning a line to its per-pixel-column
-extremes keeps its peaks and its floor."""
+extremes keeps its peaks and its floor, and that the fast PNG writer writes the canvas's pixels."""
 
 from __future__ import annotations
 
@@ -100,6 +100,25 @@ def test_superscript_log_formatter_writes_matplotlibs_decades_in_plain_text():
     assert "$" not in f(1e-16)
 
 
+# -- the PNG writer ------------------------------------------------------------------------------
+def test_fast_save_writes_the_pixels_savefig_writes(tmp_path):
+    fig = plots.new_canvas(4, 3)
+    ax = fig.add_subplot()
+    ax.plot(np.linspace(0, 1, 300), np.sin(np.linspace(0, 9, 300)), lw=1.3, label="sin")
+    ax.set_yscale("symlog")
+    ax.set_title("a title")
+    ax.legend()
+    plots.save(fig, tmp_path / "slow.png")
+    plots.save(fig, tmp_path / "fast.png", compress_level=1)
+    slow, fast = iio.imread(tmp_path / "slow.png"), iio.imread(tmp_path / "fast.png")
+    assert slow.shape == (300, 400, 4) and fast.shape == (300, 400, 3)  # opaque: written as RGB
+    assert np.all(slow[..., 3] == 255)
+    assert np.array_equal(slow[..., :3], fast)
+    fig.set_facecolor((1, 1, 1, 0))  # a transparent figure keeps its alpha channel
+    plots.save(fig, tmp_path / "clear.png", compress_level=1)
+    assert iio.imread(tmp_path / "clear.png").shape == (300, 400, 4)
+
+
 # -- the seed's run figure -----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def seed_figure(tmp_path_factory):
@@ -136,8 +155,9 @@ def test_seed_figure_has_its_panels_titles_labels_and_legends(seed_figure):
     assert axes[0].get_zlabel() == "t [s]"
     log_legend = [t.get_text() for t in axes[2].get_legend().get_texts()]
     ts = seed_figure["metrics"]["settling_time"]
+    start = seed_figure["metrics"]["steady_window_start"]
     assert log_legend == ["max|e_L|", "max|e_E|", "max|e_q|", "settling threshold 0.001",
-                          f"settling time {ts:.3g} s", f"steady window from {seed_figure['metrics']['steady_window_start']:.3g} s"]
+                          f"settling time {ts:.3g} s", f"steady window from {start:.3g} s"]
     names = ("x", "y")
     assert [t.get_text() for t in axes[3].get_legend().get_texts()] == [
         f"e_{r}.{c}" for r in ("L", "E[1]", "E[2]", "E[3]") for c in names]
@@ -202,5 +222,5 @@ def test_seed_figure_png_is_deterministic_and_drawn(seed_figure):
     a, b = seed_figure["paths"]
     assert a.read_bytes() == b.read_bytes()
     img = iio.imread(a)
-    assert img.shape == (860, 1500, 4)
-    assert len(np.unique(img[..., :3].reshape(-1, 3), axis=0)) > 500
+    assert img.shape == (860, 1500, 3)
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 500

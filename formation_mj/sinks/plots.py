@@ -58,9 +58,24 @@ def new_canvas(width: float, height: float):
     return fig
 
 
-def save(fig, path) -> None:
-    """Writes the figure as a PNG (whatever the file's suffix: staged names end in .png)."""
-    fig.savefig(Path(path), dpi=DPI, format="png", metadata={"Software": None})
+def save(fig, path, *, compress_level: int | None = None) -> None:
+    """Writes the figure as a PNG (whatever the file's suffix: staged names end in .png).
+
+    ``compress_level`` None: matplotlib's ``savefig`` (zlib level 6, RGBA). Else Pillow writes
+    the canvas itself at that zlib level (1 fastest ... 9 smallest) and, when every pixel is
+    opaque, as RGB: the same pixels, the same DPI, no metadata (for a 1500 x 860 figure, level 1
+    RGB takes about half the encoding time of level 6 RGBA and the file is ~5% smaller)."""
+    if compress_level is None:
+        fig.savefig(Path(path), dpi=DPI, format="png", metadata={"Software": None})
+        return
+    from PIL import Image
+
+    if fig.dpi != DPI:  # (the canvas is drawn at the figure's own dpi)
+        fig.set_dpi(DPI)
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    pixels = np.ascontiguousarray(rgba[..., :3]) if (rgba[..., 3] == 255).all() else np.ascontiguousarray(rgba)
+    Image.fromarray(pixels).save(Path(path), format="png", compress_level=int(compress_level), dpi=(DPI, DPI))
 
 
 def m4_rows(columns: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -67,7 +67,7 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
         _components(fig.add_subplot(grid[1, 2]), t, result.s, "s", "fig. 6.9: sliding variable s", "s", names)
     else:
         _agent_inputs(fig.add_subplot(grid[1, 2]), t, result.T, names)
-    save(fig, path)
+    save(fig, path, compress_level=1)  # (RGB at zlib level 1: half the encoding time of RGBA at 6, ~5% smaller)
 
 
 def _title(ax, text: str) -> None:
