@@ -112,7 +112,7 @@ def thin_lines(ax, *, dpi: float = DPI, factor: int = 2) -> None:
     the data limits (hence the axis ranges) were taken from the whole lines and stay."""
     x0, x1 = ax.get_xlim()
     bbox = ax.get_window_extent()
-    scale = dpi / ax.get_figure(root=True).dpi  # the bbox is in the figure's own pixels
+    scale = dpi / ax.figure.dpi  # the bbox is in the figure's own pixels (ax.figure: matplotlib 3.8 too)
     left, width = bbox.x0 * scale, bbox.width * scale
     if not (x1 > x0 and width > 0):
         return
