@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..maths import shape
-from .plots import new_figure, save, series_color
+from .plots import SuperscriptLogFormatter, new_canvas, save, series_color, thin_lines
 
 MAX_LINES_AGENTS = 8  # up to this many agents, one line per decomposed coordinate
 MAX_DRAWN_AGENTS = 40  # trajectories and snapshot chains drawn at most
@@ -55,8 +55,7 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     # Fixed margins rather than the constrained layout, which measures every tick label in a
     # first full draw (2.7 s of this figure's 4.2 s, measured under load): the page is always
     # these six panels at this size.
-    fig = new_figure(15, 8.6, layout=None)[0]
-    fig.clear()
+    fig = new_canvas(15, 8.6)
     grid = fig.add_gridspec(2, 3, left=0.045, right=0.985, bottom=0.06, top=0.9, wspace=0.2, hspace=0.3)
     fig.suptitle(f"{scenario.name}: {n} x {scenario.agents.info.path.stem}, {scenario.controller}", fontsize=11)
     _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, names)
@@ -68,7 +67,18 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
         _components(fig.add_subplot(grid[1, 2]), t, result.s, "s", "fig. 6.9: sliding variable s", "s", names)
     else:
         _agent_inputs(fig.add_subplot(grid[1, 2]), t, result.T, names)
-    save(fig, path)
+    save(fig, path, compress_level=1)  # (RGB at zlib level 1: half the encoding time of RGBA at 6, ~5% smaller)
+
+
+def _title(ax, text: str) -> None:
+    """The panel's title, at the height matplotlib would choose. Left to itself, matplotlib
+    measures every tick label of the axes a second time before each draw to find it (a tenth
+    of this figure's time); with the x ticks below the axes only a y offset text ("1e-6",
+    above the axis) can push a title up, so without one the title is placed at once (y = 1)."""
+    fmt = ax.yaxis.get_major_formatter()
+    fmt.set_locs(ax.yaxis.get_majorticklocs())  # (what the draw does; the limits are final here)
+    below = ax.xaxis.get_ticks_position() == "bottom" and ax.xaxis.get_label_position() == "bottom"
+    ax.set_title(text, fontsize=9, y=1.0 if below and not fmt.get_offset() else None)
 
 
 def _axis_names(names, m):
@@ -141,10 +151,12 @@ def _log_errors(ax, result, scenario, metrics) -> None:
             ax.axvspan(start, t[-1], color="0.5", alpha=0.08, lw=0,
                        label=f"steady window from {start:.3g} s")
     ax.set_ylim(floor, None)
+    ax.yaxis.set_major_formatter(SuperscriptLogFormatter())
     ax.set_xlabel("t [s]")
     ax.set_ylabel("|e|")
-    ax.set_title("fig. 6.5 over its whole range: |e|, log scale", fontsize=9)
     ax.grid(True, alpha=0.3, which="both")
+    thin_lines(ax)
+    _title(ax, "fig. 6.5 over its whole range: |e|, log scale")
     ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
 
 
@@ -161,10 +173,11 @@ def _components(ax, t, arr, sym, title, ylabel, names) -> None:
         ax.plot(t, np.abs(arr[:, 1:]).max(axis=(1, 2)), lw=0.9, color=series_color(m), label=f"max |{sym}_E|")
         ax.plot(t, np.sqrt(np.mean(arr[:, 1:] ** 2, axis=(1, 2))), lw=0.9, color=series_color(m + 1),
                 label=f"rms {sym}_E")
-    ax.set_title(title, fontsize=9)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
+    thin_lines(ax)
+    _title(ax, title)
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)
 
 
@@ -177,8 +190,9 @@ def _agent_inputs(ax, t, T, names) -> None:
     else:
         ax.plot(t, np.abs(T).max(axis=(1, 2)), lw=0.9, color=series_color(0), label="max |T_i|")
         ax.plot(t, np.sqrt(np.mean(T ** 2, axis=(1, 2))), lw=0.9, color=series_color(1), label="rms T_i")
-    ax.set_title("the agents' inputs T_i", fontsize=9)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("T_i")
     ax.grid(True, alpha=0.3)
+    thin_lines(ax)
+    _title(ax, "the agents' inputs T_i")
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)
