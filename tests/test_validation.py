@@ -249,11 +249,88 @@ def test_overrides_are_validated_too(tmp_path, capsys):
     # an error in the file itself is the file's, whatever the overrides: its table exists there
     bad = tmp_path / "bad.toml"
     bad.write_text(SEED_FILE.read_text().replace('kind = "computed_torque"', 'kind = "computed_torque"\nkpp = 1', 1))
-    _expect(capsys, bad, "controller.kpp", "unknown key", "--set", "controller.kp=3")
+    # (the overrides given are named, as they could be the cause: test below)
+    assert main(["validate", str(bad), "--set", "controller.kp=3"]) == 2
+    assert capsys.readouterr().err == f"error: {bad} (with --set controller.kp=3): controller.kpp: unknown key; " \
+                                      "did you mean 'kp'?\n"
     _expect(capsys, SEED_FILE, "--set controller.kp", "not a TOML value", "--set", "controller.kp=[1,")
     _expect(capsys, SEED_FILE, "--set nokey", "expected KEY=VALUE", "--set", "nokey")
     assert main(["validate", str(SEED_FILE), "--set", "agents.initial_positions=[[1,1],[-3,0],[-2,4],[0,2]]",
                  "--set", "controller.kp=7", "--set", "duration=15"]) == 0
+
+
+def test_an_error_an_override_caused_elsewhere_names_the_overrides(tmp_path, capsys):
+    """An override can break a key it did not set (count = 7 makes the file's four masses the
+    wrong shape; a 3-DOF agent makes its 2-column positions wrong): the line names the overrides
+    given, before the key in error, so the user sees what the file alone would not explain."""
+    d = seed(agents={"masses": [1.0, 1.0, 1.0, 1.0]})
+    path = _write(tmp_path, d)
+    for sets, key, problem in [
+            (["agents.count=7"], "agents.masses", "expected shape 7 (one per agent), got 4"),
+            (["agents.model=planar_body_offset"], "agents.initial_positions", "expected shape 4 x 3"),
+            (["controller.kp=7", "agents.count=5"], "agents.masses", "expected shape 5 (one per agent), got 4")]:
+        code, err = _validate(capsys, path, *[a for s_ in sets for a in ("--set", s_)])
+        given = " ".join(f"--set {s_}" for s_ in sets)
+        assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+        assert err.startswith(f"error: {path} (with {given}): {key}: {problem}"), err
+        with pytest.raises(ScenarioError) as info:  # the API says the same
+            formation_mj.load_scenario(path, overrides=sets)
+        assert str(info.value) == err.strip().removeprefix("error: ")
+    # without overrides the same file is valid; an error without overrides has no "(with ...)"
+    assert _validate(capsys, path) == (0, "")
+    d["agents"]["count"] = 5
+    _expect(capsys, _write(tmp_path, d, "five.toml"), "agents.masses", "expected shape 5")
+
+
+@pytest.mark.parametrize("file, sets, key, fragment", [
+    ((50.05, 0.3), [], "duration", "50.05 s is not a whole number of sim.timestep = 0.3 s steps (166.83); use a "
+                                   "multiple, e.g. 49.8 or 50.1"),
+    ((50.05, 0.01), ["sim.timestep=0.02"], "--set sim.timestep=0.02: sim.timestep",
+     "0.02 s does not divide duration = 50.05 s into whole steps (2502.5); use a timestep that divides it "
+     "(e.g. 0.014 or 0.022) or a duration of 50.04 or 50.06"),  # (50.05 = 0.014 x 3575 = 0.022 x 2275)
+    ((50.1, 0.3), ["duration=50.05"], "--set duration=50.05: duration", "whole number of sim.timestep = 0.3 s steps"),
+    ((50.0, 0.01), ["duration=0.95", "sim.timestep=0.02"], "--set duration=0.95: duration",
+     "0.95 s is not a whole number of sim.timestep = 0.02 s steps (47.5)"),
+])
+def test_the_duration_must_be_a_whole_number_of_timesteps(tmp_path, capsys, file, sets, key, fragment):
+    """A fraction of a step would be rounded: 50 s at 0.3 s steps ran 167 steps, to t = 50.1. The
+    error names duration, or sim.timestep when an override set it (and not duration)."""
+    d = seed(duration=file[0], sim={"timestep": file[1]})
+    _expect(capsys, _write(tmp_path, d), key, fragment, *[a for s_ in sets for a in ("--set", s_)])
+
+
+@pytest.mark.parametrize("duration, timestep", [(0.3, 0.1), (0.7, 0.001), (2.3, 0.01), (3.3, 0.05),
+                                                (2.0, 1 / 3), (49.8, 0.3), (2e5, 0.01), (0.1 * 3, 0.1)])
+def test_durations_a_division_rounds_near_a_whole_number_pass(duration, timestep):
+    """0.3 / 0.1 is 2.9999999999999996, 0.7 / 0.001 699.9999999999999 and 0.1 * 3 / 0.1
+    3.0000000000000004 in floating point:
+    the check allows 1e-9 relative (a few ulps is 1e-16), so whole step counts pass."""
+    sc = formation_mj.scenario_from_dict(seed(duration=duration, sim={"timestep": timestep}),
+                                         base_dir=ROOT / "scenarios")
+    assert sc.duration == duration
+
+
+def test_load_scenario_takes_bundled_names_as_the_cli_does(tmp_path, monkeypatch):
+    """``load_scenario("seed_ch6_ct")`` from any folder loads the bundled file (as ``formation-mj
+    run seed_ch6_ct`` does); a missing name's hint never suggests the name given."""
+    monkeypatch.chdir(tmp_path)
+    for name in ("seed_ch6_ct", "seed_ch6_ct.toml"):
+        sc = formation_mj.load_scenario(name)
+        assert sc.name == "seed_ch6_ct" and sc.source == SEED_FILE, sc.source
+    assert formation_mj.load_scenario("seed_ch6_ct", overrides=["duration=2"]).duration == 2.0
+    (tmp_path / "seed_ch6_ct.toml").write_text(SEED_FILE.read_text().replace("duration = 50.0", "duration = 7.0"))
+    assert formation_mj.load_scenario("seed_ch6_ct").duration == 7.0  # (a file in the current folder first)
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.load_scenario("seed_ch6_cx")
+    assert str(info.value) == ("seed_ch6_cx: file not found (nor a bundled scenario; did you mean 'seed_ch6_ct'? "
+                               "see formation-mj list)")
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.load_scenario("nothing_like_any")
+    assert str(info.value) == "nothing_like_any: file not found (nor a bundled scenario: see formation-mj list)"
+    from formation_mj.model.bundled import bundled_hint, bundled_names
+
+    for name in bundled_names():  # (the hint of a name is never that name, whatever was given)
+        assert f"'{name}'" not in bundled_hint(tmp_path.joinpath(name).relative_to(tmp_path))
 
 
 def test_load_scenario_accepts_the_same_overrides():

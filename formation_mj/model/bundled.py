@@ -38,7 +38,8 @@ def bundled_hint(path: Path) -> str:
     path = Path(path)
     if len(path.parts) != 1:
         return ""
-    close = difflib.get_close_matches(path.stem, bundled_names(), n=1, cutoff=0.6)
+    names = [n for n in bundled_names() if path.name not in (n, f"{n}.toml")]  # (never the name given)
+    close = difflib.get_close_matches(path.stem, names, n=1, cutoff=0.6)
     if close:
         return f" (nor a bundled scenario; did you mean '{close[0]}'? see formation-mj list)"
     return " (nor a bundled scenario: see formation-mj list)"

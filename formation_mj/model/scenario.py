@@ -22,7 +22,7 @@ import numpy as np
 from .. import controllers
 from .agents import AgentInfo, inspect_agent, not_found_hint, resolve_agent_path
 from .builder import INTEGRATORS
-from .bundled import bundled_hint
+from .bundled import bundled_hint, scenario_path
 from ..errors import ModelError, ScenarioError
 from ..maths.obstacles import DEFAULT_RGBA, SIZE_LEN, SIZE_MEANING, Obstacle
 from ..maths.obstacles import TYPES as OBSTACLE_TYPES
@@ -157,16 +157,34 @@ def load_scenario(path, overrides=None) -> Scenario:
     Raises:
         ScenarioError: with file, key path and problem.
     """
-    path = Path(path)
+    path = scenario_path(path)  # (a bundled name, as on the command line: "seed_ch6_ct")
+    overrides = list(overrides or ())
     original = read_scenario_toml(path)
-    data = apply_overrides(original, overrides or (), source=path)
+    data = apply_overrides(original, overrides, source=path)
     try:
         return scenario_from_dict(data, source=path, base_dir=path.parent)
+    except StepsError as exc:  # duration / sim.timestep: named after the key an override set
+        setter = {k: override_of(k, overrides, original) for k in exc.keys}
+        key = next((k for k in exc.keys if setter[k] is not None), None)
+        if key is None:
+            raise _with_overrides(exc, overrides) from None
+        raise ScenarioError(exc.source, f"--set {setter[key]}: {key}", exc.problems[key]) from None
     except ScenarioError as exc:
-        item = override_of(exc.key, overrides or (), original)
-        if item is None or type(exc) is not ScenarioError:
+        item = override_of(exc.key, overrides, original)
+        if type(exc) is not ScenarioError:
             raise
+        if item is None:
+            raise _with_overrides(exc, overrides) from None
         raise ScenarioError(exc.source, f"--set {item}: {exc.key}", exc.problem) from None
+
+
+def _with_overrides(exc: ScenarioError, overrides) -> ScenarioError:
+    """``exc`` (at a key no override set) saying which overrides were given: one of them may be
+    the cause (``--set agents.count=7`` makes the file's six masses the wrong shape)."""
+    if not overrides or exc.source is None:
+        return exc
+    given = " ".join(f"--set {item}" for item in overrides)
+    return ScenarioError(f"{exc.source} (with {given})", exc.key, exc.problem)
 
 
 def override_of(key: str | None, overrides, original: dict) -> str | None:
@@ -586,6 +604,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         c.fail("duration", f"{_fmt(duration)} s at sim.timestep {_fmt(timestep)} is {steps:.3g} steps (more than 5e7)")
     if steps < 1:
         c.fail("duration", f"{_fmt(duration)} s is shorter than one timestep ({_fmt(timestep)} s)")
+    _check_whole_steps(c, duration, timestep)
 
     # [agents]
     at = c.table(data, "agents", required=True)
@@ -773,6 +792,69 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
                     output=output, metrics=metrics, source=Path(source) if source is not None else None,
                     resolved=resolved, obstacles=obstacles, disturbances=disturbances, sensing=sensing,
                     decomposition=decomposition)
+
+
+class StepsError(ScenarioError):
+    """``duration`` is not a whole number of ``sim.timestep`` steps: an error of both keys
+    (``keys``), named after the one an override set (:func:`load_scenario`)."""
+
+    def __init__(self, source, key, problem, *, keys=(), problems=None):
+        super().__init__(source, key, problem)
+        self.keys = tuple(keys)
+        self.problems = dict(problems or {})
+
+    def as_key(self, key: str) -> "StepsError":
+        return StepsError(self.source, key, self.problems[key], keys=self.keys, problems=self.problems)
+
+
+#: How far duration / sim.timestep may be from a whole number: floating-point division of two
+#: decimal inputs is off by a few ulps (0.3 / 0.01 = 29.999999999999996, 1e-16 relative); 1e-9
+#: relative (as for sim.control_period) is far above that and far below a step's fraction that
+#: would move the run's last time (5e7 steps at most: under 0.05 of a step).
+STEP_TOLERANCE = 1e-9
+
+
+def _check_whole_steps(c: Checker, duration: float, timestep: float) -> None:
+    """The run is ``duration / timestep`` steps: a fraction would be rounded to a run that ends
+    elsewhere than ``duration`` (the last t of 50 s at 0.3 s steps would be 50.1)."""
+    steps = duration / timestep
+    if abs(steps - round(steps)) <= STEP_TOLERANCE * max(1.0, steps):
+        return
+    lo, hi = math.floor(steps) * timestep, math.ceil(steps) * timestep
+    durations = f"{_fmt_short(lo)} or {_fmt_short(hi)}"
+    problems = {
+        "duration": f"{_fmt(duration)} s is not a whole number of sim.timestep = {_fmt(timestep)} s steps "
+                    f"({steps:.5g}); use a multiple, e.g. {durations}",
+        "sim.timestep": f"{_fmt(timestep)} s does not divide duration = {_fmt(duration)} s into whole steps "
+                        f"({steps:.5g}); use a timestep that divides it{_divisors(duration, timestep)} or a "
+                        f"duration of {durations}",
+    }
+    raise StepsError(c.source, "duration", problems["duration"], keys=("duration", "sim.timestep"),
+                     problems=problems)
+
+
+def _fmt_short(v: float) -> str:
+    """``v`` with the float noise of a product dropped (49.8, not 49.800000000000004)."""
+    return f"{float(f'{v:.10g}'):g}" if abs(v) < 1e6 else f"{v:.10g}"
+
+
+def _divisors(duration: float, timestep: float) -> str:
+    """" (e.g. A or B)": the timesteps nearest ``timestep`` below and above (within a factor 2)
+    that make ``duration`` a whole number of steps, with the fewest significant digits (2, 3
+    or 4) that find one; "" when none does."""
+    found = []
+    for below in (True, False):
+        for digits in (2, 3, 4):
+            unit = 10.0 ** (math.floor(math.log10(timestep)) - digits + 1)
+            lo, hi = (timestep / 2, timestep) if below else (timestep, 2 * timestep)
+            ks = range(math.ceil(lo / unit), math.floor(hi / unit) + 1)
+            cands = [float(f"{k * unit:.{digits}g}") for k in (reversed(ks) if below else ks)]
+            dt = next((x for x in cands if x != timestep and abs(duration / x - round(duration / x))
+                       <= STEP_TOLERANCE * duration / x), None)
+            if dt is not None:
+                found.append(f"{dt:g}")
+                break
+    return f" (e.g. {' or '.join(found)})" if found else ""
 
 
 def _decomposition(data: dict, c: Checker, module, ckind: str) -> str:
