@@ -86,6 +86,17 @@ def test_metrics_table_shows_what_the_scenario_has():
     assert "kick" not in table(base, "x") and "saturated" not in table(base, "x")
 
 
+def test_metrics_table_header_gives_each_row_s_unit():
+    """s = edot + lambda e is a velocity (m/s, rad/s for hinges), not a length as the errors are;
+    TV(T) per s is a force per second (N/s, N m/s)."""
+    from formation_mj.sinks.metrics import table
+
+    header = table({"max_abs_s": 1.0, "total_variation_T_per_s": 2.0}, "x").splitlines()[1]
+    assert header == ("  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T) per s in N/s; for hinge "
+                      "DOFs rad, rad/s, (N m)^2 s, N m/s)"), header
+    assert "s in m," not in header and "s in m " not in header
+
+
 def test_metrics_table_puts_each_note_next_to_its_rows():
     """The note on the law's own error sits above the e rows it explains, below the e_q rows
     (q - q^d, whatever the law); several targets print each target's time."""

@@ -326,7 +326,8 @@ def _extra_rows(metrics: dict) -> list[str]:
 
 def table(metrics: dict, title: str) -> str:
     """A compact console table: what the thresholds are, then the rows the run has."""
-    lines = [title, "  (errors and s in m, or rad for hinge DOFs; effort in N^2 s, or (N m)^2 s for hinge DOFs)"]
+    lines = [title, "  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T) per s in N/s; for hinge "
+                    "DOFs rad, rad/s, (N m)^2 s, N m/s)"]
     if "max_distance_e_q" in metrics:
         lines.append("  (|e_q|: the largest coordinate of q - q^d; distance: the farthest agent's |q_i - q_i^d|)")
     if "hand_error_final" in metrics:  # lawton: its own coordinates are the hand points
