@@ -94,7 +94,6 @@ def test_metrics_table_header_gives_each_row_s_unit():
     header = table({"max_abs_s": 1.0, "total_variation_T_per_s": 2.0}, "x").splitlines()[1]
     assert header == ("  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T) per s in N/s; for hinge "
                       "DOFs rad, rad/s, (N m)^2 s, N m/s)"), header
-    assert "s in m," not in header and "s in m " not in header
 
 
 def test_metrics_table_puts_each_note_next_to_its_rows():
