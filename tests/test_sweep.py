@@ -315,3 +315,29 @@ def test_the_table_leads_with_the_agents_own_error(pooled):
     kept = np.load(out / "estimate_mass_spread.runs" / f"{row['name']}.npz")  # the row's own run, by name
     assert float(row["max_abs_e_q"]) == np.abs(kept["q"] - kept["q_des"]).max()
     assert "steady_band_e_q p50" in p.stdout
+
+
+def test_a_sweep_without_keep_runs_says_it_removed_the_earlier_runs_folder(tmp_path, capsys):
+    """The files in --out are one sweep's: a sweep without --keep-runs removes an earlier sweep's
+    NAME.runs/, and says so on stderr as `run` does of its members (not with --quiet, and not
+    when nothing was removed)."""
+    from formation_mj.commands.cli import main
+
+    spec = _spec(tmp_path, 'name = "k"\nset = ["duration=0.2"]\n[[axes]]\nkey = "controller.gamma"\n'
+                           'values = [150.0]\n')  # (one short run: the outputs, not the runs, are tested)
+    out = tmp_path / "o"
+    args = ["sweep", str(spec), "--out", str(out), "--workers", "1"]
+    assert main(args + ["--keep-runs"]) == 0
+    assert "note: removed" not in capsys.readouterr().err
+    assert len(list((out / "k.runs").glob("k_*.npz"))) == 1
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert (f"note: removed k.runs/ of the earlier k sweep from {out}: this sweep did not write it (the files in "
+            f"{out} are always from one sweep; --keep-runs keeps a sweep's runs)\n") in err, err
+    assert not (out / "k.runs").exists() and (out / "k.sweep.json").is_file()
+    assert main(args) == 0  # nothing to remove: nothing said
+    assert "note: removed" not in capsys.readouterr().err
+    assert main(args + ["--keep-runs"]) == 0
+    capsys.readouterr()
+    assert main(args + ["--quiet"]) == 0
+    assert capsys.readouterr().err == "" and not (out / "k.runs").exists()

@@ -1346,8 +1346,22 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
     its ``error`` (``"failed_runs"`` counts them)."""
     check_size(spec, max_runs)
     with output_set(spec, out, max_runs) as outs:  # checked and locked before the first run
-        return _run_sweep(spec, outs, workers=workers, ray_address=ray_address, keep_runs=keep_runs, log=log,
-                          max_runs=max_runs, ray_timeout=ray_timeout, ray_ship=ray_ship, ray_retries=ray_retries)
+        doc = _run_sweep(spec, outs, workers=workers, ray_address=ray_address, keep_runs=keep_runs, log=log,
+                         max_runs=max_runs, ray_timeout=ray_timeout, ray_ship=ray_ship, ray_retries=ray_retries)
+        gone = outs.superseded()
+    if gone and log:  # (committed: an earlier sweep's NAME.runs/ went, as `run` says of its members)
+        log(superseded_note(spec.name, out, gone, keep_runs))
+    return doc
+
+
+def superseded_note(name: str, out: Path, gone, keep_runs: bool) -> str:
+    """The note of an earlier sweep's members this one removed (its ``NAME.runs/`` when this
+    sweep has no --keep-runs): the files in ``out`` are always one sweep's."""
+    names = ", ".join(p.name + ("/" if p.suffix == ".runs" else "") for p in gone)
+    why = "" if keep_runs or not any(p.name.endswith(".runs") for p in gone) else \
+        "; --keep-runs keeps a sweep's runs"
+    return (f"note: removed {names} of the earlier {name} sweep from {out}: this sweep did not write "
+            f"{'it' if len(gone) == 1 else 'them'} (the files in {out} are always from one sweep{why})")
 
 
 def _run_sweep(spec, outs, *, workers, ray_address, keep_runs, log, max_runs, ray_timeout, ray_ship,
