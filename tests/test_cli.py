@@ -455,3 +455,49 @@ def test_a_run_says_which_earlier_members_it_removed(tmp_path, capsys):
     assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--no-rerun", "--no-plot",
                  "--quiet"]) == 0
     assert capsys.readouterr().err == ""
+
+
+SETTOTALMASS = """<mujoco>
+  <compiler settotalmass="3"/>
+  <worldbody><body><joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>
+    <geom size=".1" mass="1"/></body></worldbody>
+  <actuator><motor joint="x"/><motor joint="y"/></actuator>
+</mujoco>
+"""
+
+
+def test_mujoco_compile_warnings_are_one_line_notes_of_the_file(tmp_path):
+    """MuJoCo warns of a deprecated compiler attribute (settotalmass, which dm_control's
+    cheetah uses) with a Python UserWarning at compile time; Python's default print names
+    formation_mj's source file and line. info, validate and run say it as a note of the agent
+    file instead, one line each, and nothing else of the warning leaks."""
+    import warnings
+
+    from formation_mj.model.agents import inspect_agent
+
+    agent = tmp_path / "stm.xml"
+    agent.write_text(SETTOTALMASS)
+    with warnings.catch_warnings(record=True) as leaked:
+        warnings.simplefilter("always")
+        info = inspect_agent(agent)
+    assert not leaked, [str(w.message) for w in leaked]  # (no warning escapes the compile)
+    note = ("the agent file uses compiler attribute 'settotalmass', which MuJoCo deprecates (it will be removed "
+            "in a future release): scale the masses and densities in the model")
+    assert len(info.compile_notes) == 1 and info.compile_notes[0].startswith(note), info.compile_notes
+    assert info.total_mass == 3.0  # (still applied: a note, not a refusal)
+    scen = tmp_path / "s.toml"
+    scen.write_text(SEED_FILE.read_text().replace('model = "point_mass"', 'model = "stm.xml"'))
+    p_info = _cli("info", agent)
+    p_val = _cli("validate", scen)
+    p_run = _cli("run", scen, "--set", "duration=0.05", "--out", tmp_path / "o", "--no-rerun", "--no-plot")
+    for p in (p_info, p_val, p_run):
+        assert p.returncode == 0, p.stderr
+        text = p.stdout + p.stderr
+        assert "UserWarning" not in text and "spec.compile()" not in text and "agents.py" not in text, text
+    assert f"  note: {note}" in p_info.stdout and p_info.stderr == "", p_info.stderr
+    for p in (p_val, p_run):
+        lines = [ln for ln in p.stderr.splitlines() if "settotalmass" in ln]
+        assert len(lines) == 1 and lines[0].startswith(f"note: {agent}: {note}"), p.stderr
+    quiet = _cli("run", scen, "--set", "duration=0.05", "--out", tmp_path / "o", "--no-rerun", "--no-plot",
+                 "--quiet")
+    assert quiet.returncode == 0 and "settotalmass" not in quiet.stderr, quiet.stderr

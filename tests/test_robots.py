@@ -134,6 +134,10 @@ def test_cheetah_with_its_planar_root_locked_is_a_six_dof_agent():
     np.testing.assert_array_equal(info.force_range[:, 1], [120, 90, 60, 90, 60, 30])  # ctrlrange 1 x gear
     model, layout, _ = build(_suite() / "cheetah.xml", 2, adaptation=Adaptation(lock_joints=("root*",)))
     assert model.nv == 12 and layout.m == 6
+    # its <compiler settotalmass="14"> is deprecated in MuJoCo 3.3+: a note of the file's, not a
+    # Python UserWarning naming formation_mj's source line
+    assert any(n.startswith("the agent file uses compiler attribute 'settotalmass', which MuJoCo deprecates")
+               for n in info.compile_notes), info.compile_notes
 
 
 # ----------------------------------------------------------------------------- base

@@ -185,6 +185,7 @@ def cmd_validate(args) -> int:
             _error(str(exc))
             failed = True
     for sc in fits:
+        _agent_notes(sc)
         print(f"ok: {sc.source} ({sc.name}: {sc.n} x {sc.agents.info.path.name}, {sc.controller})")
     return EXIT_INVALID if failed else EXIT_OK
 
@@ -240,6 +241,12 @@ def cmd_run(args) -> int:
     return status
 
 
+def _agent_notes(sc) -> None:
+    """What MuJoCo's compiler warned of in the agent file (a deprecated attribute), as notes."""
+    for note in sc.agents.info.compile_notes:
+        print(f"note: {sc.agents.model}: {note}", file=sys.stderr)
+
+
 def check_memory(sc) -> None:
     """Refuses (exit 2) a run whose arrays cannot fit in memory."""
     from ..simulation.memory import check_memory as _check
@@ -248,6 +255,8 @@ def check_memory(sc) -> None:
 
 
 def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool, plot: bool = True) -> int:
+    if not quiet:
+        _agent_notes(sc)
     with OutputSet(out, sc.name, RUN_SUFFIXES) as outs:
         code = _run_into(sc, outs, video=video, rerun=rerun, quiet=quiet, plot=plot)
         gone = outs.superseded()

@@ -17,6 +17,7 @@ import functools
 import os
 import re
 import sys
+import warnings
 from pathlib import Path
 
 import mujoco
@@ -63,7 +64,7 @@ class AgentInfo:
         inertia_min: the smallest eigenvalue of M at qpos0 (the lightest direction).
         adaptation: how the file was adapted; notes: what the adaptation changed;
         warnings: where the controllers cannot model the plant; problems: why the agent cannot
-            be used (empty for a usable agent).
+            be used (empty for a usable agent); compile_notes: what MuJoCo's compiler warned of.
     """
 
     path: Path
@@ -90,6 +91,9 @@ class AgentInfo:
     notes: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
     problems: tuple[str, ...] = ()
+    #: what MuJoCo's compiler warned of (Python UserWarnings, e.g. a deprecated compiler
+    #: attribute), one line each (:func:`compile_notes`): ``info`` and ``run`` print them as notes
+    compile_notes: tuple[str, ...] = ()
     #: the compiled agent file, for the inertia at qpos0 (computed when first asked for: a
     #: build needs neither, and the MjData it takes costs the bindings ~1.5 ms)
     model: object = dataclasses.field(default=None, repr=False, compare=False)
@@ -142,6 +146,7 @@ class AgentInfo:
             f"  inertia: {'constant' if self.constant_inertia else 'configuration-dependent'}",
         ]
         lines += self._gain_lines(timestep, integrator)
+        lines += [f"  note: {n}" for n in self.compile_notes]
         if self.ignored_options:
             lines.append(f"  <option> in the file: {', '.join(self.ignored_options)} (ignored: the scenario's [sim] "
                          "sets the composed model's options)")
@@ -375,8 +380,9 @@ def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation) -> tup
         root_body(spec, path)
     except ModelError as exc:
         outcome.problems.insert(0, exc.reason)
+    compiled_notes: list = []
     try:
-        model = compile_spec(spec)
+        model = compile_spec(spec, notes=compiled_notes)
     except Exception as exc:
         reason = f"does not compile: {_first_line(exc)}"
         if outcome.problems:
@@ -384,7 +390,7 @@ def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation) -> tup
         raise ModelError(path, reason) from None
     info = _check_model(model, path, underactuated, problems=list(outcome.problems), renamed=outcome.renamed)
     return dataclasses.replace(info, ignored_options=option_settings(spec), adaptation=adaptation,
-                               notes=tuple(outcome.notes)), model
+                               notes=tuple(outcome.notes), compile_notes=tuple(compiled_notes)), model
 
 
 def option_settings(spec: mujoco.MjSpec) -> tuple[str, ...]:
@@ -624,10 +630,50 @@ def no_control_callback():
         mujoco.set_mjcb_control(previous)
 
 
-def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
-    """``spec.compile()`` with any control callback suspended."""
-    with no_control_callback():
-        return spec.compile()
+def compile_spec(spec: mujoco.MjSpec, *, notes: list | None = None) -> mujoco.MjModel:
+    """``spec.compile()`` with any control callback suspended.
+
+    MuJoCo's compiler warns of some things with Python UserWarnings (``settotalmass`` is
+    deprecated): with ``notes`` (a list) they are appended to it as one line each
+    (:func:`compile_notes`), for the caller to report as its own notes, instead of Python's
+    default print of this file's path and source line."""
+    if notes is None:
+        with no_control_callback():
+            return spec.compile()
+    with warnings.catch_warnings(record=True) as caught:  # (the filters in force still apply)
+        with no_control_callback():
+            model = spec.compile()
+    for w in caught:
+        if issubclass(w.category, UserWarning):
+            notes.extend(n for n in compile_notes([w.message]) if n not in notes)
+        else:  # (not the compiler's: as it would have been shown)
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+    return model
+
+
+_DEPRECATED = re.compile(r"^(?P<what>.+?) is deprecated(?: and will be removed in a future release)?"
+                         r"(?:\s*[:;,.]\s*(?P<advice>.*))?$", re.S)
+
+
+def compile_notes(messages) -> list[str]:
+    """MuJoCo's compile-time warnings as notes about the file, one line each:
+    "compiler attribute 'settotalmass' is deprecated and will be removed in a future release:
+    scale the masses ..." -> "the agent file uses compiler attribute 'settotalmass', which
+    MuJoCo deprecates (it will be removed in a future release): scale the masses ..."."""
+    out = []
+    for msg in messages:
+        text = " ".join(str(msg).split()).rstrip(".")
+        if not text:
+            continue
+        dep = _DEPRECATED.match(text)
+        if dep:
+            later = " (it will be removed in a future release)" if "future release" in text else ""
+            advice = f": {dep['advice']}" if dep["advice"] else ""
+            text = f"the agent file uses {dep['what']}, which MuJoCo deprecates{later}{advice}"
+        else:
+            text = f"MuJoCo's compiler warns: {text}"
+        out.append(text)
+    return out
 
 
 def _first_line(exc: BaseException) -> str:
