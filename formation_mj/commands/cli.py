@@ -283,6 +283,9 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
                             scenario=sc, ctrl_range=plant.ctrl_range())
     m["interrupted"] = result.interrupted is not None
     m["interrupted_time"] = result.interrupted
+    if sc.output.log_every > 1:  # (the integrals are over the rows the run kept, not over every step)
+        m["recorded_every_steps"] = sc.output.log_every
+        m["recorded_rows_note"] = recorded_rows_note(sc)
     if result.interrupted is not None:  # NAME.partial.*: the earlier complete set stays as it was
         outs.divert_to_partial()
     outs.write(".npz", lambda p: np.savez(p, **result.arrays()))
@@ -303,8 +306,9 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
            "outputs": {s.lstrip("."): str(p) for s, p in outs.written.items()} | {"json": str(outs.final(".json"))}}
     outs.write(".json", lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))
     if not quiet:
-        print(metrics_mod.table(m, f"{sc.name}: {sc.n} x {sc.agents.info.path.stem}, {sc.controller}, "
-                                   f"{_simulated(sc, result)} -> {out}/{outs.target}.*"))
+        text = metrics_mod.table(m, f"{sc.name}: {sc.n} x {sc.agents.info.path.stem}, {sc.controller}, "
+                                    f"{_simulated(sc, result)} -> {out}/{outs.target}.*")
+        print(text if "recorded_rows_note" not in m else f"{text}\n  (note: {m['recorded_rows_note']})")
     if result.interrupted is not None:
         _error(f"{sc.name}: interrupted at t = {result.interrupted:.6g} s; the completed steps are in "
                f"{out}/{outs.target}.* (any earlier {sc.name}.* set is unchanged)")
@@ -314,6 +318,14 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
         _error(f"{sc.name}: the simulation diverged at t = {t:.4g} s ({reason}); partial outputs written")
         return EXIT_DIVERGED
     return EXIT_OK
+
+
+def recorded_rows_note(sc) -> str:
+    """What ``output.log_every`` > 1 does to the metrics: they are figures of the recorded rows."""
+    k = sc.output.log_every
+    return (f"effort, RMS, TV(T), settling and saturation are over the recorded rows, every {k} steps "
+            f"({k * sc.sim.timestep:.6g} s, output.log_every), not over every step: a fast transient (the t = 0 "
+            f"force spike) counts as lasting {k} steps; output.log_every = 1 gives the exact figures")
 
 
 def _simulated(sc, result) -> str:
