@@ -126,6 +126,9 @@ high = 2.0
         (g, lam) for g in (100.0, 200.0) for lam in (1.0, 2.0, 3.0)]
     assert np.array(jobs[0].values["agents.initial_positions"]).shape == (4, 2)
     assert all(1.0 <= j.values["duration"] <= 2.0 and j.values["controller.m1"] > 0 for j in jobs)
+    # a drawn duration is a whole number of the 0.01 s steps (the run simulates that many)
+    assert all(j.data["duration"] == j.values["duration"] == round(j.values["duration"] * 100) / 100 for j in jobs)
+    assert len({j.values["duration"] for j in jobs}) == 3  # (one draw per sample: 3 distinct)
     assert jobs[0].data["controller"]["m1"] == jobs[0].values["controller.m1"]
     assert len({j.name for j in jobs}) == len(jobs)
 

@@ -387,6 +387,9 @@ def jobs(spec: Spec, *, keep_dir: Path | None = None, max_runs: int = MAX_RUNS) 
             upd["name"] = name
             if "seed" not in values:
                 upd["seed"] = sample_seeds[j]
+            if "duration" in draws[j]:  # a drawn duration: on the step grid, as the run simulates it
+                upd["duration"] = values["duration"] = _on_step_grid(set_values(spec.base_data, upd,
+                                                                                source=spec.path), values["duration"])
             where = f"run {index} ({_describe(values)})"
             try:
                 data = set_values(spec.base_data, upd, source=spec.path)
@@ -400,6 +403,20 @@ def jobs(spec: Spec, *, keep_dir: Path | None = None, max_runs: int = MAX_RUNS) 
                            memory=_memory_estimate(sc),
                            validated=(data_digest(data), dataclasses.replace(sc, source=Path(spec.base_path)))))
     return out
+
+
+def _on_step_grid(data: dict, duration):
+    """A randomly drawn ``duration`` as the nearest whole number of the run's sim.timestep steps
+    (a scenario's duration must be one; the run simulated that many steps before it had to be):
+    unchanged where the timestep is not a positive number (validation then names it)."""
+    try:
+        h = get_path(data, "sim.timestep")
+    except KeyError:
+        h = 0.01  # (the scenario's default)
+    if isinstance(duration, bool) or not isinstance(duration, float) or isinstance(h, bool) \
+            or not isinstance(h, (int, float)) or not h > 0 or round(duration / h) < 1:
+        return duration
+    return float(f"{round(duration / h) * h:.12g}")
 
 
 def check_memory(job_list: list[Job], workers: int) -> None:
