@@ -164,6 +164,11 @@ AXIS = '[[axes]]\nkey = "controller.gamma"\nvalues = [150.0]\n'
     (AXIS, ["duraton=5"], "--set duraton", "unknown key; did you mean 'duration'?"),
     ('set = ["controller.lambda=-1"]\n' + AXIS, [], "set controller.lambda", "-1 must be positive"),
     (AXIS, ["agents.count=1"], "--set agents.count", "a formation needs at least 2 agents"),
+    # duration / sim.timestep: the override that broke it, the last one to set either key
+    ('set = ["duration=10"]\n' + AXIS, ["sim.timestep=0.3"], "--set sim.timestep",
+     "0.3 s does not divide duration = 10 s into whole steps (33.333)"),
+    ('set = ["duration=10.001"]\n' + AXIS, [], "set duration", "10.001 s is not a whole number of sim.timestep"),
+    (AXIS, ["agents.count=7"], "base", f"{BASE} (with --set agents.count=7): agents.masses: expected shape 7"),
 ])
 def test_a_bad_override_is_named_as_such_not_as_a_run(tmp_path, text, overrides, key, problem):
     """A mistake in the base's overrides (the spec's ``set`` or ``--set``) is the override's,
@@ -178,6 +183,10 @@ def test_an_invalid_base_value_that_every_run_replaces_is_allowed(tmp_path):
     """gamma = -5 in the base is no run's value: the axis replaces it in every run."""
     spec = sweep.load_spec(_spec(tmp_path, AXIS), ["controller.gamma=-5"])
     assert [j.data["controller"]["gamma"] for j in sweep.jobs(spec)] == [150.0]
+    # (so is a timestep that does not divide the base's duration, when an axis sets the timestep)
+    axis = '[[axes]]\nkey = "sim.timestep"\nvalues = [0.01, 0.02]\n'
+    spec = sweep.load_spec(_spec(tmp_path, axis, "t.toml"), ["sim.timestep=0.3"])
+    assert [j.data["sim"]["timestep"] for j in sweep.jobs(spec)] == [0.01, 0.02]
 
 
 def test_an_invalid_base_is_named(tmp_path):

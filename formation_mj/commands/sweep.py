@@ -259,14 +259,17 @@ def _check_base(c: Checker, base_data: dict, base_path: Path, base_rel: str, set
         scenario_from_dict(base_data, source=str(base_path), base_dir=base_path.parent)
     except ScenarioError as exc:
         key = exc.key or ""
-        if any(key == k or key.startswith(k + ".") for k in axis_keys):
+        keys = getattr(exc, "keys", ()) or (key,)  # (duration / sim.timestep: an error of both)
+        if any(kk == k or kk.startswith(k + ".") for kk in keys for k in axis_keys):
             return  # every run replaces it: the runs are checked one by one (jobs)
         cli = {item.split("=", 1)[0].strip() for item in overrides}
-        for item in sets:
+        for item in reversed(sets):  # (the last one to set a key is the one in force)
             k = item.split("=", 1)[0].strip()
-            if key == k or key.startswith(k + "."):
-                c.fail(f"--set {k}" if k in cli else f"set {k}", exc.problem)
-        c.fail("base", f"{base_rel}: {key + ': ' if key else ''}{exc.problem}")
+            for kk in keys:
+                if kk == k or kk.startswith(k + "."):
+                    c.fail(f"--set {k}" if k in cli else f"set {k}", getattr(exc, "problems", {}).get(kk, exc.problem))
+        given = f" (with {' '.join(f'--set {item}' for item in overrides)})" if overrides else ""
+        c.fail("base", f"{base_rel}{given}: {key + ': ' if key else ''}{exc.problem}")
 
 
 def _summary(c: Checker, doc: dict, base_data: dict, axes) -> dict | None:
