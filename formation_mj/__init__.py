@@ -4,6 +4,7 @@ Public API::
 
     import formation_mj
     scenario = formation_mj.load_scenario("scenarios/seed_ch6_ct.toml", overrides=["duration=20"])
+    scenario = formation_mj.load_scenario("seed_ch6_ct")  # a bundled name, as on the command line
     result = formation_mj.run(scenario)
     result.e  # (N, n, m) errors in decomposed coordinates
 """
