@@ -801,10 +801,7 @@ class StepsError(ScenarioError):
     def __init__(self, source, key, problem, *, keys=(), problems=None):
         super().__init__(source, key, problem)
         self.keys = tuple(keys)
-        self.problems = dict(problems or {})
-
-    def as_key(self, key: str) -> "StepsError":
-        return StepsError(self.source, key, self.problems[key], keys=self.keys, problems=self.problems)
+        self.problems = dict(problems or {})  # key -> the problem said from that key's side
 
 
 #: How far duration / sim.timestep may be from a whole number: floating-point division of two
