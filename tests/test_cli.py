@@ -86,6 +86,16 @@ def test_metrics_table_shows_what_the_scenario_has():
     assert "kick" not in table(base, "x") and "saturated" not in table(base, "x")
 
 
+def test_metrics_table_header_gives_each_row_s_unit():
+    """s = edot + lambda e is a velocity (m/s, rad/s for hinges), not a length as the errors are;
+    TV(T) per s is a force per second (N/s, N m/s)."""
+    from formation_mj.sinks.metrics import table
+
+    header = table({"max_abs_s": 1.0, "total_variation_T_per_s": 2.0}, "x").splitlines()[1]
+    assert header == ("  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T) per s in N/s; for hinge "
+                      "DOFs rad, rad/s, (N m)^2 s, N m/s)"), header
+
+
 def test_metrics_table_puts_each_note_next_to_its_rows():
     """The note on the law's own error sits above the e rows it explains, below the e_q rows
     (q - q^d, whatever the law); several targets print each target's time."""
@@ -445,3 +455,68 @@ def test_a_run_says_which_earlier_members_it_removed(tmp_path, capsys):
     assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--no-rerun", "--no-plot",
                  "--quiet"]) == 0
     assert capsys.readouterr().err == ""
+
+
+SETTOTALMASS = """<mujoco>
+  <compiler settotalmass="3"/>
+  <worldbody><body><joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>
+    <geom size=".1" mass="1"/></body></worldbody>
+  <actuator><motor joint="x"/><motor joint="y"/></actuator>
+</mujoco>
+"""
+
+
+def test_mujoco_compile_warnings_are_one_line_notes_of_the_file(tmp_path):
+    """MuJoCo warns of a deprecated compiler attribute (settotalmass, which dm_control's
+    cheetah uses) with a Python UserWarning at compile time; Python's default print names
+    formation_mj's source file and line. info, validate and run say it as a note of the agent
+    file instead, one line each, and nothing else of the warning leaks."""
+    import warnings
+
+    from formation_mj.model.agents import inspect_agent
+
+    agent = tmp_path / "stm.xml"
+    agent.write_text(SETTOTALMASS)
+    with warnings.catch_warnings(record=True) as leaked:
+        warnings.simplefilter("always")
+        info = inspect_agent(agent)
+    assert not leaked, [str(w.message) for w in leaked]  # (no warning escapes the compile)
+    note = ("the agent file uses compiler attribute 'settotalmass', which MuJoCo deprecates (it will be removed "
+            "in a future release): scale the masses and densities in the model")
+    assert len(info.compile_notes) == 1 and info.compile_notes[0].startswith(note), info.compile_notes
+    assert info.total_mass == 3.0  # (still applied: a note, not a refusal)
+    scen = tmp_path / "s.toml"
+    scen.write_text(SEED_FILE.read_text().replace('model = "point_mass"', 'model = "stm.xml"'))
+    p_info = _cli("info", agent)
+    p_val = _cli("validate", scen)
+    p_run = _cli("run", scen, "--set", "duration=0.05", "--out", tmp_path / "o", "--no-rerun", "--no-plot")
+    for p in (p_info, p_val, p_run):
+        assert p.returncode == 0, p.stderr
+        text = p.stdout + p.stderr
+        assert "UserWarning" not in text and "spec.compile()" not in text and "agents.py" not in text, text
+    assert f"  note: {note}" in p_info.stdout and p_info.stderr == "", p_info.stderr
+    for p in (p_val, p_run):
+        lines = [ln for ln in p.stderr.splitlines() if "settotalmass" in ln]
+        assert len(lines) == 1 and lines[0].startswith(f"note: {agent}: {note}"), p.stderr
+    quiet = _cli("run", scen, "--set", "duration=0.05", "--out", tmp_path / "o", "--no-rerun", "--no-plot",
+                 "--quiet")
+    assert quiet.returncode == 0 and "settotalmass" not in quiet.stderr, quiet.stderr
+
+
+def test_log_every_says_the_metrics_are_over_the_recorded_rows(tmp_path, capsys):
+    """With output.log_every = k > 1 the metrics see one row per k steps (the t = 0 force spike
+    counted as lasting k steps): the console and the JSON say so in one line; with k = 1 nothing."""
+    base = ["run", str(SEED_FILE), "--set", "duration=2", "--no-rerun", "--no-plot"]
+    assert main(base + ["--out", str(tmp_path / "k1")]) == 0
+    assert "recorded rows" not in capsys.readouterr().out
+    assert main(base + ["--out", str(tmp_path / "k20"), "--set", "output.log_every=20"]) == 0
+    out = capsys.readouterr().out
+    note = ("effort, RMS, TV(T), settling and saturation are over the recorded rows, every 20 steps (0.2 s, "
+            "output.log_every), not over every step: a fast transient (the t = 0 force spike) counts as lasting "
+            "20 steps; output.log_every = 1 gives the exact figures")
+    assert f"\n  (note: {note})\n" in out, out
+    exact, coarse = (json.loads((tmp_path / d / "seed_ch6_ct.json").read_text())["metrics"] for d in ("k1", "k20"))
+    assert coarse["recorded_rows_note"] == note and coarse["recorded_every_steps"] == 20
+    assert "recorded_rows_note" not in exact and "recorded_every_steps" not in exact
+    # what the note warns of: the spike at t = 0 weighs 20 steps (here 1.32x the effort of every step)
+    assert coarse["control_effort"] > 1.2 * exact["control_effort"], (coarse["control_effort"], exact["control_effort"])

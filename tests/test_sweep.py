@@ -126,6 +126,9 @@ high = 2.0
         (g, lam) for g in (100.0, 200.0) for lam in (1.0, 2.0, 3.0)]
     assert np.array(jobs[0].values["agents.initial_positions"]).shape == (4, 2)
     assert all(1.0 <= j.values["duration"] <= 2.0 and j.values["controller.m1"] > 0 for j in jobs)
+    # a drawn duration is a whole number of the 0.01 s steps (the run simulates that many)
+    assert all(j.data["duration"] == j.values["duration"] == round(j.values["duration"] * 100) / 100 for j in jobs)
+    assert len({j.values["duration"] for j in jobs}) == 3  # (one draw per sample: 3 distinct)
     assert jobs[0].data["controller"]["m1"] == jobs[0].values["controller.m1"]
     assert len({j.name for j in jobs}) == len(jobs)
 
@@ -161,6 +164,11 @@ AXIS = '[[axes]]\nkey = "controller.gamma"\nvalues = [150.0]\n'
     (AXIS, ["duraton=5"], "--set duraton", "unknown key; did you mean 'duration'?"),
     ('set = ["controller.lambda=-1"]\n' + AXIS, [], "set controller.lambda", "-1 must be positive"),
     (AXIS, ["agents.count=1"], "--set agents.count", "a formation needs at least 2 agents"),
+    # duration / sim.timestep: the override that broke it, the last one to set either key
+    ('set = ["duration=10"]\n' + AXIS, ["sim.timestep=0.3"], "--set sim.timestep",
+     "0.3 s does not divide duration = 10 s into whole steps (33.333)"),
+    ('set = ["duration=10.001"]\n' + AXIS, [], "set duration", "10.001 s is not a whole number of sim.timestep"),
+    (AXIS, ["agents.count=7"], "base", f"{BASE} (with --set agents.count=7): agents.masses: expected shape 7"),
 ])
 def test_a_bad_override_is_named_as_such_not_as_a_run(tmp_path, text, overrides, key, problem):
     """A mistake in the base's overrides (the spec's ``set`` or ``--set``) is the override's,
@@ -175,6 +183,10 @@ def test_an_invalid_base_value_that_every_run_replaces_is_allowed(tmp_path):
     """gamma = -5 in the base is no run's value: the axis replaces it in every run."""
     spec = sweep.load_spec(_spec(tmp_path, AXIS), ["controller.gamma=-5"])
     assert [j.data["controller"]["gamma"] for j in sweep.jobs(spec)] == [150.0]
+    # (so is a timestep that does not divide the base's duration, when an axis sets the timestep)
+    axis = '[[axes]]\nkey = "sim.timestep"\nvalues = [0.01, 0.02]\n'
+    spec = sweep.load_spec(_spec(tmp_path, axis, "t.toml"), ["sim.timestep=0.3"])
+    assert [j.data["sim"]["timestep"] for j in sweep.jobs(spec)] == [0.01, 0.02]
 
 
 def test_an_invalid_base_is_named(tmp_path):
@@ -315,3 +327,29 @@ def test_the_table_leads_with_the_agents_own_error(pooled):
     kept = np.load(out / "estimate_mass_spread.runs" / f"{row['name']}.npz")  # the row's own run, by name
     assert float(row["max_abs_e_q"]) == np.abs(kept["q"] - kept["q_des"]).max()
     assert "steady_band_e_q p50" in p.stdout
+
+
+def test_a_sweep_without_keep_runs_says_it_removed_the_earlier_runs_folder(tmp_path, capsys):
+    """The files in --out are one sweep's: a sweep without --keep-runs removes an earlier sweep's
+    NAME.runs/, and says so on stderr as `run` does of its members (not with --quiet, and not
+    when nothing was removed)."""
+    from formation_mj.commands.cli import main
+
+    spec = _spec(tmp_path, 'name = "k"\nset = ["duration=0.2"]\n[[axes]]\nkey = "controller.gamma"\n'
+                           'values = [150.0]\n')  # (one short run: the outputs, not the runs, are tested)
+    out = tmp_path / "o"
+    args = ["sweep", str(spec), "--out", str(out), "--workers", "1"]
+    assert main(args + ["--keep-runs"]) == 0
+    assert "note: removed" not in capsys.readouterr().err
+    assert len(list((out / "k.runs").glob("k_*.npz"))) == 1
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert (f"note: removed k.runs/ of the earlier k sweep from {out}: this sweep did not write it (the files in "
+            f"{out} are always from one sweep; --keep-runs keeps a sweep's runs)\n") in err, err
+    assert not (out / "k.runs").exists() and (out / "k.sweep.json").is_file()
+    assert main(args) == 0  # nothing to remove: nothing said
+    assert "note: removed" not in capsys.readouterr().err
+    assert main(args + ["--keep-runs"]) == 0
+    capsys.readouterr()
+    assert main(args + ["--quiet"]) == 0
+    assert capsys.readouterr().err == "" and not (out / "k.runs").exists()

@@ -259,14 +259,17 @@ def _check_base(c: Checker, base_data: dict, base_path: Path, base_rel: str, set
         scenario_from_dict(base_data, source=str(base_path), base_dir=base_path.parent)
     except ScenarioError as exc:
         key = exc.key or ""
-        if any(key == k or key.startswith(k + ".") for k in axis_keys):
+        keys = getattr(exc, "keys", ()) or (key,)  # (duration / sim.timestep: an error of both)
+        if any(kk == k or kk.startswith(k + ".") for kk in keys for k in axis_keys):
             return  # every run replaces it: the runs are checked one by one (jobs)
         cli = {item.split("=", 1)[0].strip() for item in overrides}
-        for item in sets:
+        for item in reversed(sets):  # (the last one to set a key is the one in force)
             k = item.split("=", 1)[0].strip()
-            if key == k or key.startswith(k + "."):
-                c.fail(f"--set {k}" if k in cli else f"set {k}", exc.problem)
-        c.fail("base", f"{base_rel}: {key + ': ' if key else ''}{exc.problem}")
+            for kk in keys:
+                if kk == k or kk.startswith(k + "."):
+                    c.fail(f"--set {k}" if k in cli else f"set {k}", getattr(exc, "problems", {}).get(kk, exc.problem))
+        given = f" (with {' '.join(f'--set {item}' for item in overrides)})" if overrides else ""
+        c.fail("base", f"{base_rel}{given}: {key + ': ' if key else ''}{exc.problem}")
 
 
 def _summary(c: Checker, doc: dict, base_data: dict, axes) -> dict | None:
@@ -387,6 +390,9 @@ def jobs(spec: Spec, *, keep_dir: Path | None = None, max_runs: int = MAX_RUNS) 
             upd["name"] = name
             if "seed" not in values:
                 upd["seed"] = sample_seeds[j]
+            if "duration" in draws[j]:  # a drawn duration: on the step grid, as the run simulates it
+                upd["duration"] = values["duration"] = _on_step_grid(set_values(spec.base_data, upd,
+                                                                                source=spec.path), values["duration"])
             where = f"run {index} ({_describe(values)})"
             try:
                 data = set_values(spec.base_data, upd, source=spec.path)
@@ -400,6 +406,20 @@ def jobs(spec: Spec, *, keep_dir: Path | None = None, max_runs: int = MAX_RUNS) 
                            memory=_memory_estimate(sc),
                            validated=(data_digest(data), dataclasses.replace(sc, source=Path(spec.base_path)))))
     return out
+
+
+def _on_step_grid(data: dict, duration):
+    """A randomly drawn ``duration`` as the nearest whole number of the run's sim.timestep steps
+    (a scenario's duration must be one; the run simulated that many steps before it had to be):
+    unchanged where the timestep is not a positive number (validation then names it)."""
+    try:
+        h = get_path(data, "sim.timestep")
+    except KeyError:
+        h = 0.01  # (the scenario's default)
+    if isinstance(duration, bool) or not isinstance(duration, float) or isinstance(h, bool) \
+            or not isinstance(h, (int, float)) or not h > 0 or round(duration / h) < 1:
+        return duration
+    return float(f"{round(duration / h) * h:.12g}")
 
 
 def check_memory(job_list: list[Job], workers: int) -> None:
@@ -1346,8 +1366,22 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
     its ``error`` (``"failed_runs"`` counts them)."""
     check_size(spec, max_runs)
     with output_set(spec, out, max_runs) as outs:  # checked and locked before the first run
-        return _run_sweep(spec, outs, workers=workers, ray_address=ray_address, keep_runs=keep_runs, log=log,
-                          max_runs=max_runs, ray_timeout=ray_timeout, ray_ship=ray_ship, ray_retries=ray_retries)
+        doc = _run_sweep(spec, outs, workers=workers, ray_address=ray_address, keep_runs=keep_runs, log=log,
+                         max_runs=max_runs, ray_timeout=ray_timeout, ray_ship=ray_ship, ray_retries=ray_retries)
+        gone = outs.superseded()
+    if gone and log:  # (committed: an earlier sweep's NAME.runs/ went, as `run` says of its members)
+        log(superseded_note(spec.name, out, gone, keep_runs))
+    return doc
+
+
+def superseded_note(name: str, out: Path, gone, keep_runs: bool) -> str:
+    """The note of an earlier sweep's members this one removed (its ``NAME.runs/`` when this
+    sweep has no --keep-runs): the files in ``out`` are always one sweep's."""
+    names = ", ".join(p.name + ("/" if p.suffix == ".runs" else "") for p in gone)
+    why = "" if keep_runs or not any(p.name.endswith(".runs") for p in gone) else \
+        "; --keep-runs keeps a sweep's runs"
+    return (f"note: removed {names} of the earlier {name} sweep from {out}: this sweep did not write "
+            f"{'it' if len(gone) == 1 else 'them'} (the files in {out} are always from one sweep{why})")
 
 
 def _run_sweep(spec, outs, *, workers, ray_address, keep_runs, log, max_runs, ray_timeout, ray_ship,
