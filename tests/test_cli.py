@@ -438,6 +438,19 @@ def test_a_relative_model_path_is_relative_to_the_scenario_s_folder(tmp_path, mo
     assert "4 x arm.xml" in capsys.readouterr().out
 
 
+def test_the_run_json_lists_the_overrides_beside_the_file_and_the_resolved_scenario(tmp_path):
+    """A run is reproducible from its JSON alone: the file, then what --set changed, in order."""
+    out = tmp_path / "runs"
+    assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--set", "controller.kp=7",
+                 "--no-plot", "--no-rerun", "--quiet"]) == 0
+    doc = json.loads((out / "seed_ch6_ct.json").read_text())
+    assert doc["source"] == str(SEED_FILE) and doc["overrides"] == ["duration=0.3", "controller.kp=7"]
+    assert doc["scenario"]["controller"]["kp"] == 7 and doc["scenario"]["duration"] == 0.3
+    assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--no-plot", "--no-rerun",
+                 "--quiet"]) == 0
+    assert json.loads((out / "seed_ch6_ct.json").read_text())["overrides"] == ["duration=0.3"]
+
+
 def test_a_run_says_which_earlier_members_it_removed(tmp_path, capsys):
     """A set in --out is always one run's: a run without a recording removes the earlier run's
     .rrd, and says so on stderr, naming it (nothing is said when nothing was removed, or with

@@ -301,7 +301,8 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
         from ..sinks.video import write_video
 
         outs.write(".mp4", lambda p: write_video(p, sc, plant, result))
-    doc = {"formation_mj": __version__, "run_id": outs.run_id, "source": str(sc.source), "scenario": sc.resolved,
+    doc = {"formation_mj": __version__, "run_id": outs.run_id, "source": str(sc.source),
+           "overrides": list(sc.overrides), "scenario": sc.resolved,  # (the file and what --set changed in it)
            "metrics": _json_safe(m),
            "outputs": {s.lstrip("."): str(p) for s, p in outs.written.items()} | {"json": str(outs.final(".json"))}}
     outs.write(".json", lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))

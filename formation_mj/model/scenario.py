@@ -135,6 +135,7 @@ class Scenario:
     disturbances: object = None  # formation_mj.maths.disturbances.Disturbances
     sensing: object = None  # formation_mj.maths.sensing.SensingConfig
     decomposition: str = "holonomic"  # "holonomic" or "integrated" (configuration-dependent agents)
+    overrides: tuple = ()  # the ``KEY=VALUE`` overrides load_scenario applied to the file, in order
 
     @property
     def n(self) -> int:
@@ -162,7 +163,8 @@ def load_scenario(path, overrides=None) -> Scenario:
     original = read_scenario_toml(path)
     data = apply_overrides(original, overrides, source=path)
     try:
-        return scenario_from_dict(data, source=path, base_dir=path.parent)
+        return dataclasses.replace(scenario_from_dict(data, source=path, base_dir=path.parent),
+                                   overrides=tuple(overrides))
     except StepsError as exc:  # duration / sim.timestep: named after the key an override set
         setter = {k: override_of(k, overrides, original) for k in exc.keys}
         key = next((k for k in exc.keys if setter[k] is not None), None)
