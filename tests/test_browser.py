@@ -320,3 +320,24 @@ def test_sigterm_stops_the_web_viewer_and_its_server(rrd):
     finally:
         if proc.poll() is None:
             _terminate_tree(proc)
+
+
+def test_view_web_prints_its_one_url_without_rerun_s_info_lines(rrd, tmp_path):
+    """The page's 127.0.0.1 URL is the only address shown: rerun's INFO lines (among them a
+    ``localhost`` one, a second URL a new user did not know which to take) are left out."""
+    port = viewer.free_port()
+    err = tmp_path / "stderr.txt"
+    env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}
+    with err.open("w") as stderr:
+        proc = subprocess.Popen([sys.executable, "-m", "formation_mj", "view", str(rrd), "--web", "--port", str(port)],
+                                stdout=subprocess.PIPE, stderr=stderr, text=True, env={**env, "BROWSER": "true"})
+        try:
+            line = _read_line(proc, 300.0)  # (a generous bound: it returns as soon as the URL is printed)
+            assert line.startswith("http://127.0.0.1:"), line
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=120)
+        finally:
+            if proc.poll() is None:
+                _terminate_tree(proc)
+    text = err.read_text()
+    assert "INFO" not in text and "localhost" not in text, text

@@ -110,6 +110,9 @@ def start_web(path, *, port: int = 9090, grpc_port: int | None = None, timeout: 
     # rerun would open a browser tab itself (webbrowser-style, via $BROWSER / xdg-open); the
     # caller decides, so point it at a no-op.
     env["BROWSER"] = "true"
+    # Its INFO lines (a ``localhost`` address among them, beside the 127.0.0.1 page this prints)
+    # are left out; warnings and errors still show (unless the user set RUST_LOG).
+    env.setdefault("RUST_LOG", "warn")
     out = subprocess.DEVNULL if quiet else None
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env,
                             start_new_session=True)
