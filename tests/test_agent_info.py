@@ -45,3 +45,16 @@ def test_the_joint_table_lists_springs_when_a_joint_has_one(tmp_path):
     assert float(row[col.index("stiffness")]) == 240 and np.isclose(float(row[col.index("springref")]), 0.3)
     plain = inspect_agent(ROOT / "assets" / "point_mass.xml").describe()
     assert "stiffness" not in plain  # (no spring: no columns)
+
+
+def test_a_pickled_agent_info_keeps_its_inertia_but_not_its_model():
+    """(A sweep ships each job's scenario to its worker: the inertia at qpos0 goes with it, the
+    compiled model does not.)"""
+    import pickle
+
+    info = inspect_agent(ROOT / "assets" / "arm_2link.xml")
+    copy = pickle.loads(pickle.dumps(info))
+    assert copy.model is None and info.model is not None
+    np.testing.assert_array_equal(copy.inertia_diag, info.inertia_diag)
+    assert copy.inertia_min == info.inertia_min and np.isfinite(copy.inertia_min)
+    assert "inertia: configuration-dependent" in copy.describe()

@@ -46,7 +46,9 @@ def _same(x, y, where="scenario"):
         for i, (u, v) in enumerate(zip(x, y)):
             _same(u, v, f"{where}[{i}]")
     elif dataclasses.is_dataclass(x) or hasattr(x, "__dict__"):
-        names = [f.name for f in dataclasses.fields(x)] if dataclasses.is_dataclass(x) else sorted(vars(x))
+        # (a dataclass's fields outside its equality, such as AgentInfo's compiled model, are not its value)
+        names = ([f.name for f in dataclasses.fields(x) if f.compare] if dataclasses.is_dataclass(x)
+                 else sorted(vars(x)))
         for k in names:
             _same(getattr(x, k), getattr(y, k), f"{where}.{k}")
     else:

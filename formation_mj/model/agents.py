@@ -98,6 +98,12 @@ class AgentInfo:
     #: build needs neither, and the MjData it takes costs the bindings ~1.5 ms)
     model: object = dataclasses.field(default=None, repr=False, compare=False)
 
+    def __getstate__(self) -> dict:
+        """Pickled (a sweep job's scenario) with the inertia at qpos0 computed, without the
+        compiled model (a worker needs neither the model nor a second MjData for it)."""
+        self._inertia_at_qpos0  # noqa: B018  (computed, cached in __dict__)
+        return {k: v for k, v in self.__dict__.items() if k != "model"} | {"model": None}
+
     @functools.cached_property
     def _inertia_at_qpos0(self) -> tuple:
         return _inertia(self.model) if self.model is not None else (None, float("nan"))
