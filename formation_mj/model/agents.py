@@ -372,11 +372,16 @@ def inspect_agent(path: Path, *, underactuated: bool = False, adaptation: Adapta
     return inspected_agent(path, underactuated=underactuated, adaptation=adaptation)[0]
 
 
-def inspected_agent(path: Path, *, underactuated: bool = False,
-                    adaptation: Adaptation = AS_PUBLISHED) -> tuple[AgentInfo, mujoco.MjModel]:
+def inspected_agent(path: Path, *, underactuated: bool = False, adaptation: Adaptation = AS_PUBLISHED,
+                    template: list | None = None) -> tuple[AgentInfo, mujoco.MjModel]:
     """As :func:`inspect_agent`, with the agent file's compiled model (the one checked: the
-    builder needs it too, and a second parse and compile cost as much as the first)."""
-    info, model = _examined(path, underactuated=underactuated, adaptation=adaptation)
+    builder needs it too, and a second parse and compile cost as much as the first) and, with
+    ``template``, an uncompiled copy of the adapted spec appended to that list (the builder
+    attaches it: a copy costs a fortieth of a second parse)."""
+    parsed = _parse(path, adaptation)
+    if template is not None:
+        template.append(parsed[0].copy())  # (before the compile, which works on the spec)
+    info, model = _examined(path, underactuated=underactuated, adaptation=adaptation, parsed=parsed)
     if info.problems:
         raise ModelError(Path(path), "; ".join(info.problems))
     return info, model
@@ -389,10 +394,12 @@ def examine_agent(path: Path, *, underactuated: bool = False, adaptation: Adapta
     return _examined(path, underactuated=underactuated, adaptation=adaptation)[0]
 
 
-def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation) -> tuple[AgentInfo, mujoco.MjModel]:
-    """:func:`examine_agent`'s AgentInfo and the compiled model it was read from."""
+def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation,
+              parsed: tuple | None = None) -> tuple[AgentInfo, mujoco.MjModel]:
+    """:func:`examine_agent`'s AgentInfo and the compiled model it was read from (``parsed``:
+    :func:`_parse`'s result when the caller parsed the file already)."""
     path = Path(path)
-    spec, outcome = _parse(path, adaptation)
+    spec, outcome = parsed if parsed is not None else _parse(path, adaptation)
     try:
         root_body(spec, path)
     except ModelError as exc:

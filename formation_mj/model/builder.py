@@ -176,7 +176,7 @@ def _build_key(agent_path, count, masses, world, underactuated, force_limits, ba
 def _build(agent_path: Path, count: int, *, masses, world: World, underactuated: bool, force_limits,
            base_positions, adaptation: Adaptation, states: int):
     """:func:`build` itself."""
-    info, compiled_agent = _agent(agent_path, underactuated, adaptation)
+    info, compiled_agent, template = _agent(agent_path, underactuated, adaptation)
     if count < 1:
         raise ValueError("count must be >= 1")
     if masses is not None:
@@ -211,11 +211,12 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
     light.castshadow = False
     _add_obstacles(spec, world.obstacles)
 
-    # One parse of the file, attached once per agent as a deep copy (copy_during_attach): every
-    # agent's elements then refer to the one parsed spec, where a spec per agent makes each
-    # later attach look its compiler settings up through every agent's spec (quadratic in n).
-    # Per-agent masses and force limits are set on the attached copies.
-    template = parse_agent(agent_path, adaptation)
+    # One parse of the file (the inspection's), attached once per agent as a deep copy
+    # (copy_during_attach): every agent's elements then refer to the one parsed spec, where a
+    # spec per agent makes each later attach look its compiler settings up through every
+    # agent's spec (quadratic in n). Per-agent masses and force limits are set on the attached copies.
+    if template is None:  # (an agent file inspected by an earlier build: reusing_agents)
+        template = parse_agent(agent_path, adaptation)
     template.option = spec.option
     root = root_body(template, agent_path)
     arena = world.memory if world.memory is not None else arena_bytes(compiled_agent, count,
@@ -301,8 +302,9 @@ def reusing_agents():
 
 
 def _agent(path: Path, underactuated: bool, adaptation: Adaptation):
-    """(AgentInfo, the compiled agent file alone): :func:`inspected_agent` (which raises on an
-    unusable file), or its earlier result (:func:`reusing_agents`)."""
+    """(AgentInfo, the compiled agent file alone, its adapted spec uncompiled):
+    :func:`inspected_agent` (which raises on an unusable file), or its earlier result
+    (:func:`reusing_agents`), then with None for the spec (a spec attaches into one build only)."""
     key = None
     if _REUSE[0]:
         try:
@@ -312,13 +314,14 @@ def _agent(path: Path, underactuated: bool, adaptation: Adaptation):
         except (OSError, TypeError):
             key = None
         if key in _AGENTS:
-            return _AGENTS[key]
-    found = inspected_agent(path, underactuated=underactuated, adaptation=adaptation)
+            return (*_AGENTS[key], None)
+    template = []
+    found = inspected_agent(path, underactuated=underactuated, adaptation=adaptation, template=template)
     if key is not None:
         while len(_AGENTS) >= _AGENTS_KEPT:
             _AGENTS.pop(next(iter(_AGENTS)))
         _AGENTS[key] = found
-    return found
+    return (*found, template[0])
 
 
 GROUP = 32
