@@ -418,10 +418,20 @@ def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation,
 
 def option_settings(spec: mujoco.MjSpec) -> tuple[str, ...]:
     """The names of the ``<option>`` fields that ``spec`` sets to other than MuJoCo's defaults."""
-    default = mujoco.MjSpec().option
-    names = [k for k in dir(default) if not k.startswith("_") and not callable(getattr(default, k))]
-    return tuple(k for k in sorted(names)
-                 if not np.array_equal(np.asarray(getattr(spec.option, k)), np.asarray(getattr(default, k))))
+    # MuJoCo's defaults are mj_defaultOption's (MjSpec() sets its option with it; an MjOption is
+    # the cheaper to make). The fields are the properties of the option's class (read from the
+    # class dict: no value is built to find them), compared as np.array_equal would, without
+    # its cost (NaN is never equal).
+    default, option = mujoco.MjOption(), spec.option
+    names = sorted(k for k, v in vars(type(option)).items() if not k.startswith("_") and isinstance(v, property))
+    return tuple(k for k in names if not _same_setting(getattr(option, k), getattr(default, k)))
+
+
+def _same_setting(a, b) -> bool:
+    if type(a) is np.ndarray or type(b) is np.ndarray:
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.tolist() == b.tolist()
+    return bool(a == b)
 
 
 def _joint_label(model: mujoco.MjModel, j: int, renamed=()) -> str:
@@ -447,6 +457,14 @@ def _check_joints(model, problems, renamed=()) -> list:
     return types
 
 
+# The enum values as ints: a numpy integer compared with a MuJoCo enum costs ~10 us.
+_JOINT_TRN = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
+_WRENCH_TRN = (int(mujoco.mjtTrn.mjTRN_SITE), int(mujoco.mjtTrn.mjTRN_BODY))
+_DYN_NONE, _GAIN_FIXED, _BIAS_NONE = int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtGain.mjGAIN_FIXED), int(
+    mujoco.mjtBias.mjBIAS_NONE)
+_FREE_BALL = (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL))
+
+
 def _check_actuators(model, problems):
     """(act_dof, ctrl_gain, joint-driving actuator indices) and the problems of each actuator."""
     m = model.nv
@@ -454,20 +472,20 @@ def _check_actuators(model, problems):
     for a in range(model.nu):
         label = model.actuator(a).name or f"#{a}"
         trn = int(model.actuator_trntype[a])
-        if trn not in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT)):
+        if trn not in _JOINT_TRN:
             problems.append(f"actuator '{label}' does not act on a joint (it drives {transmission_name(trn)}); each "
                             "actuator must drive one DOF")
-            if trn in (int(mujoco.mjtTrn.mjTRN_SITE), int(mujoco.mjtTrn.mjTRN_BODY)):
+            if trn in _WRENCH_TRN:
                 wrench.append(label)
             continue
         hint = " (or set agents.actuators = \"torque\"; info: --actuators torque)"
-        if model.actuator_dyntype[a] != mujoco.mjtDyn.mjDYN_NONE:
+        if int(model.actuator_dyntype[a]) != _DYN_NONE:
             problems.append(f"actuator '{label}' has activation dynamics; use a force actuator (motor){hint}")
             continue
-        if model.actuator_gaintype[a] != mujoco.mjtGain.mjGAIN_FIXED:
+        if int(model.actuator_gaintype[a]) != _GAIN_FIXED:
             problems.append(f"actuator '{label}' has a non-fixed gain; use a force actuator (motor){hint}")
             continue
-        if model.actuator_biastype[a] != mujoco.mjtBias.mjBIAS_NONE and np.any(model.actuator_biasprm[a]):
+        if int(model.actuator_biastype[a]) != _BIAS_NONE and np.any(model.actuator_biasprm[a]):
             problems.append(f"actuator '{label}' has a bias (position/velocity servo); use a motor{hint}")
             continue
         gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
@@ -477,7 +495,7 @@ def _check_actuators(model, problems):
             problems.append(f"actuator '{label}' has zero gain or gear")
             continue
         jid = model.actuator_trnid[a, 0]
-        if int(model.jnt_type[jid]) in (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)):
+        if int(model.jnt_type[jid]) in _FREE_BALL:
             continue  # the joint is reported
         dof = model.jnt_dofadr[jid]
         if dof in seen:
@@ -655,15 +673,24 @@ _FINITE_FIELDS = ("body_mass", "body_inertia", "body_pos", "body_quat", "body_ip
                   "jnt_pos", "dof_damping", "dof_armature", "dof_frictionloss", "qpos0", "qpos_spring", "jnt_stiffness",
                   "actuator_gear", "actuator_gainprm", "actuator_biasprm", "actuator_ctrlrange",
                   "actuator_forcerange", "geom_size", "geom_pos", "geom_quat")
+_RANGE_FIELDS = ("actuator_ctrlrange", "actuator_forcerange")
 
 
 def _check_finite(model: mujoco.MjModel, path: Path) -> None:
+    # One test over every field's values (unlimited ranges may be +-inf) and, only when it
+    # fails, the field by field search for the first bad value (the message).
+    present = [(f, a) for f, a in ((f, getattr(model, f, None)) for f in _FINITE_FIELDS) if a is not None]
+    values = [a for f, a in present if f not in _RANGE_FIELDS]
+    ranges = [a for f, a in present if f in _RANGE_FIELDS]
+    if (np.isfinite(np.concatenate(values, axis=None, dtype=float)).all() if values else True) and not (
+            np.isnan(np.concatenate(ranges, axis=None, dtype=float)).any() if ranges else False):
+        return
     for field in _FINITE_FIELDS:
         values = getattr(model, field, None)
         if values is None:
             continue
         arr = np.asarray(values, dtype=float)
-        if field in ("actuator_ctrlrange", "actuator_forcerange"):
+        if field in _RANGE_FIELDS:
             bad = np.isnan(arr)  # unlimited ranges may be +-inf
         else:
             bad = ~np.isfinite(arr)

@@ -470,11 +470,12 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> 
     vectorised over the agents, so that it stays O(n) at n = 20 000)."""
     m = info.dof
     na = info.n_act
-    jid = np.array([[model.joint(agent_prefix(i) + jn).id for jn in info.joint_names] for i in range(n)],
-                   dtype=int).reshape(n, m)
+    jid = _ids(model, mujoco.mjtObj.mjOBJ_JOINT, [agent_prefix(i) + jn for i in range(n) for jn in info.joint_names]
+               ).reshape(n, m)
     qpos_adr = model.jnt_qposadr[jid].astype(int)
     dof_adr = model.jnt_dofadr[jid].astype(int)
-    if not (np.array_equal(qpos_adr.ravel(), np.arange(n * m)) and np.array_equal(dof_adr.ravel(), np.arange(n * m))):
+    flat = np.arange(n * m)
+    if not ((qpos_adr.ravel() == flat).all() and (dof_adr.ravel() == flat).all()):
         raise ModelError(info.path, "internal: agent DOFs are not contiguous")
     body_ids, geom_ids = _agent_elements(model, model.body_rootid[model.jnt_bodyid[jid[:, 0]]], info)
     act_adr = np.arange(n * na, dtype=int).reshape(n, na)
@@ -484,10 +485,10 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> 
         raise ModelError(info.path, "internal: actuator order does not follow agent order")
     act_dof = local
     ctrl_gain = np.zeros((n, m))
-    np.put_along_axis(ctrl_gain, act_dof, model.actuator_gainprm[act_adr, 0] * model.actuator_gear[act_adr, 0], axis=1)
-    ql_actuators = np.array([model.actuator(f"formation/qL{k}").id for k in range(m)], dtype=int)
+    ctrl_gain[np.arange(n)[:, None], act_dof] = model.actuator_gainprm[act_adr, 0] * model.actuator_gear[act_adr, 0]
+    ql_actuators = _ids(model, mujoco.mjtObj.mjOBJ_ACTUATOR, [f"formation/qL{k}" for k in range(m)])
     ql_act = model.actuator_actadr[ql_actuators].astype(int)
-    z_actuators = np.array([model.actuator(f"formation/z{j}").id for j in range(states)], dtype=int)
+    z_actuators = _ids(model, mujoco.mjtObj.mjOBJ_ACTUATOR, [f"formation/z{j}" for j in range(states)])
     z_act = model.actuator_actadr[z_actuators].astype(int)
     M_index, M_present = _m_index(model, dof_adr)
     return Layout(
@@ -496,6 +497,15 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> 
         M_present=M_present, body_ids=body_ids, geom_ids=geom_ids,
         constant_inertia=info.constant_inertia, z_actuators=z_actuators, z_act=z_act,
     )
+
+
+def _ids(model: mujoco.MjModel, kind, names: list) -> np.ndarray:
+    """(len(names),) the ids of the named elements of one kind (``mj_name2id``: half the cost of
+    ``model.joint(name)``, which builds a view of the element)."""
+    ids = np.array([mujoco.mj_name2id(model, kind, name) for name in names], dtype=int)
+    if (ids < 0).any():
+        raise ModelError(None, f"internal: the composed model has no '{names[int(np.argmax(ids < 0))]}'")
+    return ids
 
 
 def _agent_elements(model: mujoco.MjModel, roots: np.ndarray, info: AgentInfo):
@@ -513,27 +523,24 @@ def _agent_elements(model: mujoco.MjModel, roots: np.ndarray, info: AgentInfo):
     geom_owner = body_owner[model.geom_bodyid]
     geoms = np.flatnonzero(geom_owner >= 0)
     geoms = geoms[np.argsort(geom_owner[geoms], kind="stable")]
-    splits = np.cumsum(np.bincount(geom_owner[geoms], minlength=n))[:-1]
-    return bodies.reshape(n, per_agent[0]).astype(int), tuple(np.split(geoms.astype(int), splits))
+    ends = np.cumsum(np.bincount(geom_owner[geoms], minlength=n)).tolist()
+    geoms = geoms.astype(int)
+    return bodies.reshape(n, per_agent[0]).astype(int), tuple(geoms[a:b] for a, b in zip([0] + ends[:-1], ends))
 
 
 def _m_index(model: mujoco.MjModel, dof_adr: np.ndarray):
     """(n, m, m) indices into ``data.M`` (CSR lower triangle) of each agent's inertia block and
     (n, m, m) whether the entry is inside the sparsity pattern."""
-    n, m = dof_adr.shape
-    M_index = np.zeros((n, m, m), dtype=int)
-    M_present = np.zeros((n, m, m), dtype=bool)
+    # Every (agent, a, b) entry at once: row r = max and column c = min of the two DOFs, found
+    # among the (at most ``width``) stored columns of row r.
     width = int(model.M_rownnz.max(initial=0))
     offsets = np.arange(width)
-    for a in range(m):
-        for b in range(m):
-            r = np.maximum(dof_adr[:, a], dof_adr[:, b])
-            c = np.minimum(dof_adr[:, a], dof_adr[:, b])
-            start = model.M_rowadr[r].astype(int)
-            inside = offsets[None, :] < model.M_rownnz[r][:, None]
-            cols = model.M_colind[np.minimum(start[:, None] + offsets[None, :], model.M_colind.size - 1)]
-            hit = (cols == c[:, None]) & inside
-            present = hit.any(axis=1)
-            M_index[present, a, b] = start[present] + hit[present].argmax(axis=1)
-            M_present[:, a, b] = present
+    r = np.maximum(dof_adr[:, :, None], dof_adr[:, None, :])
+    c = np.minimum(dof_adr[:, :, None], dof_adr[:, None, :])
+    start = model.M_rowadr[r].astype(int)
+    inside = offsets < model.M_rownnz[r][..., None]
+    cols = model.M_colind[np.minimum(start[..., None] + offsets, model.M_colind.size - 1)]
+    hit = (cols == c[..., None]) & inside
+    M_present = hit.any(axis=-1)
+    M_index = np.where(M_present, start + hit.argmax(axis=-1), 0)
     return M_index, M_present
