@@ -293,7 +293,7 @@ def _parse(path: Path, adaptation: Adaptation):
     """(spec, outcome of the adaptation)."""
     from ..inputs import MAX_MODEL_BYTES, NotRegular, read_regular
 
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     try:
         text = read_regular(path, limit=MAX_MODEL_BYTES).decode("utf-8")
     except NotRegular as exc:
@@ -302,10 +302,12 @@ def _parse(path: Path, adaptation: Adaptation):
         raise ModelError(path, "unreadable: not UTF-8 text") from None
     if "<mujoco" not in text:
         raise ModelError(path, "not an MJCF file (no <mujoco> element)")
-    _check_referenced_files(path, text)
+    names_files = _check_referenced_files(path, text)
     with captured() as warnings:  # MuJoCo's parser warnings: here, not in MUJOCO_LOG.TXT of the working directory
         try:
-            spec = mujoco.MjSpec.from_file(str(path))
+            spec = None if names_files else _spec_of_text(path, text, warnings)
+            if spec is None:
+                spec = mujoco.MjSpec.from_file(str(path))
         except Exception as exc:  # mujoco raises ValueError with a multi-line message
             raise ModelError(path, f"not valid MJCF: {_first_line(exc)}") from None
     for w in warnings:
@@ -316,10 +318,35 @@ def _parse(path: Path, adaptation: Adaptation):
     return spec, adapt(spec, path, adaptation)
 
 
-def _check_referenced_files(path: Path, text: str) -> None:
+def _spec_of_text(path: Path, text: str, warnings: list):
+    """The spec MjSpec.from_file would parse from ``path``, from its ``text`` read already, for a
+    file that names no other file (nothing to resolve against the file's folder; its folder set
+    as from_file sets it); None (then from_file) for text with a NUL or that does not parse,
+    so that MuJoCo's own message names the problem as it always did."""
+    if "\0" in text:
+        return None
+    try:
+        spec = mujoco.MjSpec.from_string(text)
+    except Exception:  # noqa: BLE001  (from_file says why)
+        warnings.clear()
+        return None
+    name = str(path)
+    spec.modelfiledir = name[:max(name.rfind("/"), name.rfind("\\")) + 1]  # (mjuu_getfiledir)
+    return spec
+
+
+#: Where an element can have a ``file`` attribute (XML: the name, optional white space, "="),
+#: or a DTD entity can make one.
+_FILE_ATTRIBUTE = re.compile(r"file\s*=|<!ENTITY")
+
+
+def _check_referenced_files(path: Path, text: str) -> bool:
     """Every ``file=`` an MJCF element names (``<include>``, meshes, textures, height fields)
     that exists must be a regular file under the size cap: MuJoCo's own reader would block on
-    a FIFO and read a device without end. (Where a name does not exist MuJoCo reports it.)"""
+    a FIFO and read a device without end. (Where a name does not exist MuJoCo reports it.)
+    Returns False when the text names no file (nor can, so that it is not parsed here)."""
+    if _FILE_ATTRIBUTE.search(text) is None:
+        return False
     import xml.etree.ElementTree as ET
 
     from ..inputs import MAX_MODEL_BYTES, NotRegular, check_regular
@@ -327,7 +354,7 @@ def _check_referenced_files(path: Path, text: str) -> None:
     try:
         root = ET.fromstring(text)
     except ET.ParseError:
-        return  # MuJoCo reports the syntax error with its line
+        return True  # MuJoCo reports the syntax error with its line
     dirs = [path.parent]
     for comp in root.iter("compiler"):
         for key in ("assetdir", "meshdir", "texturedir"):
@@ -344,6 +371,7 @@ def _check_referenced_files(path: Path, text: str) -> None:
                     check_regular(candidate, limit=MAX_MODEL_BYTES)
                 except NotRegular as exc:
                     raise ModelError(path, f"<{el.tag} file=\"{name}\">: {exc}") from None
+    return True
 
 
 def root_body(spec: mujoco.MjSpec, path: Path) -> mujoco.MjsBody:
@@ -398,7 +426,7 @@ def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation,
               parsed: tuple | None = None) -> tuple[AgentInfo, mujoco.MjModel]:
     """:func:`examine_agent`'s AgentInfo and the compiled model it was read from (``parsed``:
     :func:`_parse`'s result when the caller parsed the file already)."""
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     spec, outcome = parsed if parsed is not None else _parse(path, adaptation)
     try:
         root_body(spec, path)
@@ -512,9 +540,16 @@ def _check_actuators(model, problems):
     return np.array(act_dof, dtype=int), ctrl_gain, good
 
 
+def _unlimited(m: int) -> np.ndarray:
+    """(m, 2) rows (-inf, inf), as np.tile([-inf, inf], (m, 1)) makes them, at a third of its cost."""
+    rng = np.empty((m, 2))
+    rng[:, 0], rng[:, 1] = -np.inf, np.inf
+    return rng
+
+
 def _force_range(model, good, act_dof) -> np.ndarray:
     """(m, 2) joint-force limits per DOF from ctrlrange x gain x gear, forcerange x gear, actuatorfrcrange."""
-    rng = np.tile([-np.inf, np.inf], (model.nv, 1))
+    rng = _unlimited(model.nv)
     for a, dof in zip(good, act_dof):
         gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
         if model.actuator_ctrllimited[a]:
@@ -575,10 +610,10 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     _check_finite(model, path)
     bodies = range(1, model.nbody)
     masses = np.array([model.body_mass[b] for b in bodies])
-    if not np.all(model.body_mass[1:] >= 0) or masses.sum() <= 0:
+    if not (model.body_mass[1:] >= 0).all() or masses.sum() <= 0:
         problems.append("the agent has no mass")
     dof_names = [model.joint(model.dof_jntid[k]).name for k in range(m)]
-    jr = np.tile([-np.inf, np.inf], (m, 1))
+    jr = _unlimited(m)
     for j in range(model.njnt):
         if model.jnt_limited[j] and types[j] in ("slide", "hinge"):
             jr[model.jnt_dofadr[j]] = model.jnt_range[j]

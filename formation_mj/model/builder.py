@@ -146,7 +146,7 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
                      states)
     if key in _MODELS:
         return _MODELS[key]
-    built = _build(Path(agent_path), count, masses=masses, world=world, underactuated=underactuated,
+    built = _build(agent_path if isinstance(agent_path, Path) else Path(agent_path), count, masses=masses, world=world, underactuated=underactuated,
                    force_limits=force_limits, base_positions=base_positions, adaptation=adaptation, states=states)
     if key is not None:
         while len(_MODELS) >= _MODELS_KEPT or (_MODELS and sum(m.nbuffer for m, _, _ in _MODELS.values())
