@@ -498,7 +498,7 @@ def _check_actuators(model, problems):
     m = model.nv
     act_dof, ctrl_gain, seen, good, wrench = [], np.zeros(m), {}, [], []
     for a in range(model.nu):
-        label = model.actuator(a).name or f"#{a}"
+        label = _name(model, _ACTUATOR, a) or f"#{a}"
         trn = int(model.actuator_trntype[a])
         if trn not in _JOINT_TRN:
             problems.append(f"actuator '{label}' does not act on a joint (it drives {transmission_name(trn)}); each "
@@ -612,7 +612,7 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     masses = np.array([model.body_mass[b] for b in bodies])
     if not (model.body_mass[1:] >= 0).all() or masses.sum() <= 0:
         problems.append("the agent has no mass")
-    dof_names = [model.joint(model.dof_jntid[k]).name for k in range(m)]
+    dof_names = [_name(model, _JOINT, model.dof_jntid[k]) for k in range(m)]
     jr = _unlimited(m)
     for j in range(model.njnt):
         if model.jnt_limited[j] and types[j] in ("slide", "hinge"):
@@ -626,18 +626,18 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     return AgentInfo(
         path=path,
         dof=m,
-        joint_names=tuple(model.joint(j).name for j in range(model.njnt)),
+        joint_names=tuple(_name(model, _JOINT, j) for j in range(model.njnt)),
         joint_types=tuple(types),
-        actuator_names=tuple(model.actuator(a).name for a in good),
+        actuator_names=tuple(_name(model, _ACTUATOR, a) for a in good),
         act_dof=act_dof,
         ctrl_gain=ctrl_gain,
-        body_names=tuple(model.body(b).name for b in bodies),
+        body_names=tuple(_name(model, _BODY, b) for b in bodies),
         body_masses=masses,
         total_mass=float(masses.sum()),
         constant_inertia=all(t == "slide" for t in types),
         ctrlrange=ctrlrange,
         joint_ranges=jr,
-        joint_bodies=tuple(model.body(model.jnt_bodyid[model.dof_jntid[k]]).name for k in range(m)),
+        joint_bodies=tuple(_name(model, _BODY, model.jnt_bodyid[model.dof_jntid[k]]) for k in range(m)),
         dof_labels=tuple(_dof_label(model, k) for k in range(m)),
         armature=armature,
         damping=damping,
@@ -649,12 +649,22 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     )
 
 
+_JOINT, _ACTUATOR, _BODY = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY
+
+
+def _name(model: mujoco.MjModel, kind, i) -> str:
+    """``model.joint(i).name`` (and so on for ``kind``) at a third of its cost: mj_id2name
+    builds no view of the element ('' for an unnamed one, as the view's name)."""
+    return mujoco.mj_id2name(model, kind, int(i)) or ""
+
+
 def _dof_label(model: mujoco.MjModel, k: int) -> str:
     """The joint's name, with the DOF's index within the joint for ball and free joints."""
     j = model.dof_jntid[k]
     first = model.jnt_dofadr[j]
     multi = (model.jnt_dofadr[j + 1] if j + 1 < model.njnt else model.nv) - first > 1
-    return f"{model.joint(j).name}[{k - first}]" if multi else model.joint(j).name
+    name = _name(model, _JOINT, j)
+    return f"{name}[{k - first}]" if multi else name
 
 
 _CONFIGURATIONS = 16

@@ -227,6 +227,8 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
         base_positions = np.asarray(base_positions, dtype=float)
     if force_limits is not None:
         force_limits = np.asarray(force_limits, dtype=float)
+    if masses is not None:  # (the inertial frames are every agent's: set once, on the file's bodies)
+        inertials = _explicit_inertials(root, compiled_agent)
     grouped = count > GROUP  # (small groups are attached straight into the world)
     groups = []
     parent = spec
@@ -242,7 +244,7 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
             frame.pos = base_positions[i]
         body = frame.attach_body(root, agent_prefix(i), "")
         if masses is not None:
-            _scale_masses([body, *body.find_all(mujoco.mjtObj.mjOBJ_BODY)], compiled_agent,
+            _scale_masses([body, *body.find_all(mujoco.mjtObj.mjOBJ_BODY)], inertials,
                           masses[i] / info.total_mass)
         if force_limits is not None:
             _limit_forces(parent.actuators[-info.n_act:], info, force_limits[i])
@@ -265,8 +267,8 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
         act.actlimited = 0
     try:
         with warnings.catch_warnings():
-            for notice in _GROUP_NOTICES:  # the groups' (see _attach_group)
-                warnings.filterwarnings("ignore", message=re.escape(notice))
+            for notice in _GROUP_PATTERNS:  # the groups' (see _attach_group)
+                warnings.filterwarnings("ignore", message=notice)
             model = compile_spec(spec)
     except Exception as exc:
         raise ModelError(agent_path, f"the composed model does not compile: {str(exc).splitlines()[0]}") from None
@@ -331,6 +333,7 @@ FANOUT = 8
 # (names are unique through the agents' own prefixes), and keyframes of the agents that the
 # group still holds (they are namespaced agent{i}/KEY all the same: tests compare the models).
 _GROUP_NOTICES = ("Attaching a spec with an empty prefix", "Child model has pending keyframes")
+_GROUP_PATTERNS = tuple(re.escape(notice) for notice in _GROUP_NOTICES)
 
 
 def _merge_groups(spec: mujoco.MjSpec, groups: list) -> None:
@@ -451,18 +454,32 @@ def _limit_forces(actuators: list, info: AgentInfo, limits: np.ndarray) -> None:
         act.ctrlrange = [-bound, bound]
 
 
-def _scale_masses(bodies: list, compiled: mujoco.MjModel, factor: float) -> None:
-    """Sets explicit inertials on one agent's bodies (root first, in the order of the compiled
-    agent's bodies): the compiled ones times ``factor``."""
+def _explicit_inertials(root: mujoco.MjsBody, compiled: mujoco.MjModel) -> tuple:
+    """Makes the inertials of the agent file's bodies (``root`` and its descendants, in the
+    order of the compiled agent's bodies) explicit, at the compiled frames (every attached copy
+    has them); returns the compiled (b,) masses and (b, 3) diagonal inertias, which
+    :func:`_scale_masses` scales per agent."""
+    bodies = [root, *root.find_all(mujoco.mjtObj.mjOBJ_BODY)]
     if len(bodies) != compiled.nbody - 1:
         raise ModelError(None, "internal: body count mismatch while scaling masses")
+    ipos, iquat = compiled.body_ipos, compiled.body_iquat
     for b, bid in zip(bodies, range(1, compiled.nbody)):
         b.explicitinertial = True
-        b.mass = compiled.body_mass[bid] * factor
-        b.inertia = compiled.body_inertia[bid] * factor
-        b.ipos = compiled.body_ipos[bid]
-        b.iquat = compiled.body_iquat[bid]
+        b.ipos = ipos[bid]
+        b.iquat = iquat[bid]
         b.fullinertia = [np.nan, 0, 0, 0, 0, 0]
+    return compiled.body_mass[1:].copy(), compiled.body_inertia[1:].copy()
+
+
+def _scale_masses(bodies: list, inertials: tuple, factor: float) -> None:
+    """Sets one agent's body masses and inertias (root first, in the order of the compiled
+    agent's bodies): :func:`_explicit_inertials`' ones times ``factor``."""
+    masses, inertias = inertials
+    if len(bodies) != len(masses):
+        raise ModelError(None, "internal: body count mismatch while scaling masses")
+    for b, mass, inertia in zip(bodies, masses, inertias):
+        b.mass = mass * factor
+        b.inertia = inertia * factor
 
 
 def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> Layout:
@@ -488,7 +505,8 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> 
     ctrl_gain[np.arange(n)[:, None], act_dof] = model.actuator_gainprm[act_adr, 0] * model.actuator_gear[act_adr, 0]
     ql_actuators = _ids(model, mujoco.mjtObj.mjOBJ_ACTUATOR, [f"formation/qL{k}" for k in range(m)])
     ql_act = model.actuator_actadr[ql_actuators].astype(int)
-    z_actuators = _ids(model, mujoco.mjtObj.mjOBJ_ACTUATOR, [f"formation/z{j}" for j in range(states)])
+    z_actuators = (_ids(model, mujoco.mjtObj.mjOBJ_ACTUATOR, [f"formation/z{j}" for j in range(states)]) if states
+                   else np.zeros(0, dtype=int))
     z_act = model.actuator_actadr[z_actuators].astype(int)
     M_index, M_present = _m_index(model, dof_adr)
     return Layout(
@@ -502,29 +520,29 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> 
 def _ids(model: mujoco.MjModel, kind, names: list) -> np.ndarray:
     """(len(names),) the ids of the named elements of one kind (``mj_name2id``: half the cost of
     ``model.joint(name)``, which builds a view of the element)."""
-    ids = np.array([mujoco.mj_name2id(model, kind, name) for name in names], dtype=int)
-    if (ids < 0).any():
-        raise ModelError(None, f"internal: the composed model has no '{names[int(np.argmax(ids < 0))]}'")
-    return ids
+    ids = [mujoco.mj_name2id(model, kind, name) for name in names]
+    if min(ids, default=0) < 0:
+        raise ModelError(None, f"internal: the composed model has no '{names[ids.index(min(ids))]}'")
+    return np.array(ids, dtype=int)
 
 
 def _agent_elements(model: mujoco.MjModel, roots: np.ndarray, info: AgentInfo):
     """((n, b) body ids, per-agent geom id arrays) of the agents whose root bodies are
-    ``roots`` (n,), each in id order."""
+    ``roots`` (n,), each in id order. (A stable sort by owner puts the -1 of the elements that
+    are nobody's first, then each agent's in id order; the counts shifted by one count them.)"""
     n = roots.size
     agent_of = np.full(model.nbody, -1, dtype=int)
     agent_of[roots] = np.arange(n)  # (root > 0: the world body is nobody's)
     body_owner = agent_of[model.body_rootid]
-    bodies = np.flatnonzero(body_owner >= 0)
-    bodies = bodies[np.argsort(body_owner[bodies], kind="stable")]
-    per_agent = np.bincount(body_owner[body_owner >= 0], minlength=n)
+    counts = np.bincount(body_owner + 1, minlength=n + 1)
+    per_agent = counts[1:]
     if not (per_agent == per_agent[0]).all():
         raise ModelError(info.path, "internal: agents with different body counts")
+    bodies = np.argsort(body_owner, kind="stable")[counts[0]:]
     geom_owner = body_owner[model.geom_bodyid]
-    geoms = np.flatnonzero(geom_owner >= 0)
-    geoms = geoms[np.argsort(geom_owner[geoms], kind="stable")]
-    ends = np.cumsum(np.bincount(geom_owner[geoms], minlength=n)).tolist()
-    geoms = geoms.astype(int)
+    counts = np.bincount(geom_owner + 1, minlength=n + 1)
+    ends = np.cumsum(counts[1:]).tolist()
+    geoms = np.argsort(geom_owner, kind="stable")[counts[0]:].astype(int)
     return bodies.reshape(n, per_agent[0]).astype(int), tuple(geoms[a:b] for a, b in zip([0] + ends[:-1], ends))
 
 
