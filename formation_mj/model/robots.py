@@ -93,7 +93,7 @@ class Outcome:
 def adapt(spec: mujoco.MjSpec, path: Path, adaptation: Adaptation = AS_PUBLISHED) -> Outcome:
     """Edits a freshly parsed spec of ``path`` in place (see the module docstring)."""
     out = Outcome()
-    _absolute_asset_paths(spec, Path(path))
+    _absolute_asset_paths(spec, path)
     _name_unnamed_joints(spec, out)
     _note_world_level(spec, out)
     if not adaptation.edits:
@@ -119,10 +119,11 @@ def _absolute_asset_paths(spec: mujoco.MjSpec, path: Path) -> None:
     """meshdir/texturedir made absolute against the file's folder: MuJoCo resolves them against
     ``modelfiledir``, which is as relative as the path the file was opened with, and the composed
     model is compiled from wherever the user runs."""
-    folder = Path(path).absolute().parent  # not resolve(): MuJoCo reads a symlinked file's assets beside the link
+    folder = (path if isinstance(path, Path) else Path(path)).absolute().parent  # not resolve(): MuJoCo reads a
+    here = str(folder)  # symlinked file's assets beside the link
     for attr in ("meshdir", "texturedir"):
         value = getattr(spec, attr)
-        setattr(spec, attr, str(folder / value) if value else str(folder))
+        setattr(spec, attr, str(folder / value) if value else here)
 
 
 def _note_world_level(spec: mujoco.MjSpec, out: Outcome) -> None:
@@ -140,8 +141,9 @@ def _note_world_level(spec: mujoco.MjSpec, out: Outcome) -> None:
 
 
 def _name_unnamed_joints(spec: mujoco.MjSpec, out: Outcome) -> None:
-    taken = {j.name for j in spec.joints}
-    for k, joint in enumerate(spec.joints):
+    joints = spec.joints
+    taken = {j.name for j in joints}
+    for k, joint in enumerate(joints):
         if joint.name:
             continue
         body = joint.parent.name
