@@ -456,6 +456,7 @@ def option_settings(spec: mujoco.MjSpec) -> tuple[str, ...]:
 
 
 def _same_setting(a, b) -> bool:
+    """Whether two option values are np.array_equal (NaN never is)."""
     if type(a) is np.ndarray or type(b) is np.ndarray:
         a, b = np.asarray(a), np.asarray(b)
         return a.shape == b.shape and a.tolist() == b.tolist()
@@ -725,9 +726,9 @@ def _check_finite(model: mujoco.MjModel, path: Path) -> None:
     # One test over every field's values (unlimited ranges may be +-inf) and, only when it
     # fails, the field by field search for the first bad value (the message).
     present = [(f, a) for f, a in ((f, getattr(model, f, None)) for f in _FINITE_FIELDS) if a is not None]
-    values = [a for f, a in present if f not in _RANGE_FIELDS]
+    finite = [a for f, a in present if f not in _RANGE_FIELDS]
     ranges = [a for f, a in present if f in _RANGE_FIELDS]
-    if (np.isfinite(np.concatenate(values, axis=None, dtype=float)).all() if values else True) and not (
+    if (np.isfinite(np.concatenate(finite, axis=None, dtype=float)).all() if finite else True) and not (
             np.isnan(np.concatenate(ranges, axis=None, dtype=float)).any() if ranges else False):
         return
     for field in _FINITE_FIELDS:

@@ -146,7 +146,8 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
                      states)
     if key in _MODELS:
         return _MODELS[key]
-    built = _build(agent_path if isinstance(agent_path, Path) else Path(agent_path), count, masses=masses, world=world, underactuated=underactuated,
+    path = agent_path if isinstance(agent_path, Path) else Path(agent_path)
+    built = _build(path, count, masses=masses, world=world, underactuated=underactuated,
                    force_limits=force_limits, base_positions=base_positions, adaptation=adaptation, states=states)
     if key is not None:
         while len(_MODELS) >= _MODELS_KEPT or (_MODELS and sum(m.nbuffer for m, _, _ in _MODELS.values())
@@ -214,7 +215,8 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
     # One parse of the file (the inspection's), attached once per agent as a deep copy
     # (copy_during_attach): every agent's elements then refer to the one parsed spec, where a
     # spec per agent makes each later attach look its compiler settings up through every
-    # agent's spec (quadratic in n). Per-agent masses and force limits are set on the attached copies.
+    # agent's spec (quadratic in n). The explicit inertial frames (with masses) are set on the
+    # file's bodies once, per-agent masses and force limits on the attached copies.
     if template is None:  # (an agent file inspected by an earlier build: reusing_agents)
         template = parse_agent(agent_path, adaptation)
     template.option = spec.option
