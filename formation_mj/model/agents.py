@@ -304,7 +304,7 @@ def _parse(path: Path, adaptation: Adaptation):
     """(spec, outcome of the adaptation)."""
     from ..inputs import MAX_MODEL_BYTES, NotRegular, read_regular
 
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     try:
         text = read_regular(path, limit=MAX_MODEL_BYTES).decode("utf-8")
     except NotRegular as exc:
@@ -313,10 +313,12 @@ def _parse(path: Path, adaptation: Adaptation):
         raise ModelError(path, "unreadable: not UTF-8 text") from None
     if "<mujoco" not in text:
         raise ModelError(path, "not an MJCF file (no <mujoco> element)")
-    _check_referenced_files(path, text)
+    names_files = _check_referenced_files(path, text)
     with captured() as warnings:  # MuJoCo's parser warnings: here, not in MUJOCO_LOG.TXT of the working directory
         try:
-            spec = mujoco.MjSpec.from_file(str(path))
+            spec = None if names_files else _spec_of_text(path, text, warnings)
+            if spec is None:
+                spec = mujoco.MjSpec.from_file(str(path))
         except Exception as exc:  # mujoco raises ValueError with a multi-line message
             raise ModelError(path, f"not valid MJCF: {_first_line(exc)}") from None
     for w in warnings:
@@ -327,10 +329,35 @@ def _parse(path: Path, adaptation: Adaptation):
     return spec, adapt(spec, path, adaptation)
 
 
-def _check_referenced_files(path: Path, text: str) -> None:
+def _spec_of_text(path: Path, text: str, warnings: list):
+    """The spec MjSpec.from_file would parse from ``path``, from its ``text`` read already, for a
+    file that names no other file (nothing to resolve against the file's folder; its folder set
+    as from_file sets it); None (then from_file) for text with a NUL or that does not parse,
+    so that MuJoCo's own message names the problem as it always did."""
+    if "\0" in text:
+        return None
+    try:
+        spec = mujoco.MjSpec.from_string(text)
+    except Exception:  # noqa: BLE001  (from_file says why)
+        warnings.clear()
+        return None
+    name = str(path)
+    spec.modelfiledir = name[:max(name.rfind("/"), name.rfind("\\")) + 1]  # (mjuu_getfiledir)
+    return spec
+
+
+#: Where an element can have a ``file`` attribute (XML: the name, optional white space, "="),
+#: or a DTD entity can make one.
+_FILE_ATTRIBUTE = re.compile(r"file\s*=|<!ENTITY")
+
+
+def _check_referenced_files(path: Path, text: str) -> bool:
     """Every ``file=`` an MJCF element names (``<include>``, meshes, textures, height fields)
     that exists must be a regular file under the size cap: MuJoCo's own reader would block on
-    a FIFO and read a device without end. (Where a name does not exist MuJoCo reports it.)"""
+    a FIFO and read a device without end. (Where a name does not exist MuJoCo reports it.)
+    Returns False when the text names no file (nor can, so that it is not parsed here)."""
+    if _FILE_ATTRIBUTE.search(text) is None:
+        return False
     import xml.etree.ElementTree as ET
 
     from ..inputs import MAX_MODEL_BYTES, NotRegular, check_regular
@@ -338,7 +365,7 @@ def _check_referenced_files(path: Path, text: str) -> None:
     try:
         root = ET.fromstring(text)
     except ET.ParseError:
-        return  # MuJoCo reports the syntax error with its line
+        return True  # MuJoCo reports the syntax error with its line
     dirs = [path.parent]
     for comp in root.iter("compiler"):
         for key in ("assetdir", "meshdir", "texturedir"):
@@ -355,6 +382,7 @@ def _check_referenced_files(path: Path, text: str) -> None:
                     check_regular(candidate, limit=MAX_MODEL_BYTES)
                 except NotRegular as exc:
                     raise ModelError(path, f"<{el.tag} file=\"{name}\">: {exc}") from None
+    return True
 
 
 def root_body(spec: mujoco.MjSpec, path: Path) -> mujoco.MjsBody:
@@ -383,11 +411,16 @@ def inspect_agent(path: Path, *, underactuated: bool = False, adaptation: Adapta
     return inspected_agent(path, underactuated=underactuated, adaptation=adaptation)[0]
 
 
-def inspected_agent(path: Path, *, underactuated: bool = False,
-                    adaptation: Adaptation = AS_PUBLISHED) -> tuple[AgentInfo, mujoco.MjModel]:
+def inspected_agent(path: Path, *, underactuated: bool = False, adaptation: Adaptation = AS_PUBLISHED,
+                    template: list | None = None) -> tuple[AgentInfo, mujoco.MjModel]:
     """As :func:`inspect_agent`, with the agent file's compiled model (the one checked: the
-    builder needs it too, and a second parse and compile cost as much as the first)."""
-    info, model = _examined(path, underactuated=underactuated, adaptation=adaptation)
+    builder needs it too, and a second parse and compile cost as much as the first) and, with
+    ``template``, an uncompiled copy of the adapted spec appended to that list (the builder
+    attaches it: a copy costs a fortieth of a second parse)."""
+    parsed = _parse(path, adaptation)
+    if template is not None:
+        template.append(parsed[0].copy())  # (before the compile, which works on the spec)
+    info, model = _examined(path, underactuated=underactuated, adaptation=adaptation, parsed=parsed)
     if info.problems:
         raise ModelError(Path(path), "; ".join(info.problems))
     return info, model
@@ -400,10 +433,12 @@ def examine_agent(path: Path, *, underactuated: bool = False, adaptation: Adapta
     return _examined(path, underactuated=underactuated, adaptation=adaptation)[0]
 
 
-def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation) -> tuple[AgentInfo, mujoco.MjModel]:
-    """:func:`examine_agent`'s AgentInfo and the compiled model it was read from."""
-    path = Path(path)
-    spec, outcome = _parse(path, adaptation)
+def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation,
+              parsed: tuple | None = None) -> tuple[AgentInfo, mujoco.MjModel]:
+    """:func:`examine_agent`'s AgentInfo and the compiled model it was read from (``parsed``:
+    :func:`_parse`'s result when the caller parsed the file already)."""
+    path = path if isinstance(path, Path) else Path(path)
+    spec, outcome = parsed if parsed is not None else _parse(path, adaptation)
     try:
         root_body(spec, path)
     except ModelError as exc:
@@ -423,10 +458,21 @@ def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation) -> tup
 
 def option_settings(spec: mujoco.MjSpec) -> tuple[str, ...]:
     """The names of the ``<option>`` fields that ``spec`` sets to other than MuJoCo's defaults."""
-    default = mujoco.MjSpec().option
-    names = [k for k in dir(default) if not k.startswith("_") and not callable(getattr(default, k))]
-    return tuple(k for k in sorted(names)
-                 if not np.array_equal(np.asarray(getattr(spec.option, k)), np.asarray(getattr(default, k))))
+    # MuJoCo's defaults are mj_defaultOption's (MjSpec() sets its option with it; an MjOption is
+    # the cheaper to make). The fields are the properties of the option's class (read from the
+    # class dict: no value is built to find them), compared as np.array_equal would, without
+    # its cost (NaN is never equal).
+    default, option = mujoco.MjOption(), spec.option
+    names = sorted(k for k, v in vars(type(option)).items() if not k.startswith("_") and isinstance(v, property))
+    return tuple(k for k in names if not _same_setting(getattr(option, k), getattr(default, k)))
+
+
+def _same_setting(a, b) -> bool:
+    """Whether two option values are np.array_equal (NaN never is)."""
+    if type(a) is np.ndarray or type(b) is np.ndarray:
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.tolist() == b.tolist()
+    return bool(a == b)
 
 
 def _joint_label(model: mujoco.MjModel, j: int, renamed=()) -> str:
@@ -452,27 +498,35 @@ def _check_joints(model, problems, renamed=()) -> list:
     return types
 
 
+# The enum values as ints: a numpy integer compared with a MuJoCo enum costs ~10 us.
+_JOINT_TRN = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
+_WRENCH_TRN = (int(mujoco.mjtTrn.mjTRN_SITE), int(mujoco.mjtTrn.mjTRN_BODY))
+_DYN_NONE, _GAIN_FIXED, _BIAS_NONE = int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtGain.mjGAIN_FIXED), int(
+    mujoco.mjtBias.mjBIAS_NONE)
+_FREE_BALL = (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL))
+
+
 def _check_actuators(model, problems):
     """(act_dof, ctrl_gain, joint-driving actuator indices) and the problems of each actuator."""
     m = model.nv
     act_dof, ctrl_gain, seen, good, wrench = [], np.zeros(m), {}, [], []
     for a in range(model.nu):
-        label = model.actuator(a).name or f"#{a}"
+        label = _name(model, _ACTUATOR, a) or f"#{a}"
         trn = int(model.actuator_trntype[a])
-        if trn not in (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT)):
+        if trn not in _JOINT_TRN:
             problems.append(f"actuator '{label}' does not act on a joint (it drives {transmission_name(trn)}); each "
                             "actuator must drive one DOF")
-            if trn in (int(mujoco.mjtTrn.mjTRN_SITE), int(mujoco.mjtTrn.mjTRN_BODY)):
+            if trn in _WRENCH_TRN:
                 wrench.append(label)
             continue
         hint = " (or set agents.actuators = \"torque\"; info: --actuators torque)"
-        if model.actuator_dyntype[a] != mujoco.mjtDyn.mjDYN_NONE:
+        if int(model.actuator_dyntype[a]) != _DYN_NONE:
             problems.append(f"actuator '{label}' has activation dynamics; use a force actuator (motor){hint}")
             continue
-        if model.actuator_gaintype[a] != mujoco.mjtGain.mjGAIN_FIXED:
+        if int(model.actuator_gaintype[a]) != _GAIN_FIXED:
             problems.append(f"actuator '{label}' has a non-fixed gain; use a force actuator (motor){hint}")
             continue
-        if model.actuator_biastype[a] != mujoco.mjtBias.mjBIAS_NONE and np.any(model.actuator_biasprm[a]):
+        if int(model.actuator_biastype[a]) != _BIAS_NONE and np.any(model.actuator_biasprm[a]):
             problems.append(f"actuator '{label}' has a bias (position/velocity servo); use a motor{hint}")
             continue
         gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
@@ -482,7 +536,7 @@ def _check_actuators(model, problems):
             problems.append(f"actuator '{label}' has zero gain or gear")
             continue
         jid = model.actuator_trnid[a, 0]
-        if int(model.jnt_type[jid]) in (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)):
+        if int(model.jnt_type[jid]) in _FREE_BALL:
             continue  # the joint is reported
         dof = model.jnt_dofadr[jid]
         if dof in seen:
@@ -499,9 +553,16 @@ def _check_actuators(model, problems):
     return np.array(act_dof, dtype=int), ctrl_gain, good
 
 
+def _unlimited(m: int) -> np.ndarray:
+    """(m, 2) rows (-inf, inf), as np.tile([-inf, inf], (m, 1)) makes them, at a third of its cost."""
+    rng = np.empty((m, 2))
+    rng[:, 0], rng[:, 1] = -np.inf, np.inf
+    return rng
+
+
 def _force_range(model, good, act_dof) -> np.ndarray:
     """(m, 2) joint-force limits per DOF from ctrlrange x gain x gear, forcerange x gear, actuatorfrcrange."""
-    rng = np.tile([-np.inf, np.inf], (model.nv, 1))
+    rng = _unlimited(model.nv)
     for a, dof in zip(good, act_dof):
         gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
         if model.actuator_ctrllimited[a]:
@@ -562,10 +623,10 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     _check_finite(model, path)
     bodies = range(1, model.nbody)
     masses = np.array([model.body_mass[b] for b in bodies])
-    if not np.all(model.body_mass[1:] >= 0) or masses.sum() <= 0:
+    if not (model.body_mass[1:] >= 0).all() or masses.sum() <= 0:
         problems.append("the agent has no mass")
-    dof_names = [model.joint(model.dof_jntid[k]).name for k in range(m)]
-    jr = np.tile([-np.inf, np.inf], (m, 1))
+    dof_names = [_name(model, _JOINT, model.dof_jntid[k]) for k in range(m)]
+    jr = _unlimited(m)
     for j in range(model.njnt):
         if model.jnt_limited[j] and types[j] in ("slide", "hinge"):
             jr[model.jnt_dofadr[j]] = model.jnt_range[j]
@@ -578,18 +639,18 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     return AgentInfo(
         path=path,
         dof=m,
-        joint_names=tuple(model.joint(j).name for j in range(model.njnt)),
+        joint_names=tuple(_name(model, _JOINT, j) for j in range(model.njnt)),
         joint_types=tuple(types),
-        actuator_names=tuple(model.actuator(a).name for a in good),
+        actuator_names=tuple(_name(model, _ACTUATOR, a) for a in good),
         act_dof=act_dof,
         ctrl_gain=ctrl_gain,
-        body_names=tuple(model.body(b).name for b in bodies),
+        body_names=tuple(_name(model, _BODY, b) for b in bodies),
         body_masses=masses,
         total_mass=float(masses.sum()),
         constant_inertia=all(t == "slide" for t in types),
         ctrlrange=ctrlrange,
         joint_ranges=jr,
-        joint_bodies=tuple(model.body(model.jnt_bodyid[model.dof_jntid[k]]).name for k in range(m)),
+        joint_bodies=tuple(_name(model, _BODY, model.jnt_bodyid[model.dof_jntid[k]]) for k in range(m)),
         dof_labels=tuple(_dof_label(model, k) for k in range(m)),
         armature=armature,
         damping=damping,
@@ -601,12 +662,22 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     )
 
 
+_JOINT, _ACTUATOR, _BODY = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY
+
+
+def _name(model: mujoco.MjModel, kind, i) -> str:
+    """``model.joint(i).name`` (and so on for ``kind``) at a third of its cost: mj_id2name
+    builds no view of the element ('' for an unnamed one, as the view's name)."""
+    return mujoco.mj_id2name(model, kind, int(i)) or ""
+
+
 def _dof_label(model: mujoco.MjModel, k: int) -> str:
     """The joint's name, with the DOF's index within the joint for ball and free joints."""
     j = model.dof_jntid[k]
     first = model.jnt_dofadr[j]
     multi = (model.jnt_dofadr[j + 1] if j + 1 < model.njnt else model.nv) - first > 1
-    return f"{model.joint(j).name}[{k - first}]" if multi else model.joint(j).name
+    name = _name(model, _JOINT, j)
+    return f"{name}[{k - first}]" if multi else name
 
 
 _CONFIGURATIONS = 16
@@ -660,15 +731,24 @@ _FINITE_FIELDS = ("body_mass", "body_inertia", "body_pos", "body_quat", "body_ip
                   "jnt_pos", "dof_damping", "dof_armature", "dof_frictionloss", "qpos0", "qpos_spring", "jnt_stiffness",
                   "actuator_gear", "actuator_gainprm", "actuator_biasprm", "actuator_ctrlrange",
                   "actuator_forcerange", "geom_size", "geom_pos", "geom_quat")
+_RANGE_FIELDS = ("actuator_ctrlrange", "actuator_forcerange")
 
 
 def _check_finite(model: mujoco.MjModel, path: Path) -> None:
+    # One test over every field's values (unlimited ranges may be +-inf) and, only when it
+    # fails, the field by field search for the first bad value (the message).
+    present = [(f, a) for f, a in ((f, getattr(model, f, None)) for f in _FINITE_FIELDS) if a is not None]
+    finite = [a for f, a in present if f not in _RANGE_FIELDS]
+    ranges = [a for f, a in present if f in _RANGE_FIELDS]
+    if (np.isfinite(np.concatenate(finite, axis=None, dtype=float)).all() if finite else True) and not (
+            np.isnan(np.concatenate(ranges, axis=None, dtype=float)).any() if ranges else False):
+        return
     for field in _FINITE_FIELDS:
         values = getattr(model, field, None)
         if values is None:
             continue
         arr = np.asarray(values, dtype=float)
-        if field in ("actuator_ctrlrange", "actuator_forcerange"):
+        if field in _RANGE_FIELDS:
             bad = np.isnan(arr)  # unlimited ranges may be +-inf
         else:
             bad = ~np.isfinite(arr)

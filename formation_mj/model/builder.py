@@ -146,7 +146,8 @@ def build(agent_path: Path, count: int, *, masses=None, world: World = World(), 
                      states)
     if key in _MODELS:
         return _MODELS[key]
-    built = _build(Path(agent_path), count, masses=masses, world=world, underactuated=underactuated,
+    path = agent_path if isinstance(agent_path, Path) else Path(agent_path)
+    built = _build(path, count, masses=masses, world=world, underactuated=underactuated,
                    force_limits=force_limits, base_positions=base_positions, adaptation=adaptation, states=states)
     if key is not None:
         while len(_MODELS) >= _MODELS_KEPT or (_MODELS and sum(m.nbuffer for m, _, _ in _MODELS.values())
@@ -176,7 +177,7 @@ def _build_key(agent_path, count, masses, world, underactuated, force_limits, ba
 def _build(agent_path: Path, count: int, *, masses, world: World, underactuated: bool, force_limits,
            base_positions, adaptation: Adaptation, states: int):
     """:func:`build` itself."""
-    info, compiled_agent = _agent(agent_path, underactuated, adaptation)
+    info, compiled_agent, template = _agent(agent_path, underactuated, adaptation)
     if count < 1:
         raise ValueError("count must be >= 1")
     if masses is not None:
@@ -211,11 +212,13 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
     light.castshadow = False
     _add_obstacles(spec, world.obstacles)
 
-    # One parse of the file, attached once per agent as a deep copy (copy_during_attach): every
-    # agent's elements then refer to the one parsed spec, where a spec per agent makes each
-    # later attach look its compiler settings up through every agent's spec (quadratic in n).
-    # Per-agent masses and force limits are set on the attached copies.
-    template = parse_agent(agent_path, adaptation)
+    # One parse of the file (the inspection's), attached once per agent as a deep copy
+    # (copy_during_attach): every agent's elements then refer to the one parsed spec, where a
+    # spec per agent makes each later attach look its compiler settings up through every
+    # agent's spec (quadratic in n). The explicit inertial frames (with masses) are set on the
+    # file's bodies once, per-agent masses and force limits on the attached copies.
+    if template is None:  # (an agent file inspected by an earlier build: reusing_agents)
+        template = parse_agent(agent_path, adaptation)
     template.option = spec.option
     root = root_body(template, agent_path)
     arena = world.memory if world.memory is not None else arena_bytes(compiled_agent, count,
@@ -226,6 +229,8 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
         base_positions = np.asarray(base_positions, dtype=float)
     if force_limits is not None:
         force_limits = np.asarray(force_limits, dtype=float)
+    if masses is not None:  # (the inertial frames are every agent's: set once, on the file's bodies)
+        inertials = _explicit_inertials(root, compiled_agent)
     grouped = count > GROUP  # (small groups are attached straight into the world)
     groups = []
     parent = spec
@@ -241,7 +246,7 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
             frame.pos = base_positions[i]
         body = frame.attach_body(root, agent_prefix(i), "")
         if masses is not None:
-            _scale_masses([body, *body.find_all(mujoco.mjtObj.mjOBJ_BODY)], compiled_agent,
+            _scale_masses([body, *body.find_all(mujoco.mjtObj.mjOBJ_BODY)], inertials,
                           masses[i] / info.total_mass)
         if force_limits is not None:
             _limit_forces(parent.actuators[-info.n_act:], info, force_limits[i])
@@ -264,8 +269,8 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
         act.actlimited = 0
     try:
         with warnings.catch_warnings():
-            for notice in _GROUP_NOTICES:  # the groups' (see _attach_group)
-                warnings.filterwarnings("ignore", message=re.escape(notice))
+            for notice in _GROUP_PATTERNS:  # the groups' (see _attach_group)
+                warnings.filterwarnings("ignore", message=notice)
             model = compile_spec(spec)
     except Exception as exc:
         raise ModelError(agent_path, f"the composed model does not compile: {str(exc).splitlines()[0]}") from None
@@ -301,8 +306,9 @@ def reusing_agents():
 
 
 def _agent(path: Path, underactuated: bool, adaptation: Adaptation):
-    """(AgentInfo, the compiled agent file alone): :func:`inspected_agent` (which raises on an
-    unusable file), or its earlier result (:func:`reusing_agents`)."""
+    """(AgentInfo, the compiled agent file alone, its adapted spec uncompiled):
+    :func:`inspected_agent` (which raises on an unusable file), or its earlier result
+    (:func:`reusing_agents`), then with None for the spec (a spec attaches into one build only)."""
     key = None
     if _REUSE[0]:
         try:
@@ -312,13 +318,14 @@ def _agent(path: Path, underactuated: bool, adaptation: Adaptation):
         except (OSError, TypeError):
             key = None
         if key in _AGENTS:
-            return _AGENTS[key]
-    found = inspected_agent(path, underactuated=underactuated, adaptation=adaptation)
+            return (*_AGENTS[key], None)
+    template = []
+    found = inspected_agent(path, underactuated=underactuated, adaptation=adaptation, template=template)
     if key is not None:
         while len(_AGENTS) >= _AGENTS_KEPT:
             _AGENTS.pop(next(iter(_AGENTS)))
         _AGENTS[key] = found
-    return found
+    return (*found, template[0])
 
 
 GROUP = 32
@@ -328,6 +335,7 @@ FANOUT = 8
 # (names are unique through the agents' own prefixes), and keyframes of the agents that the
 # group still holds (they are namespaced agent{i}/KEY all the same: tests compare the models).
 _GROUP_NOTICES = ("Attaching a spec with an empty prefix", "Child model has pending keyframes")
+_GROUP_PATTERNS = tuple(re.escape(notice) for notice in _GROUP_NOTICES)
 
 
 def _merge_groups(spec: mujoco.MjSpec, groups: list) -> None:
@@ -448,18 +456,32 @@ def _limit_forces(actuators: list, info: AgentInfo, limits: np.ndarray) -> None:
         act.ctrlrange = [-bound, bound]
 
 
-def _scale_masses(bodies: list, compiled: mujoco.MjModel, factor: float) -> None:
-    """Sets explicit inertials on one agent's bodies (root first, in the order of the compiled
-    agent's bodies): the compiled ones times ``factor``."""
+def _explicit_inertials(root: mujoco.MjsBody, compiled: mujoco.MjModel) -> tuple:
+    """Makes the inertials of the agent file's bodies (``root`` and its descendants, in the
+    order of the compiled agent's bodies) explicit, at the compiled frames (every attached copy
+    has them); returns the compiled (b,) masses and (b, 3) diagonal inertias, which
+    :func:`_scale_masses` scales per agent."""
+    bodies = [root, *root.find_all(mujoco.mjtObj.mjOBJ_BODY)]
     if len(bodies) != compiled.nbody - 1:
         raise ModelError(None, "internal: body count mismatch while scaling masses")
+    ipos, iquat = compiled.body_ipos, compiled.body_iquat
     for b, bid in zip(bodies, range(1, compiled.nbody)):
         b.explicitinertial = True
-        b.mass = compiled.body_mass[bid] * factor
-        b.inertia = compiled.body_inertia[bid] * factor
-        b.ipos = compiled.body_ipos[bid]
-        b.iquat = compiled.body_iquat[bid]
+        b.ipos = ipos[bid]
+        b.iquat = iquat[bid]
         b.fullinertia = [np.nan, 0, 0, 0, 0, 0]
+    return compiled.body_mass[1:].copy(), compiled.body_inertia[1:].copy()
+
+
+def _scale_masses(bodies: list, inertials: tuple, factor: float) -> None:
+    """Sets one agent's body masses and inertias (root first, in the order of the compiled
+    agent's bodies): :func:`_explicit_inertials`' ones times ``factor``."""
+    masses, inertias = inertials
+    if len(bodies) != len(masses):
+        raise ModelError(None, "internal: body count mismatch while scaling masses")
+    for b, mass, inertia in zip(bodies, masses, inertias):
+        b.mass = mass * factor
+        b.inertia = inertia * factor
 
 
 def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> Layout:
@@ -467,11 +489,12 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> 
     vectorised over the agents, so that it stays O(n) at n = 20 000)."""
     m = info.dof
     na = info.n_act
-    jid = np.array([[model.joint(agent_prefix(i) + jn).id for jn in info.joint_names] for i in range(n)],
-                   dtype=int).reshape(n, m)
+    jid = _ids(model, mujoco.mjtObj.mjOBJ_JOINT, [agent_prefix(i) + jn for i in range(n) for jn in info.joint_names]
+               ).reshape(n, m)
     qpos_adr = model.jnt_qposadr[jid].astype(int)
     dof_adr = model.jnt_dofadr[jid].astype(int)
-    if not (np.array_equal(qpos_adr.ravel(), np.arange(n * m)) and np.array_equal(dof_adr.ravel(), np.arange(n * m))):
+    flat = np.arange(n * m)
+    if not ((qpos_adr.ravel() == flat).all() and (dof_adr.ravel() == flat).all()):
         raise ModelError(info.path, "internal: agent DOFs are not contiguous")
     body_ids, geom_ids = _agent_elements(model, model.body_rootid[model.jnt_bodyid[jid[:, 0]]], info)
     act_adr = np.arange(n * na, dtype=int).reshape(n, na)
@@ -481,10 +504,11 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> 
         raise ModelError(info.path, "internal: actuator order does not follow agent order")
     act_dof = local
     ctrl_gain = np.zeros((n, m))
-    np.put_along_axis(ctrl_gain, act_dof, model.actuator_gainprm[act_adr, 0] * model.actuator_gear[act_adr, 0], axis=1)
-    ql_actuators = np.array([model.actuator(f"formation/qL{k}").id for k in range(m)], dtype=int)
+    ctrl_gain[np.arange(n)[:, None], act_dof] = model.actuator_gainprm[act_adr, 0] * model.actuator_gear[act_adr, 0]
+    ql_actuators = _ids(model, mujoco.mjtObj.mjOBJ_ACTUATOR, [f"formation/qL{k}" for k in range(m)])
     ql_act = model.actuator_actadr[ql_actuators].astype(int)
-    z_actuators = np.array([model.actuator(f"formation/z{j}").id for j in range(states)], dtype=int)
+    z_actuators = (_ids(model, mujoco.mjtObj.mjOBJ_ACTUATOR, [f"formation/z{j}" for j in range(states)]) if states
+                   else np.zeros(0, dtype=int))
     z_act = model.actuator_actadr[z_actuators].astype(int)
     M_index, M_present = _m_index(model, dof_adr)
     return Layout(
@@ -495,42 +519,48 @@ def _layout(model: mujoco.MjModel, info: AgentInfo, n: int, states: int = 0) -> 
     )
 
 
+def _ids(model: mujoco.MjModel, kind, names: list) -> np.ndarray:
+    """(len(names),) the ids of the named elements of one kind (``mj_name2id``: half the cost of
+    ``model.joint(name)``, which builds a view of the element)."""
+    ids = [mujoco.mj_name2id(model, kind, name) for name in names]
+    if min(ids, default=0) < 0:
+        raise ModelError(None, f"internal: the composed model has no '{names[ids.index(min(ids))]}'")
+    return np.array(ids, dtype=int)
+
+
 def _agent_elements(model: mujoco.MjModel, roots: np.ndarray, info: AgentInfo):
     """((n, b) body ids, per-agent geom id arrays) of the agents whose root bodies are
-    ``roots`` (n,), each in id order."""
+    ``roots`` (n,), each in id order. (A stable sort by owner puts the -1 of the elements that
+    are nobody's first, then each agent's in id order; the counts shifted by one count them.)"""
     n = roots.size
     agent_of = np.full(model.nbody, -1, dtype=int)
     agent_of[roots] = np.arange(n)  # (root > 0: the world body is nobody's)
     body_owner = agent_of[model.body_rootid]
-    bodies = np.flatnonzero(body_owner >= 0)
-    bodies = bodies[np.argsort(body_owner[bodies], kind="stable")]
-    per_agent = np.bincount(body_owner[body_owner >= 0], minlength=n)
+    counts = np.bincount(body_owner + 1, minlength=n + 1)
+    per_agent = counts[1:]
     if not (per_agent == per_agent[0]).all():
         raise ModelError(info.path, "internal: agents with different body counts")
+    bodies = np.argsort(body_owner, kind="stable")[counts[0]:]
     geom_owner = body_owner[model.geom_bodyid]
-    geoms = np.flatnonzero(geom_owner >= 0)
-    geoms = geoms[np.argsort(geom_owner[geoms], kind="stable")]
-    splits = np.cumsum(np.bincount(geom_owner[geoms], minlength=n))[:-1]
-    return bodies.reshape(n, per_agent[0]).astype(int), tuple(np.split(geoms.astype(int), splits))
+    counts = np.bincount(geom_owner + 1, minlength=n + 1)
+    ends = np.cumsum(counts[1:]).tolist()
+    geoms = np.argsort(geom_owner, kind="stable")[counts[0]:].astype(int)
+    return bodies.reshape(n, per_agent[0]).astype(int), tuple(geoms[a:b] for a, b in zip([0] + ends[:-1], ends))
 
 
 def _m_index(model: mujoco.MjModel, dof_adr: np.ndarray):
     """(n, m, m) indices into ``data.M`` (CSR lower triangle) of each agent's inertia block and
     (n, m, m) whether the entry is inside the sparsity pattern."""
-    n, m = dof_adr.shape
-    M_index = np.zeros((n, m, m), dtype=int)
-    M_present = np.zeros((n, m, m), dtype=bool)
+    # Every (agent, a, b) entry at once: row r = max and column c = min of the two DOFs, found
+    # among the (at most ``width``) stored columns of row r.
     width = int(model.M_rownnz.max(initial=0))
     offsets = np.arange(width)
-    for a in range(m):
-        for b in range(m):
-            r = np.maximum(dof_adr[:, a], dof_adr[:, b])
-            c = np.minimum(dof_adr[:, a], dof_adr[:, b])
-            start = model.M_rowadr[r].astype(int)
-            inside = offsets[None, :] < model.M_rownnz[r][:, None]
-            cols = model.M_colind[np.minimum(start[:, None] + offsets[None, :], model.M_colind.size - 1)]
-            hit = (cols == c[:, None]) & inside
-            present = hit.any(axis=1)
-            M_index[present, a, b] = start[present] + hit[present].argmax(axis=1)
-            M_present[:, a, b] = present
+    r = np.maximum(dof_adr[:, :, None], dof_adr[:, None, :])
+    c = np.minimum(dof_adr[:, :, None], dof_adr[:, None, :])
+    start = model.M_rowadr[r].astype(int)
+    inside = offsets < model.M_rownnz[r][..., None]
+    cols = model.M_colind[np.minimum(start[..., None] + offsets, model.M_colind.size - 1)]
+    hit = (cols == c[..., None]) & inside
+    M_present = hit.any(axis=-1)
+    M_index = np.where(M_present, start + hit.argmax(axis=-1), 0)
     return M_index, M_present
