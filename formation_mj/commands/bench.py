@@ -299,7 +299,7 @@ def _nsteps(scenario) -> int:
     return int(round(scenario.duration / scenario.sim.timestep))
 
 
-SEED_REPEATS = 5
+SEED_REPEATS = 15  # (a 4-agent run is ~0.1 s: on a host whose speed swings by 2x for seconds, 5 were too few to find its floor)
 
 
 def bench_seed(cfg: Config) -> dict:
