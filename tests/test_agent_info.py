@@ -58,3 +58,18 @@ def test_a_pickled_agent_info_keeps_its_inertia_but_not_its_model():
     np.testing.assert_array_equal(copy.inertia_diag, info.inertia_diag)
     assert copy.inertia_min == info.inertia_min and np.isfinite(copy.inertia_min)
     assert "inertia: configuration-dependent" in copy.describe()
+
+
+def test_an_actuator_whose_gain_times_gear_overflows_is_a_problem_not_a_traceback(tmp_path):
+    """Each of gainprm and gear is finite (the finite checks pass) but their product is not:
+    the agent is unusable, said in one line (it raised a NameError before)."""
+    path = _xml(tmp_path, '<body name="box"><joint name="a" type="slide" axis="1 0 0"/>'
+                          '<joint name="b" type="slide" axis="0 1 0"/><geom size=".1" mass="1"/></body>')
+    path.write_text(path.read_text().replace('<motor joint="a"/>', '<general joint="a" gear="1e300" gainprm="1e10"/>'))
+    import pytest
+
+    from formation_mj.errors import ModelError
+
+    with pytest.raises(ModelError) as err:
+        inspect_agent(path)
+    assert str(err.value) == f"{path}: actuator '#0': gain * gear = inf is not a finite number"

@@ -529,9 +529,11 @@ def _check_actuators(model, problems):
         if int(model.actuator_biastype[a]) != _BIAS_NONE and np.any(model.actuator_biasprm[a]):
             problems.append(f"actuator '{label}' has a bias (position/velocity servo); use a motor{hint}")
             continue
-        gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
-        if not np.isfinite(gain):
-            raise ModelError(path, f"actuator '{label}': gain * gear = {gain:g} is not a finite number")
+        with np.errstate(over="ignore"):  # (an overflow is reported below, not warned about)
+            gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
+        if not np.isfinite(gain):  # (each is finite, _check_finite saw to that: their product overflowed)
+            problems.append(f"actuator '{label}': gain * gear = {gain:g} is not a finite number")
+            continue
         if gain == 0:
             problems.append(f"actuator '{label}' has zero gain or gear")
             continue
