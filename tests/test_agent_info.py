@@ -73,3 +73,31 @@ def test_an_actuator_whose_gain_times_gear_overflows_is_a_problem_not_a_tracebac
     with pytest.raises(ModelError) as err:
         inspect_agent(path)
     assert str(err.value) == f"{path}: actuator '#0': gain * gear = inf is not a finite number"
+
+
+def test_the_description_makes_one_mjdata_for_the_inertia(monkeypatch):
+    """describe() needs M at qpos0 twice over (the joint table's M_kk and the smallest
+    eigenvalue; whether M varies): the inertia probe hands its M(qpos0) to the qpos0 figures,
+    so one MjData (~1.5 ms in the bindings) serves both, and the figures are the same bits as
+    when they are asked for on their own."""
+    import mujoco
+
+    made = []
+    real = mujoco.MjData
+
+    def counted(model):
+        made.append(model)
+        return real(model)
+
+    for name in ("arm_2link", "planar_body"):
+        alone = inspect_agent(ROOT / "assets" / f"{name}.xml")
+        diag, low = alone.inertia_diag, alone.inertia_min  # (its own MjData: nothing else asked)
+        info = inspect_agent(ROOT / "assets" / f"{name}.xml")
+        monkeypatch.setattr(mujoco, "MjData", counted)
+        made.clear()
+        text = info.describe()
+        monkeypatch.setattr(mujoco, "MjData", real)
+        assert len(made) == 1, name
+        np.testing.assert_array_equal(info.inertia_diag, diag)
+        assert info.inertia_min == low and f"smallest eigenvalue {low:.4g}" in text
+        assert ("though M(q) was the same" in text) == (name == "planar_body")

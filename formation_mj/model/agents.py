@@ -19,6 +19,7 @@ import re
 import sys
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -29,11 +30,20 @@ from .robots import AS_PUBLISHED, Adaptation, adapt, is_force_motor, transmissio
 
 ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
 
-_JOINT_TYPE_NAMES = {
-    int(mujoco.mjtJoint.mjJNT_SLIDE): "slide",
-    int(mujoco.mjtJoint.mjJNT_HINGE): "hinge",
-    int(mujoco.mjtJoint.mjJNT_BALL): "ball",
-    int(mujoco.mjtJoint.mjJNT_FREE): "free",
+
+class _JointKind(NamedTuple):
+    name: str  # as info and the problems name it
+    scalar: bool  # one coordinate (slide, hinge): the only kinds q_i may hold
+    nq: int  # its width in qpos (a ball's and a free joint's quaternion is its last 4)
+
+
+#: The joint kinds by mjtJoint value, the one table of them (the values as ints: a numpy
+#: integer compared with a MuJoCo enum costs ~10 us).
+_JOINT_KINDS = {
+    int(mujoco.mjtJoint.mjJNT_SLIDE): _JointKind("slide", True, 1),
+    int(mujoco.mjtJoint.mjJNT_HINGE): _JointKind("hinge", True, 1),
+    int(mujoco.mjtJoint.mjJNT_BALL): _JointKind("ball", False, 4),
+    int(mujoco.mjtJoint.mjJNT_FREE): _JointKind("free", False, 7),
 }
 
 
@@ -138,6 +148,7 @@ class AgentInfo:
         if self.notes:
             lines.append("  changes:")
             lines += [f"    - {n}" for n in self.notes]
+        inertia = self._inertia_text()  # (first: its probe's M(qpos0) serves the joint table's M_kk too)
         lines += [
             f"  DOFs: {self.dof}",
             "  joints: " + ", ".join(f"{n} ({t})" for n, t in zip(self.joint_names, self.joint_types)),
@@ -149,7 +160,7 @@ class AgentInfo:
             "  actuators: " + (", ".join(
                 f"{a or '(unnamed)'} -> {(self.dof_labels or self.joint_names)[d]} (force/ctrl {self.ctrl_gain[d]:.6g})"
                 for a, d in zip(self.actuator_names, self.act_dof)) or "none on joints"),
-            f"  inertia: {self._inertia_text()}",
+            f"  inertia: {inertia}",
         ]
         lines += self._gain_lines(timestep, integrator)
         lines += [f"  note: {n}" for n in self.compile_notes]
@@ -172,10 +183,21 @@ class AgentInfo:
     def _inertia_text(self) -> str:
         if self.constant_inertia:
             return "constant (slide joints only)"
-        if self.model is not None and not _inertia_varies(self.model):
+        if self.model is not None and not self._probed_inertia_varies():
             return (f"treated as configuration-dependent (hinge joints: the controllers evaluate M(q) at every "
                     f"stage), though M(q) was the same at qpos0 and {_CONFIGURATIONS} random configurations")
         return "configuration-dependent"
+
+    def _probed_inertia_varies(self) -> bool:
+        """:func:`_inertia_varies`, its M(qpos0) handed to the qpos0 figures when they are not
+        yet computed (one MjData for both)."""
+        model = self.model
+        if "_inertia_at_qpos0" in self.__dict__:
+            return _inertia_varies(model)
+        M0 = np.zeros((model.nv, model.nv))
+        varies = _inertia_varies(model, M0=M0)
+        self.__dict__["_inertia_at_qpos0"] = _inertia(model, M0)  # (the cached_property's own slot)
+        return varies
 
     def _springs(self) -> tuple | None:
         """(stiffness, spring reference) per DOF of a hinge or slide joint, None when no joint has a spring."""
@@ -185,7 +207,7 @@ class AgentInfo:
         k, ref = np.zeros(self.dof), np.zeros(self.dof)
         for d in range(self.dof):
             j = model.dof_jntid[d]
-            if int(model.jnt_type[j]) in _HINGE_SLIDE:
+            if _JOINT_KINDS[int(model.jnt_type[j])].scalar:
                 k[d], ref[d] = model.jnt_stiffness[j], model.qpos_spring[model.jnt_qposadr[j]]
         return k, ref
 
@@ -486,7 +508,7 @@ def _check_joints(model, problems, renamed=()) -> list:
     types = []
     for j in range(model.njnt):
         jtype = int(model.jnt_type[j])
-        name = _JOINT_TYPE_NAMES.get(jtype, str(jtype))
+        name = _JOINT_KINDS[jtype].name if jtype in _JOINT_KINDS else str(jtype)
         if name == "free":
             problems.append(f"joint {_joint_label(model, j, renamed)} is a free joint (a floating base); only slide and "
                             "hinge joints are supported: set agents.base = \"fixed\" (info: --base fixed) to fix the "
@@ -503,7 +525,6 @@ _JOINT_TRN = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPAR
 _WRENCH_TRN = (int(mujoco.mjtTrn.mjTRN_SITE), int(mujoco.mjtTrn.mjTRN_BODY))
 _DYN_NONE, _GAIN_FIXED, _BIAS_NONE = int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtGain.mjGAIN_FIXED), int(
     mujoco.mjtBias.mjBIAS_NONE)
-_FREE_BALL = (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL))
 
 
 def _check_actuators(model, problems):
@@ -538,7 +559,7 @@ def _check_actuators(model, problems):
             problems.append(f"actuator '{label}' has zero gain or gear")
             continue
         jid = model.actuator_trnid[a, 0]
-        if int(model.jnt_type[jid]) in _FREE_BALL:
+        if not _JOINT_KINDS[int(model.jnt_type[jid])].scalar:
             continue  # the joint is reported
         dof = model.jnt_dofadr[jid]
         if dof in seen:
@@ -573,8 +594,7 @@ def _force_range(model, good, act_dof) -> np.ndarray:
             f = np.sort(model.actuator_forcerange[a] * model.actuator_gear[a, 0])
             rng[dof] = max(rng[dof, 0], f[0]), min(rng[dof, 1], f[1])
     for j in range(model.njnt):
-        if model.jnt_actfrclimited[j] and int(model.jnt_type[j]) in (int(mujoco.mjtJoint.mjJNT_SLIDE),
-                                                                     int(mujoco.mjtJoint.mjJNT_HINGE)):
+        if model.jnt_actfrclimited[j] and _JOINT_KINDS[int(model.jnt_type[j])].scalar:
             dof = model.jnt_dofadr[j]
             rng[dof] = max(rng[dof, 0], model.jnt_actfrcrange[j, 0]), min(rng[dof, 1], model.jnt_actfrcrange[j, 1])
     return rng
@@ -683,30 +703,33 @@ def _dof_label(model: mujoco.MjModel, k: int) -> str:
 
 
 _CONFIGURATIONS = 16
-_HINGE_SLIDE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
 
-def _inertia_varies(model: mujoco.MjModel) -> bool:
+def _inertia_varies(model: mujoco.MjModel, *, M0: np.ndarray | None = None) -> bool:
     """Whether the joint-space inertia differs (beyond 1e-12 relative) between qpos0 and any of
     :data:`_CONFIGURATIONS` configurations drawn (a fixed seed: the answer is reproducible) in
     the joints' ranges, +-pi for an unlimited hinge, +-1 m for an unlimited slide, any
-    orientation for a ball or free joint."""
+    orientation for a ball or free joint.
+
+    ``M0``: an (nv, nv) array that receives M at qpos0 (for :func:`_inertia`: the two share
+    this probe's MjData)."""
     rng = np.random.default_rng(0)
     d = mujoco.MjData(model)
-    M0, M = np.zeros((model.nv, model.nv)), np.zeros((model.nv, model.nv))
+    M0 = np.zeros((model.nv, model.nv)) if M0 is None else M0
+    M = np.zeros((model.nv, model.nv))
     with no_control_callback():
         mujoco.mj_forward(model, d)
         mujoco.mj_fullM(model, d, M0)
         for _ in range(_CONFIGURATIONS):
             d.qpos[:] = model.qpos0
             for j in range(model.njnt):
-                a, kind = int(model.jnt_qposadr[j]), int(model.jnt_type[j])
-                if kind in _HINGE_SLIDE:
-                    span = np.pi if kind == int(mujoco.mjtJoint.mjJNT_HINGE) else 1.0
+                a, kind = int(model.jnt_qposadr[j]), _JOINT_KINDS[int(model.jnt_type[j])]
+                if kind.scalar:
+                    span = np.pi if kind.name == "hinge" else 1.0
                     lo, hi = model.jnt_range[j] if model.jnt_limited[j] else (-span, span)
                     d.qpos[a] = rng.uniform(lo, hi)
                 else:
-                    w = 4 if kind == int(mujoco.mjtJoint.mjJNT_BALL) else 7
+                    w = kind.nq
                     quat = rng.normal(size=4)
                     d.qpos[a + w - 4:a + w] = quat / np.linalg.norm(quat)
             mujoco.mj_forward(model, d)
@@ -716,15 +739,18 @@ def _inertia_varies(model: mujoco.MjModel) -> bool:
     return False
 
 
-def _inertia(model: mujoco.MjModel):
-    """(diagonal, smallest eigenvalue) of the joint-space inertia at qpos0."""
+def _inertia(model: mujoco.MjModel, M0: np.ndarray | None = None):
+    """(diagonal, smallest eigenvalue) of the joint-space inertia at qpos0 (``M0``, (nv, nv),
+    when the caller has it: :func:`_inertia_varies` computed it; else computed here)."""
     if model.nv == 0:
         return np.zeros(0), float("nan")
-    d = mujoco.MjData(model)
-    with no_control_callback():
-        mujoco.mj_forward(model, d)
-    M = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, d, M)
+    M = M0
+    if M is None:
+        d = mujoco.MjData(model)
+        with no_control_callback():
+            mujoco.mj_forward(model, d)
+        M = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, d, M)
     return np.diag(M).copy(), float(np.linalg.eigvalsh(M)[0])
 
 
