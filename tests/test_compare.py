@@ -141,3 +141,78 @@ def test_the_bundled_compare_scenario_runs_as_a_plain_scenario(tmp_path):
     assert main(["run", str(COMPARE), "--out", str(tmp_path), "--set", "duration=0.5", "--no-rerun", "--quiet"]) == 0
     doc = json.loads((tmp_path / "seed_ch6.json").read_text())
     assert doc["scenario"]["controller"]["kind"] == "computed_torque"
+
+
+def test_the_console_table_gives_units_and_each_runs_control_path(compared):
+    """Point masses: errors in m, inputs in N (as `run`'s table says them); every variant's
+    control path is a row of the table and a field of its JSON entry."""
+    out, p = compared
+    lines = p.stdout.splitlines()
+    assert lines[1] == "  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T_a) per s in N/s)", lines[:2]
+    row = next(ln.split() for ln in lines if ln.strip().startswith("control path"))
+    doc = json.loads((out / "seed_ch6.compare.json").read_text())
+    assert row[2:] == [r["control_path"] for r in doc["runs"]] and set(row[2:]) <= {"compiled", "python"}
+    for r in doc["runs"]:
+        assert (r["control_path"], r["control_path_reason"]) == (r["metrics"]["control_path"],
+                                                                 r["metrics"]["control_path_reason"])
+    assert "errors in m" in (out / "seed_ch6.compare.md").read_text()
+    # e_q beside e: its maximum over the run is a row, the same number `run`'s metrics give
+    e_q = next(ln.split() for ln in lines if ln.strip().startswith("max abs e_q ") and "after" not in ln)
+    assert [float(x) for x in e_q[3:]] == [float(f"{r['metrics']['max_abs_e_q']:.3g}") for r in doc["runs"]]
+
+
+def test_the_recording_overlays_e_q_beside_e(compared):
+    out, _ = compared
+    printed = subprocess.run([str(RERUN), "rrd", "print", str(out / "seed_ch6.compare.rrd")], capture_output=True,
+                             text=True, timeout=120).stdout
+    for name in VARIANTS:
+        for what in ("max_abs_e_q", "log10_max_abs_e_q", "max_abs_e", "log10_max_abs_e"):
+            assert f"/compare/{what}/{name}" in printed, what
+        assert f"/{name}/physical/e_q" in printed
+
+
+def test_a_python_path_variant_says_so_and_hinge_arms_give_rad(tmp_path):
+    """arms_sync: two-link arms (hinges: rad, N m); its synchronization law has no compiled
+    kernel, so that run takes the Python callback, and the table says so with the reason."""
+    p = _cli("compare", ROOT / "scenarios" / "arms_sync.toml", "--controllers", "synchronization,lee_ct",
+             "--out", tmp_path, "--set", "duration=0.1", "--no-rerun")
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    assert lines[1] == "  (errors in rad, s = edot + lambda e in rad/s; effort in (N m)^2 s, TV(T_a) per s in N m/s)"
+    row = next(ln.split() for ln in lines if ln.strip().startswith("control path"))
+    assert row[2:] == ["python", "compiled"], row
+    doc = json.loads(next(tmp_path.glob("*.compare.json")).read_text())
+    reason = doc["runs"][0]["control_path_reason"]
+    assert doc["runs"][0]["control_path"] == "python" and "no compiled kernel" in reason
+    assert f"  control path of synchronization: python ({reason})" in lines
+    assert doc["runs"][1]["control_path"] == "compiled" and doc["runs"][1]["control_path_reason"] is None
+
+
+def test_the_png_draws_e_q_beside_e(monkeypatch, tmp_path):
+    """The figure's second panel: max |e_q| per run (the physical error, agents' rows), the
+    same values as the metrics' e_q rows reduce; its unit follows the agents' joints."""
+    import types
+
+    import numpy as np
+
+    from formation_mj.commands import compare
+    from formation_mj.sinks import plots
+
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 1, 11)
+    runs = []
+    for k, kinds in enumerate((("hinge", "hinge"), ("hinge", "hinge"))):
+        res = types.SimpleNamespace(t=t, e=rng.normal(size=(11, 3, 2)), e_q=rng.normal(size=(11, 3, 2)),
+                                    control_path="compiled", control_path_reason=None)
+        sc = types.SimpleNamespace(agents=types.SimpleNamespace(info=types.SimpleNamespace(joint_types=kinds)))
+        runs.append(compare.Run(variant=compare.Variant(f"v{k}", f"V{k}", {}, sc), plant=None, result=res, metrics={}))
+    drawn = []
+    monkeypatch.setattr(plots, "save", lambda fig, path: drawn.append(fig))
+    compare.plot_error_norms(tmp_path / "x.png", runs, "t")
+    (fig,) = drawn
+    left, right = fig.axes
+    assert right.get_ylabel() == "max |e_q| over agents [rad]" and left.get_ylabel().endswith("[rad]")
+    for r, line in zip(runs, right.get_lines()):
+        np.testing.assert_array_equal(line.get_ydata(), np.abs(r.result.e_q).max(axis=(1, 2)))
+    for r, line in zip(runs, left.get_lines()):
+        np.testing.assert_array_equal(line.get_ydata(), np.abs(r.result.e).max(axis=(1, 2)))

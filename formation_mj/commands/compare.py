@@ -25,10 +25,12 @@ validated as a full scenario before anything runs, and ``formation-mj validate``
 
 Outputs (``DIR/NAME.compare.*``, one output set of :mod:`formation_mj.outputs`: written together or not at all):
 ``.rrd`` one recording, each run under its own entity prefix ``/VARIANT/...`` (the same layout
-as ``formation-mj run`` writes at the root) plus ``/compare/max_abs_e/VARIANT`` and
-``/compare/log10_max_abs_e/VARIANT`` overlays; ``.json`` one entry per variant (its spec, the
-resolved scenario and the metrics of :mod:`formation_mj.sinks.metrics`); ``.md`` the metrics table
-in Markdown; ``.png`` the error norms max |e(t)| of all runs on one log axis.
+as ``formation-mj run`` writes at the root) plus ``/compare/max_abs_e/VARIANT``,
+``/compare/log10_max_abs_e/VARIANT`` overlays and their physical-error twins
+``/compare/max_abs_e_q/VARIANT``, ``/compare/log10_max_abs_e_q/VARIANT`` (e_q = q - q^d, as
+``run`` reports it); ``.json`` one entry per variant (its spec, the resolved scenario, its control
+path and the metrics of :mod:`formation_mj.sinks.metrics`); ``.md`` the metrics table in
+Markdown; ``.png`` the error norms max |e(t)| and max |e_q(t)| of all runs, each on a log axis.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ import numpy as np
 
 from ..model.bundled import scenario_path
 from ..errors import ScenarioError
+from ..maths.shape import row_max
 
 from ..model.scenario import REPLACEABLE, VARIANT_KEYS, VARIANT_RE, check_variants, variant_tables  # noqa: F401
 from ..model.scenario import build_variant as _build
@@ -222,6 +225,38 @@ def error_norm(result) -> np.ndarray:
     return np.abs(result.e).max(axis=(1, 2))
 
 
+def error_norm_q(result) -> np.ndarray | None:
+    """(N,) max over every agent and coordinate of abs(e_q), e_q = q - q^d (the physical
+    error of ``run``'s e_q rows, :func:`formation_mj.sinks.metrics.physical_error`), per
+    recorded row; None for a result without e_q."""
+    e_q = getattr(result, "e_q", None)
+    return None if e_q is None else row_max(np.abs(e_q))
+
+
+def _kinds(runs: list[Run]) -> set:
+    return {t for r in runs for t in r.variant.scenario.agents.info.joint_types}
+
+
+def error_unit(runs: list[Run]) -> str:
+    """The errors' unit over the runs' agents: m (slide joints), rad (hinges) or both."""
+    kinds = _kinds(runs)
+    return "rad" if kinds == {"hinge"} else "m or rad" if "hinge" in kinds else "m"
+
+
+def units_line(runs: list[Run]) -> str:
+    """The console table's units, as ``run``'s table gives them, for the runs' joint types."""
+    kinds = _kinds(runs)
+    if kinds == {"hinge"}:
+        return "  (errors in rad, s = edot + lambda e in rad/s; effort in (N m)^2 s, TV(T_a) per s in N m/s)"
+    tail = "; for hinge DOFs rad, rad/s, (N m)^2 s, N m/s)" if "hinge" in kinds else ")"
+    return "  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T_a) per s in N/s" + tail
+
+
+def control_path(result) -> tuple[str, str | None]:
+    """(the run's control path, "compiled" or "python"; why it took Python, or None)."""
+    return getattr(result, "control_path", "python"), getattr(result, "control_path_reason", None)
+
+
 # ----------------------------------------------------------------------------- outputs
 def _cell(metrics: dict, key: str, fmt: str) -> str:
     if key not in metrics:
@@ -237,6 +272,7 @@ def _cell(metrics: dict, key: str, fmt: str) -> str:
 # The physical error q - q^d (console table only: TABLE_ROWS is also the reproduction document's
 # comparison table, whose numbers stay put).
 PHYSICAL_ROWS = [
+    ("max abs e_q", "max_abs_e_q", "{:.3g}"),
     ("max abs e_q after", "max_abs_e_q_after", "{:.3g}"),
     ("settling time e_q [s]", "settling_time_e_q", "{:.2f}"),
     ("steady band e_q", "steady_band_e_q", "{:.3g}"),
@@ -256,12 +292,14 @@ def console_table(runs: list[Run], title: str) -> str:
     """The metrics side by side, after the variants' labels and what settling is measured against
     (thresholds may differ from a plain ``run`` of one of the variants' files)."""
     head = ["metric"] + [r.variant.name for r in runs]
-    rows = table_rows(runs, TABLE_ROWS + PHYSICAL_ROWS)
+    rows = table_rows(runs, TABLE_ROWS + PHYSICAL_ROWS) + [["control path"] + [control_path(r.result)[0] for r in runs]]
     widths = [max(len(x[i]) for x in [head] + rows) for i in range(len(head))]
     fmt = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
-    lines = [title] + [f"  {r.variant.name}: {r.variant.label}" for r in runs]
+    lines = [title, units_line(runs)] + [f"  {r.variant.name}: {r.variant.label}" for r in runs]
     lines += _threshold_lines(runs)
-    return "\n".join(lines + ["  " + fmt(head)] + ["  " + fmt(r) for r in rows])
+    why = [f"  control path of {r.variant.name}: {path} ({reason})" for r in runs
+           for path, reason in [control_path(r.result)] if reason]
+    return "\n".join(lines + ["  " + fmt(head)] + ["  " + fmt(r) for r in rows] + why)
 
 
 def _threshold_lines(runs: list[Run]) -> list[str]:
@@ -306,22 +344,33 @@ def json_document(path, runs: list[Run]) -> dict:
         "scenario_file": str(path),
         "runs": [{"name": r.variant.name, "label": r.variant.label, "spec": r.variant.spec,
                   "controller": r.variant.scenario.controller, "scenario": r.variant.scenario.resolved,
+                  "control_path": control_path(r.result)[0], "control_path_reason": control_path(r.result)[1],
                   "metrics": _json_safe(r.metrics)} for r in runs],
     }
 
 
 def plot_error_norms(path, runs: list[Run], title: str = "") -> None:
-    """PNG: max abs(e(t)) of every run on one log axis."""
+    """PNG: max abs(e(t)) of every run on one log axis and, beside it, max abs(e_q(t)) (the
+    physical error q - q^d) on another."""
     from ..sinks.plots import new_figure, save, series_color
 
-    fig, ax = new_figure(7.5, 4.2)
-    for k, r in enumerate(runs):
-        y = np.maximum(error_norm(r.result), 1e-16)
-        ax.semilogy(r.result.t, y, lw=1.0, color=series_color(k), label=r.variant.label)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("max |e| over e_L, e_E [m]")
-    ax.set_title(title or "error norms", fontsize=10)
-    ax.grid(True, which="major", alpha=0.3)
+    unit = error_unit(runs)
+    physical = any(error_norm_q(r.result) is not None for r in runs)
+    fig, axes = new_figure(11.0 if physical else 7.5, 4.2, 1, 2 if physical else 1, squeeze=False, sharey=True)
+    panels = [(axes[0, 0], error_norm, f"max |e| over e_L, e_E [{unit}]", "decomposed e")]
+    if physical:
+        panels.append((axes[0, 1], error_norm_q, f"max |e_q| over agents [{unit}]", "physical e_q = q - q^d"))
+    for ax, norm, ylabel, what in panels:
+        for k, r in enumerate(runs):
+            values = norm(r.result)
+            if values is not None:
+                ax.semilogy(r.result.t, np.maximum(values, 1e-16), lw=1.0, color=series_color(k),
+                            label=r.variant.label if ax is axes[0, 0] else None)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(ylabel)
+        ax.set_title(what, fontsize=9)
+        ax.grid(True, which="major", alpha=0.3)
+    fig.suptitle(title or "error norms", fontsize=10)
     fig.legend(loc="outside lower center", ncols=min(len(runs), 2), fontsize=8, frameon=False)
     save(fig, path)
 
@@ -340,9 +389,8 @@ def write_recording(path, runs: list[Run], name: str) -> None:
         for k, r in enumerate(runs):
             log_run(rec, r.variant.scenario, r.plant, r.result, prefix=f"/{r.variant.name}")
             ns = time_ns(r.result.t)
-            norm = error_norm(r.result)
             color = PALETTE[k % len(PALETTE)]
-            for what, values in (("max_abs_e", norm), ("log10_max_abs_e", np.log10(np.maximum(norm, 1e-16)))):
+            for what, values in _overlays(r.result):
                 ent = f"/compare/{what}/{r.variant.name}"
                 rec.log(ent, rr.SeriesLines(names=r.variant.label, colors=color, widths=1.5), static=True, strict=True)
                 rec.send_columns(ent, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
@@ -353,16 +401,29 @@ def write_recording(path, runs: list[Run], name: str) -> None:
         rec.disconnect()
 
 
+def _overlays(result) -> list:
+    """(entity name under /compare, values (N,)): max |e| and max |e_q|, each also as log10."""
+    out = []
+    for sym, norm in (("e", error_norm(result)), ("e_q", error_norm_q(result))):
+        if norm is not None:
+            out += [(f"max_abs_{sym}", norm), (f"log10_max_abs_{sym}", np.log10(np.maximum(norm, 1e-16)))]
+    return out
+
+
 def _blueprint(runs: list[Run]):
     import rerun.blueprint as rrb
 
     from ..sinks.recording import TIMELINE
 
+    unit = error_unit(runs)
     columns = []
     for r in runs:
         v, lab = r.variant.name, r.variant.label
         views = [rrb.Spatial3DView(origin=f"/{v}/world", name=f"{lab}: agents"),
                  rrb.TimeSeriesView(origin=f"/{v}/errors", name=f"{lab}: errors e")]
+        if error_norm_q(r.result) is not None:  # (run's layout: physical/e_q, or e_q_summary above 32 agents)
+            views.append(rrb.TimeSeriesView(origin=f"/{v}/physical", name=f"{lab}: physical error e_q = q - q^d",
+                                            contents=[f"+ /{v}/physical/e_q", f"+ /{v}/physical/e_q_summary"]))
         if r.result.s is not None:
             views.append(rrb.TimeSeriesView(origin=f"/{v}/sliding", name=f"{lab}: s"))
         views.append(rrb.TimeSeriesView(origin=f"/{v}/inputs/T_a", name=f"{lab}: inputs T_a"))
@@ -371,7 +432,9 @@ def _blueprint(runs: list[Run]):
         rrb.Vertical(
             rrb.Horizontal(
                 rrb.TimeSeriesView(origin="/compare/log10_max_abs_e", name="log10 max |e| (all runs)"),
-                rrb.TimeSeriesView(origin="/compare/max_abs_e", name="max |e| [m] (all runs)"),
+                rrb.TimeSeriesView(origin="/compare/log10_max_abs_e_q", name="log10 max |e_q| (all runs)"),
+                rrb.TimeSeriesView(origin="/compare/max_abs_e", name=f"max |e| [{unit}] (all runs)"),
+                rrb.TimeSeriesView(origin="/compare/max_abs_e_q", name=f"max |e_q| [{unit}] (all runs)"),
             ),
             rrb.Horizontal(*columns),
             row_shares=[1, 3],
@@ -392,7 +455,8 @@ def write_outputs(outs, source, runs: list[Run], *, rerun: bool = True) -> dict:
     stem = outs.stem
     title = f"{stem}: " + " vs ".join(r.variant.name for r in runs)
     outs.write(".compare.png", lambda p: plot_error_norms(p, runs, title))
-    outs.write(".compare.md", lambda p: p.write_text(f"# {title}\n\n{markdown_table(runs)}\n"))
+    outs.write(".compare.md", lambda p: p.write_text(f"# {title}\n\n{units_line(runs).strip()}\n\n"
+                                                     f"{markdown_table(runs)}\n"))
     if rerun:
         outs.write(".compare.rrd", lambda p: write_recording(p, runs, f"{stem}.compare"))
     doc = json_document(source, runs)
