@@ -83,6 +83,16 @@ def error(message: str) -> None:
     print(f"error: {message}", file=sys.stderr)
 
 
+def compile_note_lines(scenario) -> list[str]:
+    """What MuJoCo's compiler warned of (a deprecated attribute) in the scenario's agent file
+    and its ``estimate.model`` file, one line each, ``note: FILE: NOTE``: the notes ``run``,
+    ``validate``, ``compare`` and ``identify`` print on stderr."""
+    lines = [f"note: {scenario.agents.model}: {n}" for n in scenario.agents.info.compile_notes]
+    est = scenario.estimate
+    lines += [f"note: {est.model}: {n}" for n in est.compile_notes]
+    return list(dict.fromkeys(lines))
+
+
 def json_safe(value):
     """Non-finite floats (a diverged run's effort, say) become JSON null."""
     if isinstance(value, dict):

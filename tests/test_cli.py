@@ -533,3 +533,25 @@ def test_log_every_says_the_metrics_are_over_the_recorded_rows(tmp_path, capsys)
     assert "recorded_rows_note" not in exact and "recorded_every_steps" not in exact
     # what the note warns of: the spike at t = 0 weighs 20 steps (here 1.32x the effort of every step)
     assert coarse["control_effort"] > 1.2 * exact["control_effort"], (coarse["control_effort"], exact["control_effort"])
+
+
+def test_an_estimate_model_files_compile_warnings_are_the_same_notes(tmp_path):
+    """An ``estimate.model`` file is compiled (and checked) as an agent file is: what MuJoCo's
+    compiler warned of in it is printed by run and validate as the agent file's notes are, one
+    line naming that file, and nothing of Python's warning print leaks."""
+    est = tmp_path / "stm.xml"
+    est.write_text(SETTOTALMASS)
+    note = ("the agent file uses compiler attribute 'settotalmass', which MuJoCo deprecates (it will be removed "
+            "in a future release)")
+    where = ["--set", f'estimate.model="{est}"']
+    p_val = _cli("validate", SEED_FILE, *where)
+    p_run = _cli("run", SEED_FILE, *where, "--set", "duration=0.05", "--out", tmp_path / "o", "--no-rerun",
+                 "--no-plot")
+    for p in (p_val, p_run):
+        assert p.returncode == 0, p.stderr
+        assert "UserWarning" not in p.stderr and "agents.py" not in p.stderr, p.stderr
+        lines = [ln for ln in p.stderr.splitlines() if "settotalmass" in ln]
+        assert len(lines) == 1 and lines[0].startswith(f"note: {est}: {note}"), p.stderr
+    quiet = _cli("run", SEED_FILE, *where, "--set", "duration=0.05", "--out", tmp_path / "o", "--no-rerun",
+                 "--no-plot", "--quiet")
+    assert quiet.returncode == 0 and "settotalmass" not in quiet.stderr, quiet.stderr

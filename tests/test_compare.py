@@ -216,3 +216,19 @@ def test_the_png_draws_e_q_beside_e(monkeypatch, tmp_path):
         np.testing.assert_array_equal(line.get_ydata(), np.abs(r.result.e_q).max(axis=(1, 2)))
     for r, line in zip(runs, left.get_lines()):
         np.testing.assert_array_equal(line.get_ydata(), np.abs(r.result.e).max(axis=(1, 2)))
+
+
+def test_compile_warnings_of_the_variants_files_are_runs_notes_once(tmp_path):
+    """Every variant's estimate.model file here is one file with a deprecated compiler
+    attribute: compare prints run's one-line note of it once, not once per variant."""
+    from test_cli import SETTOTALMASS
+
+    est = tmp_path / "stm.xml"
+    est.write_text(SETTOTALMASS)
+    p = _cli("compare", COMPARE, "--controllers", "ct,smc_sat", "--out", tmp_path / "o", "--no-rerun",
+             "--set", "duration=0.05", "--set", f'estimate.model="{est}"')
+    assert p.returncode == 0, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if "settotalmass" in ln]
+    assert len(lines) == 1 and lines[0].startswith(f"note: {est}: the agent file uses compiler attribute "
+                                                   "'settotalmass'"), p.stderr
+    assert "UserWarning" not in p.stderr, p.stderr

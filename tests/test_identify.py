@@ -112,3 +112,39 @@ def test_identify_table_in_the_file_is_read_and_stripped(tmp_path):
     assert sc.name == "seed_ch6_ct"
     _, exp = identify.load(path, duration=0.25)
     assert exp.duration == 0.25
+
+
+SETTOTALMASS = """<mujoco>
+  <compiler settotalmass="3"/>
+  <worldbody><body><joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>
+    <geom size=".1" mass="1"/></body></worldbody>
+  <actuator><motor joint="x"/><motor joint="y"/></actuator>
+</mujoco>
+"""
+STM_NOTE = ("the agent file uses compiler attribute 'settotalmass', which MuJoCo deprecates (it will be removed "
+            "in a future release)")
+
+
+def _stm_scenario(tmp_path):
+    agent = tmp_path / "stm.xml"
+    agent.write_text(SETTOTALMASS)
+    path = tmp_path / "stm.toml"
+    path.write_text(CT.read_text().replace('model = "point_mass"', 'model = "stm.xml"'))
+    return agent, path
+
+
+def test_identify_prints_the_agent_files_compile_warnings_as_runs_notes(tmp_path):
+    """identify compiles the agent file again and again (its candidate model, in mujoco.sysid's
+    rollouts too): what MuJoCo's compiler warns of is the note `run` prints, once, naming the
+    file; none of Python's warning prints (a source file and line) leaks, and --quiet prints none."""
+    agent, path = _stm_scenario(tmp_path)
+    p = subprocess.run([sys.executable, "-m", "formation_mj", "identify", str(path), "--out", str(tmp_path / "o"),
+                        "--duration", "0.3"], capture_output=True, text=True, env=dict(os.environ), timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "UserWarning" not in p.stderr and ".compile()" not in p.stderr, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if "settotalmass" in ln]
+    assert len(lines) == 1 and lines[0].startswith(f"note: {agent}: {STM_NOTE}"), p.stderr
+    q = subprocess.run([sys.executable, "-m", "formation_mj", "identify", str(path), "--out", str(tmp_path / "o"),
+                        "--duration", "0.3", "--quiet"], capture_output=True, text=True, env=dict(os.environ),
+                       timeout=300)
+    assert q.returncode == 0 and "settotalmass" not in q.stderr, q.stderr

@@ -242,9 +242,12 @@ def cmd_run(args) -> int:
 
 
 def _agent_notes(sc) -> None:
-    """What MuJoCo's compiler warned of in the agent file (a deprecated attribute), as notes."""
-    for note in sc.agents.info.compile_notes:
-        print(f"note: {sc.agents.model}: {note}", file=sys.stderr)
+    """What MuJoCo's compiler warned of in the agent file and the estimate.model file (a
+    deprecated attribute), as notes."""
+    from ..outputs import compile_note_lines
+
+    for line in compile_note_lines(sc):
+        print(line, file=sys.stderr)
 
 
 def check_memory(sc) -> None:

@@ -497,6 +497,11 @@ def cmd(args) -> int:
         check_memory(v.scenario)
     out = args.out
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr))
+    if log:  # what MuJoCo's compiler warned of in the variants' agent and estimate files, once each, as `run` says it
+        from ..outputs import compile_note_lines
+
+        for line in dict.fromkeys(x for v in variants for x in compile_note_lines(v.scenario)):
+            log(line)
     with OutputSet(out, stem, SUFFIXES) as outs:  # checked and locked before the first run
         runs = run_variants(variants, log=log)
         write_outputs(outs, args.scenario, runs, rerun=not args.no_rerun)

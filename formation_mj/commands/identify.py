@@ -264,13 +264,27 @@ def _hinge_inertia(model, q0, hinges):
     return [float(M[k, k]) for k in hinges]
 
 
-def estimate(scenario, rec, *, log=None):
-    """Identifies each agent's total mass (and hinge inertia); returns a list of dicts."""
+def estimate(scenario, rec, *, log=None, notes: list | None = None):
+    """Identifies each agent's total mass (and hinge inertia); returns a list of dicts.
+
+    ``notes``: a list that receives what MuJoCo's compiler warns of in the agent file, one line
+    each (the agent file is compiled here and in mujoco.sysid's rollouts, again and again: the
+    warnings are the file's ``compile_notes``, which the caller prints once, not Python's
+    print of each compile's source line)."""
+    from ..model.agents import compile_warnings
+
+    info = scenario.agents.info
+    notes = list(info.compile_notes) if notes is None else notes
+    with compile_warnings(notes, only=info.compile_notes):
+        return _estimate(scenario, rec, log, notes)
+
+
+def _estimate(scenario, rec, log, notes):
     sysid = _sysid()
     from ..model.agents import compile_spec, parse_agent
 
     info = scenario.agents.info
-    compiled = compile_spec(parse_agent(scenario.agents.model, scenario.agents.adaptation))
+    compiled = compile_spec(parse_agent(scenario.agents.model, scenario.agents.adaptation), notes=notes)
     hinges = [k for k, tp in enumerate(info.joint_types) if tp == "hinge"]
     na = info.n_act
     t = rec["t"]
@@ -290,7 +304,7 @@ def estimate(scenario, rec, *, log=None):
             params.add(sysid.Parameter("inertia_scale", nominal=1.0, min_value=INERTIA_RANGE[0], max_value=INERTIA_RANGE[1],
                                        modifier=lambda s, p: (state.__setitem__("inertia_scale", float(p.value[0])),
                                                               apply_inertials(s))))
-        model0 = spec.compile()
+        model0 = compile_spec(spec, notes=notes)
         d0 = mujoco.MjData(model0)
         initial_state = sysid.create_initial_state(model0, rec["q"][0, i], rec["qvel"][0, i], d0.act)
         # rollout convention: the sensors read after step k are those of the state before it,
@@ -353,7 +367,7 @@ def estimate(scenario, rec, *, log=None):
             state["mass"], state["inertia_scale"] = mass, scale
             spec_id = _agent_spec(scenario)
             apply_inertials(spec_id)
-            ident = _hinge_inertia(spec_id.compile(), rec["q"][0, i], hinges)
+            ident = _hinge_inertia(compile_spec(spec_id, notes=notes), rec["q"][0, i], hinges)
             d = mujoco.MjData(plant_model)
             d.qpos[lay.qpos_adr[i]] = rec["q"][0, i]
             mujoco.mj_forward(plant_model, d)
@@ -432,16 +446,22 @@ SUFFIXES = (".estimate.toml", ".identify.json")
 
 
 def cmd(args) -> int:
-    from ..outputs import EXIT_OK, OutputSet, json_safe
+    import sys
+
+    from ..outputs import EXIT_OK, OutputSet, compile_note_lines, json_safe
 
     scenario, exp = load(args.scenario, overrides=args.overrides, seed=args.seed, duration=args.duration)
     _sysid()
     out = args.out
     name = scenario.name
+    if not args.quiet:  # (as `run` prints them)
+        for line in compile_note_lines(scenario):
+            print(line, file=sys.stderr)
+    notes = list(scenario.agents.info.compile_notes)
     with OutputSet(out, name, SUFFIXES) as outs:  # checked and locked before the experiment
         rec = run_experiment(scenario, exp)
         try:
-            results = estimate(scenario, rec)
+            results = estimate(scenario, rec, notes=notes)
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
             raise FormationError(f"{args.scenario}: identify: mujoco.sysid could not fit the record "
                                  f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); try a smaller "
@@ -457,6 +477,8 @@ def cmd(args) -> int:
         outs.write(".identify.json", lambda p: p.write_text(json.dumps(json_safe(doc), indent=2, allow_nan=False,
                                                                        default=float)))
     if not args.quiet:
+        for note in notes[len(scenario.agents.info.compile_notes):]:  # (the compiles here warned of more)
+            print(f"note: {scenario.agents.model}: {note}", file=sys.stderr)
         print(f"{name}: identified {scenario.n} x {scenario.agents.info.path.stem} from a {exp.duration:g} s multisine "
               f"(seed {exp.seed}) -> {out}/{name}.estimate.toml, .identify.json")
         print(table(results))

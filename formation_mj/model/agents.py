@@ -810,15 +810,26 @@ def compile_spec(spec: mujoco.MjSpec, *, notes: list | None = None) -> mujoco.Mj
     if notes is None:
         with no_control_callback():
             return spec.compile()
+    with compile_warnings(notes), no_control_callback():
+        return spec.compile()
+
+
+@contextlib.contextmanager
+def compile_warnings(notes: list, *, only=None):
+    """Within it, the UserWarnings of MuJoCo's compiler are appended to ``notes`` as one line
+    each (:func:`compile_notes`, no line twice) instead of being shown; any other warning is
+    shown as it would have been.
+
+    ``only``: the notes to take (a block where a library compiles an agent file whose notes
+    are known, mujoco.sysid's rollouts: its other UserWarnings are not the compiler's)."""
     with warnings.catch_warnings(record=True) as caught:  # (the filters in force still apply)
-        with no_control_callback():
-            model = spec.compile()
-    for w in caught:
-        if issubclass(w.category, UserWarning):
-            notes.extend(n for n in compile_notes([w.message]) if n not in notes)
+        yield notes
+    for w in caught:  # (after the block: shown through the caller's filters)
+        lines = compile_notes([w.message]) if issubclass(w.category, UserWarning) else None
+        if lines is not None and (only is None or set(lines) <= set(only)):
+            notes.extend(n for n in lines if n not in notes)
         else:  # (not the compiler's: as it would have been shown)
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
-    return model
 
 
 _DEPRECATED = re.compile(r"^(?P<what>.+?) is deprecated(?: and will be removed in a future release)?"

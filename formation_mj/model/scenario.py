@@ -90,6 +90,8 @@ class EstimateConfig:
     masses: np.ndarray | None = None
     model: Path | None = None
     disturbance: float = 0.0  # F^ = disturbance * F ("unknown" 0, "known" 1)
+    #: what MuJoCo's compiler warned of in the ``model`` file (AgentInfo.compile_notes), printed as notes
+    compile_notes: tuple[str, ...] = ()
 
     @property
     def exact(self) -> bool:
@@ -720,7 +722,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     et = c.table(data, "estimate")
     ce = c.sub("estimate")
     est_masses = ce.array(et, "masses", (n,), what="one per agent", positive=True)
-    est_model = None
+    est_model, est_notes = None, ()
     if "model" in et:
         est_name = ce.string(et, "model")
         est_model = resolve_agent_path(est_name, base_dir)
@@ -733,10 +735,11 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         if est_info.dof != m or est_info.joint_types != info.joint_types:
             ce.fail("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "
                              f"{list(info.joint_types)}")
+        est_notes = est_info.compile_notes
     from ..maths import disturbances as dist_mod
 
     estimate = EstimateConfig(masses=est_masses, model=est_model,
-                              disturbance=dist_mod.parse_belief(et.get("disturbance"), ce))
+                              disturbance=dist_mod.parse_belief(et.get("disturbance"), ce), compile_notes=est_notes)
     disturbances = dist_mod.parse(data, source, Checker, n, m, timestep, seed)
     from ..maths import sensing as sensing_mod
 
