@@ -148,3 +148,14 @@ def test_identify_prints_the_agent_files_compile_warnings_as_runs_notes(tmp_path
                         "--duration", "0.3", "--quiet"], capture_output=True, text=True, env=dict(os.environ),
                        timeout=300)
     assert q.returncode == 0 and "settotalmass" not in q.stderr, q.stderr
+
+
+def test_an_agent_file_that_sets_its_total_mass_is_identified_all_the_same(tmp_path):
+    """<compiler settotalmass="3"> rescales the masses at every compile: of the candidate model
+    too, after the mass parameter set them, so every fit returned the file's 3 kg whatever the
+    agents weighed. The candidate's inertials are set explicitly (from the file as compiled,
+    3 kg), so the fit recovers the plant's masses to the noise-free tolerance (module docstring)."""
+    _, path = _stm_scenario(tmp_path)
+    sc, exp = identify.load(path, duration=1.0)
+    res = identify.estimate(sc, identify.run_experiment(sc, exp))
+    np.testing.assert_allclose([r["mass"] for r in res], TRUE, rtol=1e-6)

@@ -220,6 +220,10 @@ def _agent_spec(scenario):
     from ..model.builder import INTEGRATORS
 
     spec = parse_agent(scenario.agents.model, scenario.agents.adaptation)
+    # (a file's <compiler settotalmass> would rescale the masses the "mass" parameter sets at
+    # every compile, and the fit could not move: the inertials are set from the file as
+    # compiled, its total mass included, see _inertia_modifier)
+    spec.compiler.settotalmass = -1
     s = scenario.sim
     spec.option.timestep = s.timestep
     spec.option.integrator = INTEGRATORS[s.integrator]
