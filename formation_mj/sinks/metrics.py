@@ -26,6 +26,21 @@ def _trapz(y: np.ndarray, t: np.ndarray) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
+def from_time(t: np.ndarray, start: float) -> np.ndarray:
+    """(N,) bool: the rows at or after ``start`` (s) on the run's time grid. A recorded time is
+    MuJoCo's accumulated ``d.time``, which can fall a few ulps short of the nominal k dt (the seed's
+    row 650 is 6.499999999999906 s for 6.5): a start given as a round number (``[metrics] after``)
+    includes that row. The tolerance, 1e-9 relative (as the duration's check on the step grid), is
+    capped at a quarter of the smallest recorded interval, so it never reaches the row before."""
+    if not np.isfinite(start):
+        return t >= start
+    tol = 1e-9 * max(1.0, abs(float(start)))
+    if len(t) > 1:
+        gaps = np.diff(t)
+        tol = min(tol, 0.25 * float(gaps.min())) if gaps.min() > 0 else 0.0
+    return t >= start - tol
+
+
 def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
     """The first time after which max |err| stays below ``threshold`` (None: never)."""
     above = np.flatnonzero(err >= threshold)
@@ -69,7 +84,7 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     start = after if after is not None else default
     rule = ("metrics.after" if after is not None else "common_settling_time" if window is not None
             else "settling_time" if ts is not None else "last_20_percent")
-    w = t >= start
+    w = from_time(t, start)
     span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     T = result.T
     effort = _trapz((T ** 2).sum(axis=(1, 2)), t)
@@ -170,7 +185,7 @@ def physical_error(result: Result, threshold: float, w: np.ndarray, after: float
     ts = settling_time(t, eq, threshold)
     start = after if after is not None else (ts if ts is not None else t[0] + 0.8 * (t[-1] - t[0]))
     rule = "metrics.after" if after is not None else "settling_time_e_q" if ts is not None else "last_20_percent"
-    wq = t >= start
+    wq = from_time(t, start)
     out = {
         "max_abs_e_q": float(eq.max()),
         "max_abs_e_q_after": float(eq[w].max()) if w.any() else None,
