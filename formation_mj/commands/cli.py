@@ -282,8 +282,7 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
     finally:
         if bar:
             bar.close()
-    m = metrics_mod.compute(result, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration,
-                            scenario=sc, ctrl_range=plant.ctrl_range())
+    m = metrics_mod.metrics_of(result, sc, plant=plant)
     m["interrupted"] = result.interrupted is not None
     m["interrupted_time"] = result.interrupted
     if sc.output.log_every > 1:  # (the integrals are over the rows the run kept, not over every step)

@@ -415,3 +415,16 @@ def table(metrics: dict, title: str) -> str:
     if metrics.get("diverged"):
         lines.append(f"  DIVERGED at t = {metrics['diverged_time']:.4g} s: {metrics['diverged_reason']}")
     return "\n".join(lines)
+
+
+def metrics_of(result: Result, scenario, *, plant=None) -> dict:
+    """The metrics ``formation-mj run`` writes into ``NAME.json`` (its "metrics"), for a run of
+    ``scenario``: :func:`compute` with the scenario's ``[metrics]`` threshold and window, its
+    duration, and the actuators' ctrl ranges of ``plant`` (built from the scenario when None:
+    the saturation fractions need them). Public: ``formation_mj.metrics_of``."""
+    if plant is None:
+        from ..simulation.runner import build_plant
+
+        plant = build_plant(scenario)
+    return compute(result, threshold=scenario.metrics.threshold, after=scenario.metrics.after,
+                   duration=scenario.duration, scenario=scenario, ctrl_range=plant.ctrl_range())
