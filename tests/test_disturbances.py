@@ -88,6 +88,33 @@ def test_kick_rejection_figures():
     assert 0 < kick["recovery_time_q"] < 6.0
 
 
+def test_a_kick_on_agents_already_off_target_gives_the_recovery_to_their_pre_kick_level():
+    """With wrong believed masses the agents rest off target (a common offset from where the true
+    mass-weighted centre puts them) before the kick, so they never come back below the threshold:
+    the recovery to the pre-kick level (+ threshold) is the figure that says when the kick is over."""
+    q0 = [[0, 30], [0, 20], [0, 10], [0, 0]]
+    centre = float((MASSES * [30, 20, 10, 0]).sum() / MASSES.sum())
+    base = dict(duration=8.0, agents={"initial_positions": q0}, average={"coefficients": [[0.0], [centre]]},
+                disturbances=[{"kind": "kick", "impulse": [10.0, 0.0], "time": 2.0, "agents": [0]}])
+    sc, _, r = _run(seed(**base, estimate={"masses": [37.0, 24.0, 35.0, 9.0]}))
+    m = metrics.compute(r, threshold=1e-3, scenario=sc)
+    (kick,) = m["disturbance"]["kicks"]
+    before = (r.t < 2.0) & (r.t >= 1.0)
+    level = np.abs(r.e_q[before]).max()
+    assert kick["level_before_q"] == level > 0.01  # the wrong masses' offset
+    assert kick["recovery_time_q"] is None  # never below 1e-3: the offset stays
+    assert 0 < kick["recovery_time_q_to_level"] < 6.0
+    back = np.flatnonzero(r.t >= 2.0 + kick["recovery_time_q_to_level"])
+    assert np.abs(r.e_q[back]).max() < level + 1e-3
+    assert "to its pre-kick level" in metrics.table(m, "x")
+    # the exact model rests on target: the two recoveries agree
+    sc, _, r = _run(seed(**base))
+    (kick,) = metrics.compute(r, threshold=1e-3, scenario=sc)["disturbance"]["kicks"]
+    assert kick["level_before_q"] < 1e-9
+    assert abs(kick["recovery_time_q_to_level"] - kick["recovery_time_q"]) <= 0.011  # (at most a row apart)
+    assert "to its pre-kick level" not in metrics.table(metrics.compute(r, threshold=1e-3, scenario=sc), "x")
+
+
 def test_force_limits_clamp_the_actuators_and_are_reported():
     sc, plant, r = _run(seed(duration=10.0, agents={"force_limits": [200.0, 150.0]}))
     rng = plant.ctrl_range()

@@ -224,11 +224,19 @@ def min_agent_distance(q: np.ndarray, max_agents: int = 200) -> np.ndarray:
     return min_pair_distance(np.ascontiguousarray(q[:, :, :2], dtype=np.float64))
 
 
+PRE_KICK_S = 1.0  # the window before a kick whose max abs(e_q) is its level_before_q (s)
+
+
 def disturbance_rejection(result: Result, disturbances, threshold: float) -> dict:
     """Per kick: the peak of max abs(e_q) (where the agents are, q - q^d) until the next kick (or
     the end) and the time until it is back below ``threshold`` for good (None: never), the same
     two of the decomposed e (``peak_error``, ``recovery_time``); RMS of e_q and of e while
-    persistent disturbances act."""
+    persistent disturbances act.
+
+    A run whose agents sit off target before the kick (a wrong model's offset) can never come
+    back below ``threshold``: each kick also gives ``level_before_q``, max abs(e_q) over the
+    :data:`PRE_KICK_S` before it (or since the previous kick), and ``recovery_time_q_to_level``,
+    the time until max abs(e_q) stays below that level + ``threshold`` for good."""
     t = result.t
     err = row_max(np.abs(result.e))
     err_q = row_max(np.abs(result.e_q))
@@ -240,9 +248,15 @@ def disturbance_rejection(result: Result, disturbances, threshold: float) -> dic
         if not w.any():
             continue
         ts, ts_q = settling_time(t[w], err[w], threshold), settling_time(t[w], err_q[w], threshold)
-        rows.append({"time": tk, "agents": list(agents),
-                     "peak_error_q": float(err_q[w].max()), "recovery_time_q": None if ts_q is None else float(ts_q - tk),
-                     "peak_error": float(err[w].max()), "recovery_time": None if ts is None else float(ts - tk)})
+        row = {"time": tk, "agents": list(agents),
+               "peak_error_q": float(err_q[w].max()), "recovery_time_q": None if ts_q is None else float(ts_q - tk),
+               "peak_error": float(err[w].max()), "recovery_time": None if ts is None else float(ts - tk)}
+        before = (t < tk) & (t >= max(tk - PRE_KICK_S, kicks[k - 1][0] if k else -np.inf))
+        if before.any():
+            level = float(err_q[before].max())
+            ts_l = settling_time(t[w], err_q[w], level + threshold)
+            row.update(level_before_q=level, recovery_time_q_to_level=None if ts_l is None else float(ts_l - tk))
+        rows.append(row)
     mask = disturbances.active_mask(t)
     return {"kicks": rows,
             "rms_e_q_while_disturbed": float(np.sqrt(np.mean(result.e_q[mask] ** 2))) if mask.any() else None,
@@ -351,9 +365,14 @@ def _extra_rows(metrics: dict) -> list[str]:
     if dist:
         for k in dist["kicks"]:
             rec, peak = k.get("recovery_time_q", k["recovery_time"]), k.get("peak_error_q", k["peak_error"])
-            out.append(f"  {'kick at ' + format(k['time'], 'g') + ' s':<24} peak |e_q| {peak:.3g}, back below the "
-                       f"threshold {'never' if rec is None else format(rec, '.3g') + ' s'} later "
-                       f"(agents {', '.join(map(str, k['agents']))})")
+            line = (f"  {'kick at ' + format(k['time'], 'g') + ' s':<24} peak |e_q| {peak:.3g}, back below the "
+                    f"threshold {'never' if rec is None else format(rec, '.3g') + ' s'} later")
+            level = k.get("level_before_q")
+            if level is not None and rec is None:  # (off target before the kick already: back to that level?)
+                back = k["recovery_time_q_to_level"]
+                line += (f"; to its pre-kick level {level:.3g} (+ threshold) "
+                         f"{'never' if back is None else format(back, '.3g') + ' s later'}")
+            out.append(f"{line} (agents {', '.join(map(str, k['agents']))})")
         if dist.get("rms_e_q_while_disturbed") is not None:
             out.append(f"  {'RMS e_q while disturbed':<24} {dist['rms_e_q_while_disturbed']:.3g}")
         elif dist.get("rms_e_while_disturbed") is not None:
