@@ -336,6 +336,49 @@ def record_row(law, row, t, V, q, qdot, OUT, REC, RS):
                 REC[s_slot, row, i, a] = OUT[4, i, a]
 
 
+#: Slots of a run's step sums (:func:`step_sums`; float64, the law stage owns the array).
+SUMS_EFFORT, SUMS_TV, SUMS_TVA, SUMS_T0, SUMS_T1, SUMS_Y, SUMS_COUNT = range(7)
+SUMS_BEFORE = 8  # 8-11: effort, TV(T), TV(T_a) and the last time before the last boundary was added
+SUMS_SIZE = 12
+
+
+@njit(cache=True, inline="always")
+def step_sums(S, P, t, T, Ta):
+    """Adds the step boundary at time ``t`` with forces T, T_a (n, m) to the run's sums S
+    (SUMS_SIZE,): the trapezoid integral of y = sum_ij T_ij^2 over the boundary times, the
+    sums of |T - T_prev| and |T_a - T_a,prev| over every element (P (2, n, m): the previous
+    boundary's T and T_a, replaced here), the first and last time, the last y and the
+    boundaries counted; S[SUMS_BEFORE:] keeps the three sums and the last time as they were
+    before this boundary (a run cut one boundary earlier, see ``sim._step_sums``). Called at
+    every step boundary (not at the RK4 stages), with the T and T_a that row would record."""
+    n, m = T.shape
+    y = 0.0
+    dT = 0.0
+    dA = 0.0
+    for i in range(n):
+        for a in range(m):
+            x = T[i, a]
+            xa = Ta[i, a]
+            y += x * x
+            dT += abs(x - P[0, i, a])
+            dA += abs(xa - P[1, i, a])
+            P[0, i, a] = x
+            P[1, i, a] = xa
+    S[SUMS_BEFORE] = S[SUMS_EFFORT]
+    S[SUMS_BEFORE + 1] = S[SUMS_TV]
+    S[SUMS_BEFORE + 2] = S[SUMS_TVA]
+    S[SUMS_BEFORE + 3] = S[SUMS_T1]
+    if S[SUMS_COUNT] == 0.0:
+        S[SUMS_T0] = t
+    else:
+        S[SUMS_EFFORT] += 0.5 * (y + S[SUMS_Y]) * (t - S[SUMS_T1])
+        S[SUMS_TV] += dT
+        S[SUMS_TVA] += dA
+    S[SUMS_T1] = t
+    S[SUMS_Y] = y
+    S[SUMS_COUNT] += 1.0
+
+
 @njit(cache=True)
 def S_inv_T_rows(phi, T, out):
     """out[r] = S^-T T[r] for every row r of T (N, n, m), one constant phi."""
@@ -583,6 +626,7 @@ def warm_up() -> float:
     unhealthy(np.zeros(2), np.zeros(2), np.zeros(1), 1e8)
     # what the results, the metrics and the recording call afterwards (no frames: no C call)
     S_inv_T_rows(phi, np.zeros((1, n, m)), np.zeros((1, n, m)))
+    step_sums(np.zeros(SUMS_SIZE), np.zeros((2, n, m)), 0.0, np.zeros((n, m)), np.zeros((n, m)))  # (every law stage)
     min_pair_distance(np.zeros((1, 2, 2)))
     none = np.zeros(0, dtype=np.int64)
     kinematics_frames(0, 0, 0, np.zeros(2), np.zeros((1, 2)), none, np.zeros((1, 3)), np.zeros((1, 9)),
@@ -643,13 +687,13 @@ SLOTS = ("n", "m", "law", "switching", "hold", "step", "boundary", "row", "base"
          "P", "IX", "JX", "PH", "OUT", "REC", "RS", "F", "efp", "efv", "em", "ed", "eqpos", "eqvel",
          "D0", "DH", "applied", "mbuf", "hbuf", "data", "wtime",
          "inertia", "msrc", "nmsrc", "midx", "mdot", "mdbuf", "cbuf", "rbuf", "rne", "comvel", "holo", "msinv",
-         "phiwork")
+         "phiwork", "sums", "sumsprev")
 # The slots' indices, as names (numba freezes these module constants into the compiled code).
 (_N, _M, _LAW, _SWITCHING, _HOLD, _STEP, _BOUNDARY, _ROW, _BASE, _CHUNK, _MISS, _K, _NROWS, _QPOS, _QVEL,
  _ACT, _CTRL, _BIAS, _PASSIVE, _MM, _NOMDOT, _T0, _TH, _R0, _RH, _P, _IX, _JX, _PH, _OUT, _REC, _RS, _F,
  _EFP, _EFV, _EM, _ED, _EQPOS, _EQVEL, _D0, _DH, _APPLIED, _MBUF, _HBUF, _DATA, _WTIME,
  _INERTIA, _MSRC, _NMSRC, _MIDX, _MDOT, _MDBUF, _CBUF, _RBUF, _RNE, _COMVEL, _HOLO, _MSINV,
- _PHIWORK) = range(len(SLOTS))
+ _PHIWORK, _SUMS, _SUMSPREV) = range(len(SLOTS))
 # Values of the "inertia" slot: constant blocks (the "M" slot), or M_i(q) read at every stage from
 # the sparse M of the data that holds this stage's position pass: the plant's own (exact model, no
 # Mdot needed) or the evaluated model's (an estimate, or the plant model in its own data).
@@ -848,7 +892,8 @@ def _ct_diag_stage(C, n, m, q, act, h, minus, phi, ref, apply, need_ta, row, t):
     JX = carray(_ptr(C[_JX]), (2, m), np.int64)
     ctrl = carray(_ptr(C[_CTRL]), (n * m + m,), np.float64)
     boundary = row >= 0
-    # (T_a only when the held control needs it: constant inertia records T, and T_a is derived from it)
+    # (T_a when the held control needs it and at every boundary, for the step sums: constant inertia records T,
+    # and the rows' T_a is derived from it)
     V = _ct_diag(q, qdot, act, JX[0], h, minus, work[8], work[7], phi, ref, P[0], P[1], IX[0], IX[1], P[4], JX[1],
                  apply, need_ta, boundary, ctrl, OUT[0], OUT[1], OUT[2], OUT[3], work, (flags & 2) == 2,
                  (flags & 4) == 4)
@@ -937,7 +982,7 @@ def _control(m_ptr, d_ptr):
     hold = C[_HOLD]
     step = C[_STEP]
     apply = hold == 0 or (boundary and step % hold == 0)  # hold 0: continuous control
-    need_ta = apply and hold > 0
+    need_ta = (apply and hold > 0) or boundary  # (and T stored, T_a formed at every boundary: the step sums)
     F = carray(_ptr(C[_F]), (2,), np.float64)  # (boundary layer, disturbance belief)
     if C[_ED] != 0:  # an estimate model: its terms at this stage's state, as ModelTerms.evaluate
         # (no contacts, limits or equality constraints: see sim.simulate)
@@ -993,6 +1038,8 @@ def _control(m_ptr, d_ptr):
         return
     if C[_LAW] == CT and ((C[_SWITCHING] // 10) & 1) == 1 and not has_mdot:  # point masses: see _ct_diag_stage
         _ct_diag_stage(C, n, m, q, act, h_or_bias, minus, PH[0], ref, apply, need_ta, row, t)
+        if boundary and C[_SUMS] != 0:
+            _boundary_sums(C, n, m, t)
         return
     if _FAMILY == POINT_MASS_CT:  # not a point-mass context (family_of picks by the test above)
         C[_MISS] = 1
@@ -1006,6 +1053,17 @@ def _control(m_ptr, d_ptr):
           carray(_ptr(C[_OUT]), (14, n, m), np.float64),
           carray(_ptr(C[_REC]), (C[_K], C[_NROWS], n, m), np.float64),
           carray(_ptr(C[_RS]), (2 + 2 * m, C[_NROWS]), np.float64))
+    if boundary and C[_SUMS] != 0:
+        _boundary_sums(C, n, m, t)
+
+
+@njit(cache=True, inline="always")
+def _boundary_sums(C, n, m, t):
+    """:func:`step_sums` of the boundary the callback just took: T = OUT[1], T_a = OUT[0]
+    (formed at every boundary: ``need_ta``), into the ``sums`` and ``sumsprev`` slots' arrays."""
+    OUT = carray(_ptr(C[_OUT]), (14, n, m), np.float64)
+    step_sums(carray(_ptr(C[_SUMS]), (SUMS_SIZE,), np.float64), carray(_ptr(C[_SUMSPREV]), (2, n, m), np.float64),
+              t, OUT[1], OUT[0])
 
 
 def _family_function(family: int):

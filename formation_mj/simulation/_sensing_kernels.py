@@ -43,7 +43,7 @@ from ._kernels import _call_mj
 # the file whose hash is recorded here (then a change of this line invalidates them); else they
 # are compiled afresh in each process (correct, but ~25 s more at the first sensed run of a
 # process). tests/test_sensed_kernels.py fails, with the new value, until it is updated.
-KERNELS_SHA = "c83ca2803e2fe467"
+KERNELS_SHA = "a54131a22072c437"
 KERNELS_CURRENT = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16] == KERNELS_SHA
 calls_kernels = njit(cache=KERNELS_CURRENT)
 
@@ -335,13 +335,15 @@ I_REFILL = 10  # set by :func:`steps` when it stopped before a sample for want o
 @calls_kernels
 def steps(fn, m_addr, d_addr, C, k0, k1, log_every, qpos, qvel, act, limit, ints, warn_at, warn0, ncon_at, base,
           T0, R0, D0, IS, FS, q, qdot, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, PL, IX, JX, PH, OUT, M,
-          Minv, MS, MX, MD, RB, qLd, qLh, uctrl, work, REC, RS, HAT):
+          Minv, MS, MX, MD, RB, qLd, qLh, uctrl, work, REC, RS, HAT, SUMS, SUMSPREV):
     """Steps k0 .. k1-1 of a sensed run in compiled code (the step loop of
     :func:`formation_mj.simulation._kernels.step_loop`, with each step's boundary, :func:`boundary`,
     taken here before ``mj_step``; the integrator stages are the compiled callback's, with a
     context whose law is never applied). The reference and disturbance rows are those of the
     loaded chunk (``base``: its first step; T0, R0, D0 its boundary tables, D0 unused without
-    F^). Returns the step after which an event stopped it (as ``step_loop``), k1, or the step
+    F^). Every boundary is added to the run's step sums SUMS, SUMSPREV
+    (:func:`formation_mj.simulation._kernels.step_sums`: the held law's T, T_a in OUT[1], OUT[0]).
+    Returns the step after which an event stopped it (as ``step_loop``), k1, or the step
     before which it stopped for a noise refill (IS[I_REFILL] = 1, that step not taken)."""
     hold = IS[I_HOLD]
     for k in range(k0, k1):
@@ -359,6 +361,7 @@ def steps(fn, m_addr, d_addr, C, k0, k1, log_every, qpos, qvel, act, limit, ints
                         Fh[i, a] = Fd[i, a] * belief
             boundary(k, row, T0[j], IS, FS, q, qdot, act, ctrl, H, W, NZ, E, EF, eqpos, eqvel, bias, passive, R0[j],
                      PL, IX, JX, PH, OUT, M, Minv, MS, MX, MD, RB, qLd, qLh, uctrl, work, REC, RS, HAT)
+        _kernels.step_sums(SUMS, SUMSPREV, T0[k - base], OUT[1], OUT[0])
         C[_kernels._STEP] = k
         C[_kernels._BOUNDARY] = 0
         C[_kernels._ROW] = -1

@@ -46,6 +46,23 @@ class StepClock:
         return self.step
 
 
+class StepSums:
+    """The sums a run's integrated metrics need, added at every step boundary (not at the RK4
+    stages: only step-boundary states are points of the solution) whatever ``log_every``
+    records: ``sums`` (``_kernels.SUMS_SIZE``,) and ``prev`` (2, n, m), the arrays
+    :func:`formation_mj.simulation._kernels.step_sums` fills (the compiled callback's
+    ``sums`` and ``sumsprev`` slots point at them)."""
+
+    def __init__(self, n: int, m: int):
+        _kernels.warm_up()  # (its kernel loaded before the run: not part of the run's wall time)
+        self.sums = np.zeros(_kernels.SUMS_SIZE)
+        self.prev = np.zeros((2, n, m))
+
+    def add(self, t: float, T: np.ndarray, Ta: np.ndarray) -> None:
+        """Adds the boundary at time ``t`` with the forces T, T_a (n, m) its row would record."""
+        _kernels.step_sums(self.sums, self.prev, t, T, Ta)
+
+
 class SensedState:
     """The sensor and estimator of a run with sensing (:mod:`formation_mj.maths.sensing`): from the
     true q (n, m) to the estimates q^, qdot^ (n, m), and the law's state and model built from
@@ -98,6 +115,7 @@ class PythonStage:
         self.qpos, self.qvel, self.act, self.ctrl = d.qpos, d.qvel, d.act, d.ctrl  # views into d (d_ is d)
         self.q, self.qdot = self.qpos.reshape(n, m), self.qvel.reshape(n, m)
         self.Ta, self.T, self.qa, self.qa_dot = (np.zeros((n, m)) for _ in range(4))
+        self.step_sums = StepSums(n, m)
         self.const_D = None
         self.act_idx = layout.act_adr.ravel()
         self.rows_ix = np.arange(n)[:, None]
@@ -142,14 +160,19 @@ class PythonStage:
         t = d_.time
         # F(t) acts at every stage, whether or not the (held) control is recomputed here
         Fh = self.dist(step, t) if self.dist is not None else None
-        if not (apply or row >= 0):
-            return
-        ref = self.refs.at(step, t)
-        out, Dc = self._law(t, ref, D, terms, Fh, apply)
-        if apply:
-            self._apply(out, Dc, Fh)
-        if row >= 0:
-            self._record(row, t, ref, out)
+        if apply or row >= 0:
+            ref = self.refs.at(step, t)
+            out, Dc = self._law(t, ref, D, terms, Fh, apply)
+            if apply:
+                self._apply(out, Dc, Fh)
+            if row >= 0:
+                self._record(row, t, ref, out)
+        if boundary:
+            self.sum_boundary(t)
+
+    def sum_boundary(self, t: float) -> None:
+        """The step boundary at ``t`` into the run's :class:`StepSums` (T and T_a as a row records them)."""
+        self.step_sums.add(t, self.T, self.Ta)
 
     def _law(self, t: float, ref: np.ndarray, D, terms, Fh, apply: bool):
         """The law's output and the decomposition it used (the held ones between sensor samples)."""
@@ -218,6 +241,7 @@ class KernelStage:
         self.JX = np.stack([layout.ql_act, layout.ql_actuators])
         self.PH = np.zeros((2, n, m, m))
         self.OUT = np.zeros((14, n, m))
+        self.step_sums = StepSums(n, m)
         self.phi_W = plant.phi_W
         self.M_const = self._weights(plant)
         # Mdot only where the law reads it (sliding mode's Mdot_a, the report's phidot): with the
@@ -290,7 +314,10 @@ class KernelStage:
         holonomic = self.plant.holonomic
         if holonomic:
             _kernels.average_of(self.phi_W, self.q, self.qL_pos)
-        _kernels.stage(self.law, self.switching, Mdot is not self.no_mdot, apply, apply and hold > 0, row, t, self.bl,
-                       self.q, self.qdot, self.qL_pos if holonomic else self.act, self.ctrl, h_or_bias, minus, M, Mdot,
-                       self.refs.at(step, t), self.P, self.IX, self.JX, self.PH, self.OUT, self.rec.block,
-                       self.rec.scalars)
+        # (T stored and T_a formed at every boundary, as the compiled callback does: the step sums)
+        _kernels.stage(self.law, self.switching, Mdot is not self.no_mdot, apply, (apply and hold > 0) or boundary,
+                       row, t, self.bl, self.q, self.qdot, self.qL_pos if holonomic else self.act, self.ctrl, h_or_bias,
+                       minus, M, Mdot, self.refs.at(step, t), self.P, self.IX, self.JX, self.PH, self.OUT,
+                       self.rec.block, self.rec.scalars)
+        if boundary:
+            self.step_sums.add(t, self.OUT[1], self.OUT[0])

@@ -47,6 +47,13 @@ class Result:
         control_path: ``"compiled"`` when the compiled control callback
             (:mod:`formation_mj.simulation._native`) ran the law, ``"python"`` when the Python callback did;
             control_path_reason: None, or one line saying why the run took the Python callback.
+        log_every: the steps per recorded row (None: not known, e.g. a Result made by hand).
+        step_sums: None, or the sums of every step boundary up to the last the run reports
+            (``steps``), whatever ``log_every`` kept: ``control_effort`` (the trapezoid
+            integral of sum_ij T_ij^2 over the boundary times), ``total_variation_T`` and
+            ``total_variation_Ta`` (sum of |T_k - T_{k-1}| and |T_a,k - T_a,k-1| over every
+            element), ``t0``, ``t1`` (the first and last boundary's time) and ``steps``; what
+            :func:`formation_mj.sinks.metrics.compute` reads when ``log_every`` > 1.
 
     Runs of the compiled laws record only the state, the inputs, q_L and qdot_L during the
     run; ``qa``, ``qa_des``, ``e``, ``edot``, ``u`` and (for constant inertia) ``ua`` are
@@ -78,6 +85,8 @@ class Result:
         self.mujoco_warnings = ()
         self.control_path = control_path
         self.control_path_reason = control_path_reason
+        self.log_every = None
+        self.step_sums = None
 
     def __getattr__(self, name):
         # Only reached for attributes not set yet: the derived arrays.

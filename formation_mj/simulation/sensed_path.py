@@ -180,6 +180,8 @@ class SensedClock(_native.NativeClock):
         self.part.clock.before_step(k, row)
         if row >= 0 or k % self.hold == 0:  # else the Python stage would do what the compiled one does
             self.part(self.model, self.data)  # the boundary: MuJoCo's first forward pass sees this very state
+        else:  # (but for the held T, T_a in the step sums)
+            self.part.sum_boundary(self.data.time)
 
     def step_loop(self, *args) -> int:
         """The compiled step loop of :func:`formation_mj.simulation._kernels.step_loop` (same arguments

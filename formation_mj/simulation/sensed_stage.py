@@ -27,6 +27,7 @@ import numpy as np
 from . import _kernels, _native
 from . import _sensing_kernels as sk
 from ..compile_notice import compiling
+from .law_stage import StepSums
 
 #: noise samples drawn at a time (each (n, m)), fewer for large groups: about 8 MB at most
 CHUNK = 256
@@ -82,6 +83,7 @@ class SensedKernelStage:
         self.IX = np.stack([layout.act_adr, layout.act_dof]).astype(np.int64)
         self.JX = np.stack([np.arange(m), layout.ql_actuators, layout.ql_act]).astype(np.int64)
         self.PH, self.OUT = np.zeros((2, n, m, m)), np.zeros((14, n, m))
+        self.step_sums = StepSums(n, m)  # (T, T_a: OUT[1], OUT[0], the held law's)
         cd, integ = not plant.constant_M, not (plant.constant_M or plant.holonomic)
         mdot = cd and (law == _kernels.SMC or integ)
         self._terms(terms, cd, mdot)
@@ -197,6 +199,12 @@ class SensedKernelStage:
             if Fh is not None:
                 self.E[sk.E_FH] = Fh
             self.boundary(step, row, t, self.refs.at(step, t))
+        if boundary:
+            self.sum_boundary(t)
+
+    def sum_boundary(self, t: float) -> None:
+        """The step boundary at ``t`` into the run's step sums (the held law's T, T_a)."""
+        self.step_sums.add(t, self.OUT[1], self.OUT[0])
 
     def boundary(self, step: int, row: int, t: float, ref: np.ndarray) -> None:
         """The kernels' :func:`~formation_mj.simulation._sensing_kernels.boundary` at step ``step``."""
@@ -217,7 +225,8 @@ class SensedKernelStage:
                          self.qdot, self.ctrl, self.H, self.W, self.NZ, self.E, self.EF, self.terms_data.qpos,
                          self.terms_data.qvel, self.bias, self.passive, self.PL, self.IX, self.JX, self.PH, self.OUT,
                          self.M, self.Minv, self.MS, self.MX, self.MD, self.RB, self.qLd, self.qLh, self.uctrl,
-                         self.work, self.rec.block, self.rec.scalars, self.HAT)
+                         self.work, self.rec.block, self.rec.scalars, self.HAT, self.step_sums.sums,
+                         self.step_sums.prev)
             if not self.IS[sk.I_REFILL]:
                 return k
             self.refill()

@@ -247,7 +247,7 @@ def _native_context(part: KernelStage, plant, *, refs, dist, hold: int, est_fns)
     keep = dict(qpos=part.qpos, qvel=part.qvel, act=part.act, ctrl=part.ctrl, bias=terms_data.qfrc_bias,
                 passive=terms_data.qfrc_passive, M=part.M_const, nomdot=part.no_mdot, T0=refs.T0, TH=refs.TH,
                 R0=refs.R0, RH=refs.RH, P=part.P, IX=part.IX, JX=part.JX, PH=part.PH, OUT=part.OUT, REC=rec.block,
-                RS=rec.scalars, F=F)
+                RS=rec.scalars, F=F, sums=part.step_sums.sums, sumsprev=part.step_sums.prev)
     scalars = dict(n=n, m=m, law=part.law, switching=part.switching, hold=hold, base=-(chunk + 1), chunk=chunk,
                    K=rec.block.shape[0], N=rec.block.shape[1])
     if evaluated:
@@ -284,6 +284,8 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
     result.mujoco_warnings = distinct(plant.warnings + tuple(loop.notes))
     result.diverged = loop.diverged
     result.interrupted = loop.interrupted
+    result.log_every = timing.log_every
+    result.step_sums = _step_sums(stage, loop, timing)
     result.control_path = "python" if stage.clock.context is None else "compiled"
     result.control_path_reason = stage.gap
     result.wall_time = _time.perf_counter() - loop.start
@@ -291,6 +293,28 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
         stopped = loop.diverged is not None or loop.interrupted is not None  # (then the steps done)
         progress((loop.rows - 1) * timing.log_every if stopped else timing.nsteps, timing.nsteps)
     return result
+
+
+def _step_sums(stage: _Stage, loop: StepLoop, timing) -> dict | None:
+    """The run's step sums (:class:`formation_mj.simulation.law_stage.StepSums`) up to the last
+    step boundary the run reports (:attr:`Result.step_sums`): the end of the run, the step a
+    divergence was found after (its start is the last valid state), or for Ctrl-C the start of
+    the step it stopped in (the rows' "steps before it are complete"). The law stage may have
+    added one boundary more (Ctrl-C after it); then the sums before it. None where they do not
+    reach that boundary (Ctrl-C before the first one)."""
+    K = _kernels
+    step = stage.clock.step_now()
+    last = step if loop.diverged is not None else max(0, step - 1) if loop.interrupted is not None else timing.nsteps
+    S = stage.part.step_sums.sums
+    count = int(S[K.SUMS_COUNT])
+    if count == last + 1:
+        effort, tv, tv_a, t1 = S[K.SUMS_EFFORT], S[K.SUMS_TV], S[K.SUMS_TVA], S[K.SUMS_T1]
+    elif count == last + 2:
+        effort, tv, tv_a, t1 = S[K.SUMS_BEFORE:K.SUMS_BEFORE + 4]
+    else:
+        return None
+    return {"control_effort": float(effort), "total_variation_T": float(tv), "total_variation_Ta": float(tv_a),
+            "t0": float(S[K.SUMS_T0]), "t1": float(t1), "steps": int(last)}
 
 
 def _physical_phi(stage: _Stage, plant) -> np.ndarray:
