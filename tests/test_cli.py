@@ -516,20 +516,24 @@ def test_mujoco_compile_warnings_are_one_line_notes_of_the_file(tmp_path):
     assert quiet.returncode == 0 and "settotalmass" not in quiet.stderr, quiet.stderr
 
 
-def test_log_every_says_the_metrics_are_over_the_recorded_rows(tmp_path, capsys):
-    """With output.log_every = k > 1 the metrics see one row per k steps (the t = 0 force spike
-    counted as lasting k steps): the console and the JSON say so in one line; with k = 1 nothing."""
+def test_log_every_says_which_metrics_are_sampled_at_the_recorded_rows(tmp_path, capsys):
+    """With output.log_every = k > 1 the effort and TV(T) are still of every step (the law
+    stage's step sums) and the other figures are sampled at one row per k steps: the console and
+    the JSON say so in one line; with k = 1 nothing. (At k = 20 the rows alone would count the
+    t = 0 force spike as lasting 20 steps: 1.32x the effort of every step.)"""
     base = ["run", str(SEED_FILE), "--set", "duration=2", "--no-rerun", "--no-plot"]
     assert main(base + ["--out", str(tmp_path / "k1")]) == 0
     assert "recorded rows" not in capsys.readouterr().out
     assert main(base + ["--out", str(tmp_path / "k20"), "--set", "output.log_every=20"]) == 0
     out = capsys.readouterr().out
-    note = ("effort, RMS, TV(T), settling and saturation are over the recorded rows, every 20 steps (0.2 s, "
-            "output.log_every), not over every step: a fast transient (the t = 0 force spike) counts as lasting "
-            "20 steps; output.log_every = 1 gives the exact figures")
+    note = ("effort and TV(T) are of every step; settling times, maxima, bands, RMS and saturation are sampled at "
+            "the recorded rows, every 20 steps (0.2 s, output.log_every): a peak between two rows is missed and a "
+            "settling time is a row's time; output.log_every = 1 samples them at every step")
     assert f"\n  (note: {note})\n" in out, out
     exact, coarse = (json.loads((tmp_path / d / "seed_ch6_ct.json").read_text())["metrics"] for d in ("k1", "k20"))
     assert coarse["recorded_rows_note"] == note and coarse["recorded_every_steps"] == 20
     assert "recorded_rows_note" not in exact and "recorded_every_steps" not in exact
-    # what the note warns of: the spike at t = 0 weighs 20 steps (here 1.32x the effort of every step)
-    assert coarse["control_effort"] > 1.2 * exact["control_effort"], (coarse["control_effort"], exact["control_effort"])
+    assert exact["integrals_from"] == coarse["integrals_from"] == "every step"
+    # the same sums in another order (tests/test_metrics_log_every.py: round-off only)
+    for key in ("control_effort", "total_variation_T_per_s", "total_variation_Ta_per_s"):
+        assert coarse[key] == pytest.approx(exact[key], rel=1e-12, abs=0), key

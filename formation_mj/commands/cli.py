@@ -283,9 +283,9 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
                             scenario=sc, ctrl_range=plant.ctrl_range())
     m["interrupted"] = result.interrupted is not None
     m["interrupted_time"] = result.interrupted
-    if sc.output.log_every > 1:  # (the integrals are over the rows the run kept, not over every step)
+    if sc.output.log_every > 1:  # (the sampled figures are of the rows the run kept, not of every step)
         m["recorded_every_steps"] = sc.output.log_every
-        m["recorded_rows_note"] = recorded_rows_note(sc)
+        m["recorded_rows_note"] = recorded_rows_note(sc, m.get("integrals_from") == "every step")
     if result.interrupted is not None:  # NAME.partial.*: the earlier complete set stays as it was
         outs.divert_to_partial()
     outs.write(".npz", lambda p: np.savez(p, **result.arrays()))
@@ -321,12 +321,18 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
     return EXIT_OK
 
 
-def recorded_rows_note(sc) -> str:
-    """What ``output.log_every`` > 1 does to the metrics: they are figures of the recorded rows."""
+def recorded_rows_note(sc, exact_integrals: bool = True) -> str:
+    """What ``output.log_every`` > 1 does to the metrics: the effort and TV(T) are of every step
+    (the law stage's step sums, ``exact_integrals``), the other figures are sampled at the recorded rows."""
     k = sc.output.log_every
-    return (f"effort, RMS, TV(T), settling and saturation are over the recorded rows, every {k} steps "
-            f"({k * sc.sim.timestep:.6g} s, output.log_every), not over every step: a fast transient (the t = 0 "
-            f"force spike) counts as lasting {k} steps; output.log_every = 1 gives the exact figures")
+    every = f"every {k} steps ({k * sc.sim.timestep:.6g} s, output.log_every)"
+    if not exact_integrals:  # (a run without step sums: the integrals are the rows' too)
+        return (f"effort, RMS, TV(T), settling and saturation are over the recorded rows, {every}, not over every "
+                f"step: a fast transient (the t = 0 force spike) counts as lasting {k} steps; output.log_every = 1 "
+                "gives the exact figures")
+    return (f"effort and TV(T) are of every step; settling times, maxima, bands, RMS and saturation are sampled at "
+            f"the recorded rows, {every}: a peak between two rows is missed and a settling time is a row's time; "
+            "output.log_every = 1 samples them at every step")
 
 
 def _simulated(sc, result) -> str:

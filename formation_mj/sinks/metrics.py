@@ -1,6 +1,10 @@
 """Run metrics: error levels, settling, effort and chattering, computed from a Result.
 
-All figures use the recorded step-boundary rows only. ``e`` errors are in decomposed
+The figures use the recorded step-boundary rows, except the integrated ones (control effort,
+TV(T), TV(T_a)) of a run that records every k-th boundary only (``output.log_every`` = k > 1):
+those come from the sums the law stage adds at every step boundary (:attr:`Result.step_sums`),
+so they are the figures of every step whatever k (``integrals_from``); with k = 1 they are
+computed from the rows, which are every step. ``e`` errors are in decomposed
 coordinates (row 0 = e_L, rows 1.. = e_E); ``e_q`` ones are the physical errors q - q^d per
 agent and joint (:class:`formation_mj.simulation.sim.Result`).
 
@@ -71,10 +75,7 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
             else "settling_time" if ts is not None else "last_20_percent")
     w = t >= start
     span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
-    T = result.T
-    effort = _trapz((T ** 2).sum(axis=(1, 2)), t)
-    tv = float(np.abs(np.diff(T, axis=0)).sum()) / span if span > 0 else 0.0
-    tv_a = float(np.abs(np.diff(result.ua, axis=0)).sum()) / span if span > 0 else 0.0
+    effort, tv, tv_a, integrals_from = _integrals(result, t, span)
     out = {
         "max_abs_e_L": float(eL.max()),
         "max_abs_e_E": float(eE.max()),
@@ -91,6 +92,7 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         "control_effort": effort,
         "total_variation_T_per_s": tv,
         "total_variation_Ta_per_s": tv_a,
+        "integrals_from": integrals_from,
         "wall_time_s": result.wall_time,
         "real_time_factor": (span / result.wall_time) if result.wall_time > 0 else None,
         "diverged": result.diverged is not None,
@@ -137,6 +139,25 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         if not getattr(module, "REFERENCE", True):
             out["tracks_reference"] = False
     return out
+
+
+def _integrals(result: Result, t: np.ndarray, span: float) -> tuple[float, float, float, str]:
+    """(control effort, TV(T) per s, TV(T_a) per s, where they come from): from the rows when
+    they are every step (``log_every`` = 1: exactly as ever), from the run's step sums when it
+    recorded every k-th step only and has them ("every step" either way), else from the rows
+    ("recorded rows": a Result without step sums, made by hand)."""
+    every = getattr(result, "log_every", None)
+    sums = getattr(result, "step_sums", None)
+    if every is not None and every > 1 and sums is not None:
+        width = sums["t1"] - sums["t0"]
+        per_s = (lambda x: x / width) if width > 0 else (lambda x: 0.0)
+        return (sums["control_effort"], per_s(sums["total_variation_T"]), per_s(sums["total_variation_Ta"]),
+                "every step")
+    T = result.T
+    effort = _trapz((T ** 2).sum(axis=(1, 2)), t)
+    tv = float(np.abs(np.diff(T, axis=0)).sum()) / span if span > 0 else 0.0
+    tv_a = float(np.abs(np.diff(result.ua, axis=0)).sum()) / span if span > 0 else 0.0
+    return effort, tv, tv_a, "every step" if every == 1 else "recorded rows"
 
 
 def _own_error(result: Result, scenario):
