@@ -9,7 +9,9 @@
 
 Both read the step index and the boundary flag from a :class:`StepClock` that the step loop
 sets before each ``mj_step``, the reference from a :class:`~formation_mj.simulation.sources.ReferenceTable`,
-and write their rows into a recorder (:mod:`formation_mj.simulation.recorder`). Shapes: n agents, m DOFs.
+and write their rows into a recorder (:mod:`formation_mj.simulation.recorder`). At every step
+boundary, recorded or not, both add T and T_a to the run's :class:`StepSums` (the integrated
+metrics of every step whatever ``log_every``). Shapes: n agents, m DOFs.
 """
 
 from __future__ import annotations

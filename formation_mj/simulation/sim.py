@@ -24,7 +24,8 @@ Recording. The first control callback of each ``mj_step`` runs at the step bound
 (MuJoCo's step starts with a full forward pass), so that is where row k is recorded: state,
 decomposed coordinates, reference, errors and the control applied over the step. Intermediate
 RK4 stage states are not points of the solution and are never recorded. The last row (t_N)
-comes from one extra forward pass after the loop.
+comes from one extra forward pass after the loop. Every boundary, recorded or not (``log_every``),
+is also added to the law stage's step sums (effort, TV(T), TV(T_a): ``Result.step_sums``).
 """
 
 from __future__ import annotations
