@@ -398,6 +398,10 @@ def _extra_rows(metrics: dict) -> list[str]:
             out.append(f"  {'RMS e_q while disturbed':<24} {dist['rms_e_q_while_disturbed']:.3g}")
         elif dist.get("rms_e_while_disturbed") is not None:
             out.append(f"  {'RMS e while disturbed':<24} {dist['rms_e_while_disturbed']:.3g}")
+    if metrics.get("agent_overlap"):
+        from .overlap import overlap_line
+
+        out.append(overlap_line(metrics["agent_overlap"]))
     col = metrics.get("collisions")
     if col is not None:
         out.append(f"  {'contact steps':<24} {col['steps']} ({len(col['pairs'])} agent pairs touched)")
@@ -466,5 +470,12 @@ def metrics_of(result: Result, scenario, *, plant=None) -> dict:
         from ..simulation.runner import build_plant
 
         plant = build_plant(scenario)
-    return compute(result, threshold=scenario.metrics.threshold, after=scenario.metrics.after,
-                   duration=scenario.duration, scenario=scenario, ctrl_range=plant.ctrl_range())
+    out = compute(result, threshold=scenario.metrics.threshold, after=scenario.metrics.after,
+                  duration=scenario.duration, scenario=scenario, ctrl_range=plant.ctrl_range())
+    if "min_agent_distance" in out and not scenario.sim.contacts:  # (with contacts on: "collisions")
+        from .overlap import agent_overlap
+
+        hit = agent_overlap(plant, result, min_agent_distance(result.q))
+        if hit is not None:
+            out["agent_overlap"] = hit
+    return out
