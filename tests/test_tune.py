@@ -158,3 +158,24 @@ def test_physical_objective_terms_read_the_agents_own_error():
     assert objective_value(parse_objective("max_e_q + 2*band_e_q"), vals) == 0.27
     missing = metric_values(base, 10.0)
     assert missing["max_e_q"] == missing["band_e_q"] == float("inf") and missing["settling_e_q"] == 10.0
+
+
+def test_tune_prints_the_agent_files_compile_notes_as_run_does(tmp_path):
+    """An agent file MuJoCo's compiler warns of (a deprecated settotalmass) is noted once, in the
+    line run prints (`note: FILE: ...`), with no Python warning print; --quiet prints none."""
+    agent = tmp_path / "stm.xml"
+    agent.write_text('<mujoco><compiler settotalmass="3"/><worldbody><body><joint name="x" type="slide" '
+                     'axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/><geom size=".1" mass="1"/></body>'
+                     '</worldbody><actuator><motor joint="x"/><motor joint="y"/></actuator></mujoco>')
+    scen = tmp_path / "s.toml"
+    scen.write_text(CT.read_text().replace('model = "point_mass"', 'model = "stm.xml"'))
+    args = ("tune", scen, "--params", "controller.kp", "--objective", "ise", "--budget", "2", "--set",
+            "duration=0.2")
+    p = _cli(*args, "--out", tmp_path / "a")
+    assert p.returncode == 0, p.stderr
+    notes = [ln for ln in p.stderr.splitlines() if "settotalmass" in ln]
+    assert len(notes) == 1 and notes[0].startswith(f"note: {agent}: the agent file uses compiler attribute "
+                                                   "'settotalmass'"), p.stderr
+    assert "UserWarning" not in p.stderr, p.stderr
+    q = _cli(*args, "--out", tmp_path / "b", "--quiet")
+    assert q.returncode == 0 and "settotalmass" not in q.stderr, q.stderr

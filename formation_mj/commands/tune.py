@@ -549,6 +549,11 @@ def cmd(args) -> int:
     *_, base = prepare(args.scenario, args.params, args.objective, bounds=args.bounds, overrides=args.overrides)
     check_memory(base, concurrent=args.workers)  # --workers runs at once
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr))
+    if log is not None:  # what MuJoCo's compiler warned of in the agent / estimate.model file, as run says it
+        from ..outputs import compile_note_lines
+
+        for line in compile_note_lines(base):
+            log(line)
     with OutputSet(args.out, base.name, SUFFIXES) as outs:  # checked and locked before the first run
         res = tune(args.scenario, args.params, args.objective, budget=args.budget, seed=args.seed,
                    max_force=args.max_force, bounds=args.bounds, overrides=args.overrides, workers=args.workers,
