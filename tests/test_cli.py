@@ -96,6 +96,28 @@ def test_metrics_table_header_gives_each_row_s_unit():
                       "DOFs rad, rad/s, (N m)^2 s, N m/s)"), header
 
 
+def test_metrics_table_header_gives_the_agents_units():
+    """The header's units are the agents' joints': m and N for slide joints, rad and N m for
+    hinges, both for agents with both (diff_drive: x, y, z slides, yaw and wheel hinges)."""
+    from formation_mj.sinks.metrics import table
+
+    header = lambda types: table({"rms_e": 1.0}, "x", joint_types=types).splitlines()[1]
+    assert header(("slide", "slide")) == ("  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T) per s "
+                                          "in N/s)")
+    assert header(("hinge",)) == ("  (errors in rad, s = edot + lambda e in rad/s; effort in (N m)^2 s, TV(T) per s "
+                                  "in N m/s)")
+    assert header(("slide", "slide", "hinge")) == table({"rms_e": 1.0}, "x").splitlines()[1]
+
+
+def test_run_prints_hinge_units_for_arms(tmp_path, capsys):
+    """arms_sync's agents are two-link arms (two hinges): its errors are angles, its inputs torques."""
+    assert main(["run", str(ROOT / "scenarios" / "arms_sync.toml"), "--out", str(tmp_path), "--set", "duration=0.1",
+                 "--no-rerun", "--no-plot"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    header = next(ln for ln in lines if ln.startswith("  (errors in"))
+    assert header == ("  (errors in rad, s = edot + lambda e in rad/s; effort in (N m)^2 s, TV(T) per s in N m/s)")
+
+
 def test_metrics_table_puts_each_note_next_to_its_rows():
     """The note on the law's own error sits above the e rows it explains, below the e_q rows
     (q - q^d, whatever the law); several targets print each target's time."""

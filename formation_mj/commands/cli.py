@@ -311,7 +311,8 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
     outs.write(".json", lambda p: p.write_text(json.dumps(doc, indent=2, allow_nan=False, default=float)))
     if not quiet:
         text = metrics_mod.table(m, f"{sc.name}: {sc.n} x {sc.agents.info.path.stem}, {sc.controller}, "
-                                    f"{_simulated(sc, result)} -> {out}/{outs.target}.*")
+                                    f"{_simulated(sc, result)} -> {out}/{outs.target}.*",
+                                 joint_types=sc.agents.info.joint_types)
         print(text if "recorded_rows_note" not in m else f"{text}\n  (note: {m['recorded_rows_note']})")
     if result.interrupted is not None:
         _error(f"{sc.name}: interrupted at t = {result.interrupted:.6g} s; the completed steps are in "

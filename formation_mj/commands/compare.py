@@ -47,6 +47,7 @@ import numpy as np
 
 from ..model.bundled import scenario_path
 from ..errors import ScenarioError
+from .. import units
 from ..maths.shape import row_max
 
 from ..model.scenario import REPLACEABLE, VARIANT_KEYS, VARIANT_RE, check_variants, variant_tables  # noqa: F401
@@ -239,17 +240,12 @@ def _kinds(runs: list[Run]) -> set:
 
 def error_unit(runs: list[Run]) -> str:
     """The errors' unit over the runs' agents: m (slide joints), rad (hinges) or both."""
-    kinds = _kinds(runs)
-    return "rad" if kinds == {"hinge"} else "m or rad" if "hinge" in kinds else "m"
+    return units.position_unit(_kinds(runs))
 
 
 def units_line(runs: list[Run]) -> str:
     """The console table's units, as ``run``'s table gives them, for the runs' joint types."""
-    kinds = _kinds(runs)
-    if kinds == {"hinge"}:
-        return "  (errors in rad, s = edot + lambda e in rad/s; effort in (N m)^2 s, TV(T_a) per s in N m/s)"
-    tail = "; for hinge DOFs rad, rad/s, (N m)^2 s, N m/s)" if "hinge" in kinds else ")"
-    return "  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T_a) per s in N/s" + tail
+    return units.units_line(_kinds(runs), tv="TV(T_a) per s")
 
 
 def control_path(result) -> tuple[str, str | None]:

@@ -371,10 +371,12 @@ def _extra_rows(metrics: dict) -> list[str]:
     return out
 
 
-def table(metrics: dict, title: str) -> str:
-    """A compact console table: what the thresholds are, then the rows the run has."""
-    lines = [title, "  (errors in m, s = edot + lambda e in m/s; effort in N^2 s, TV(T) per s in N/s; for hinge "
-                    "DOFs rad, rad/s, (N m)^2 s, N m/s)"]
+def table(metrics: dict, title: str, *, joint_types=None) -> str:
+    """A compact console table: its units (for the agents' ``joint_types``, AgentInfo's; None:
+    every unit named), what the thresholds are, then the rows the run has."""
+    from .. import units  # (here: this function is the only user in the module)
+
+    lines = [title, units.units_line(joint_types, tv="TV(T) per s")]
     if "max_distance_e_q" in metrics:
         lines.append("  (|e_q|: the largest coordinate of q - q^d; distance: the farthest agent's |q_i - q_i^d|)")
     if "hand_error_final" in metrics:  # lawton: its own coordinates are the hand points
