@@ -120,9 +120,8 @@ def test_fast_save_writes_the_pixels_savefig_writes(tmp_path):
 
 
 # -- the seed's run figure -----------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def seed_figure(tmp_path_factory):
-    scenario = formation_mj.load_scenario(SEED_FILE)
+def _draw(tmp_path_factory, scenario):
+    """Runs ``scenario`` and writes its figure twice: {fig (the first), result, metrics, paths, plant}."""
     plant = formation_mj.build_plant(scenario)
     result = formation_mj.run(scenario, plant=plant)
     m = metrics_mod.compute(result, threshold=scenario.metrics.threshold, after=scenario.metrics.after,
@@ -137,7 +136,13 @@ def seed_figure(tmp_path_factory):
             run_figure.write_run_figure(tmp / name, scenario, plant, result, m)
     finally:
         mp.undo()
-    return {"fig": figs[0], "result": result, "metrics": m, "paths": (tmp / "a.png", tmp / "b.png")}
+    return {"fig": figs[0], "result": result, "metrics": m, "paths": (tmp / "a.png", tmp / "b.png"),
+            "plant": plant}
+
+
+@pytest.fixture(scope="module")
+def seed_figure(tmp_path_factory):
+    return _draw(tmp_path_factory, formation_mj.load_scenario(SEED_FILE))
 
 
 def test_seed_figure_has_its_panels_titles_labels_and_legends(seed_figure):
@@ -150,9 +155,11 @@ def test_seed_figure_has_its_panels_titles_labels_and_legends(seed_figure):
         "formation in the group's frame: q_i - q_L (dots), desired slots (rings)",
         "fig. 6.5 over its whole range: |e|, log scale",
         "fig. 6.5: errors e", "figs. 6.6-6.8: inputs T_a", "the agents' inputs T_i"]
-    assert [ax.get_ylabel() for ax in axes[2:]] == ["|e|", "e", "T_a", "T_i"]
+    # point masses (x, y slides): lengths in m, forces in N
+    assert [ax.get_ylabel() for ax in axes[2:]] == ["|e| [m]", "e [m]", "T_a [N]", "T_i [N]"]
     assert all(ax.get_xlabel() == "t [s]" for ax in axes[2:])
-    assert axes[0].get_zlabel() == "t [s]"
+    assert (axes[0].get_xlabel(), axes[0].get_ylabel(), axes[0].get_zlabel()) == ("x [m]", "y [m]", "t [s]")
+    assert (axes[1].get_xlabel(), axes[1].get_ylabel()) == ("x - q_L [m] (snapshots shifted right)", "y - q_L [m]")
     log_legend = [t.get_text() for t in axes[2].get_legend().get_texts()]
     ts = seed_figure["metrics"]["settling_time"]
     start = seed_figure["metrics"]["steady_window_start"]
@@ -224,3 +231,14 @@ def test_seed_figure_png_is_deterministic_and_drawn(seed_figure):
     img = iio.imread(a)
     assert img.shape == (860, 1500, 3)
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 500
+
+
+# -- mixed joints ------------------------------------------------------------------------------
+def test_mixed_agents_axes_name_both_units(tmp_path_factory):
+    """planar_body_offset: x, y slides and a theta hinge."""
+    sc = formation_mj.load_scenario(ROOT / "scenarios" / "planar_bodies.toml", overrides=["duration=0.2"])
+    fig = _draw(tmp_path_factory, sc)["fig"]
+    axes = fig.axes
+    assert [ax.get_ylabel() for ax in axes[2:]] == ["|e| [m or rad]", "e [m or rad]", "T_a [N or N m]",
+                                                    "T_i [N or N m]"]
+    assert (axes[0].get_xlabel(), axes[0].get_ylabel()) == ("x [m]", "y [m]")

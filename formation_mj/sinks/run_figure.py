@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import units
 from ..maths import shape
 from .plots import SuperscriptLogFormatter, new_canvas, save, series_color, thin_lines
 
@@ -46,7 +47,9 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     """
     t = result.t
     n, m = result.q.shape[1:]
-    names = tuple(plant.info.joint_names)
+    names, dof_units = _dof_names(plant.info, m), _dof_units(plant.info.joint_types, m)
+    types = plant.info.joint_types
+    pos, force = units.position_unit(types), units.force_unit(types)
     snaps = snapshot_rows(t)
     qd = shape.desired_q(scenario, plant, result, snaps)
     rel, rel_des = shape.group_frame(result, qd, snaps)
@@ -58,15 +61,18 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     fig = new_canvas(15, 8.6)
     grid = fig.add_gridspec(2, 3, left=0.045, right=0.985, bottom=0.06, top=0.9, wspace=0.2, hspace=0.3)
     fig.suptitle(f"{scenario.name}: {n} x {scenario.agents.info.path.stem}, {scenario.controller}", fontsize=11)
-    _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, names)
-    _group_frame(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, names)
-    _log_errors(fig.add_subplot(grid[0, 2]), result, scenario, metrics)
-    _components(fig.add_subplot(grid[1, 0]), t, result.e, "e", "fig. 6.5: errors e", "e", names)
-    _components(fig.add_subplot(grid[1, 1]), t, result.ua, "T", "figs. 6.6-6.8: inputs T_a", "T_a", names)
+    axis = [f"{name} [{unit}]" for name, unit in zip(names, dof_units)]  # (m,) each coordinate, its unit
+    _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, axis)
+    _group_frame(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, names, dof_units)
+    _log_errors(fig.add_subplot(grid[0, 2]), result, scenario, metrics, f"|e| [{pos}]")
+    _components(fig.add_subplot(grid[1, 0]), t, result.e, "e", "fig. 6.5: errors e", f"e [{pos}]", names)
+    _components(fig.add_subplot(grid[1, 1]), t, result.ua, "T", "figs. 6.6-6.8: inputs T_a", f"T_a [{force}]",
+                names)
     if result.s is not None:
-        _components(fig.add_subplot(grid[1, 2]), t, result.s, "s", "fig. 6.9: sliding variable s", "s", names)
+        _components(fig.add_subplot(grid[1, 2]), t, result.s, "s", "fig. 6.9: sliding variable s",
+                    f"s [{units.rate_unit(types)}]", names)
     else:
-        _agent_inputs(fig.add_subplot(grid[1, 2]), t, result.T, names)
+        _agent_inputs(fig.add_subplot(grid[1, 2]), t, result.T, names, f"T_i [{force}]")
     save(fig, path, compress_level=1)  # (RGB at zlib level 1: half the encoding time of RGBA at 6, ~5% smaller)
 
 
@@ -81,11 +87,23 @@ def _title(ax, text: str) -> None:
     ax.set_title(text, fontsize=9, y=1.0 if below and not fmt.get_offset() else None)
 
 
-def _axis_names(names, m):
-    return [f"{names[k]} " if k < len(names) else f"q{k} " for k in range(min(m, 2))]
+def _dof_names(info, m: int) -> tuple[str, ...]:
+    """(m,) each DOF's name: its joint's (the DOF's label where joints have several DOFs),
+    q{k} where the agent file names none."""
+    names = tuple(info.joint_names) if len(info.joint_names) == m else tuple(getattr(info, "dof_labels", ()))
+    return tuple(names[k] if k < len(names) and names[k] else f"q{k}" for k in range(m))
 
 
-def _xyt(ax, result, qd, snaps, drawn, names) -> None:
+def _dof_units(joint_types, m: int) -> tuple[str, ...]:
+    """(m,) each DOF's coordinate unit from its joint's type (:func:`formation_mj.units.dof_position_units`);
+    the agents' units for every DOF where the types are not one per DOF."""
+    if len(joint_types) == m:
+        return units.dof_position_units(joint_types)
+    return (units.position_unit(joint_types),) * m
+
+
+def _xyt(ax, result, qd, snaps, drawn, axis) -> None:
+    """The 3-D panel: x-y-t trajectories of the first two coordinates (``axis``: their labels)."""
     t, q = result.t, result.q
     step = max(1, len(t) // 1500)
     rows = np.arange(0, len(t), step)
@@ -100,16 +118,15 @@ def _xyt(ax, result, qd, snaps, drawn, names) -> None:
         d = qd[f, drawn]
         ax.plot(d[:, 0], d[:, 1] if q.shape[2] > 1 else 0 * d[:, 0], np.full(len(drawn), t[k]),
                 color="0.45", lw=0.8, ls="--")
-    ax_names = _axis_names(names, q.shape[2])
-    ax.set_xlabel(ax_names[0])
-    ax.set_ylabel(ax_names[1] if len(ax_names) > 1 else "")
+    ax.set_xlabel(axis[0])
+    ax.set_ylabel(axis[1] if len(axis) > 1 else "")
     ax.set_zlabel("t [s]")
     ax.view_init(elev=22, azim=-60)
     ax.set_title("fig. 6.4: trajectories, formation at snapshots\n(dark: the agents' chain, dashed: desired)",
                  fontsize=9)
 
 
-def _group_frame(ax, t, snaps, rel, rel_des, drawn, names) -> None:
+def _group_frame(ax, t, snaps, rel, rel_des, drawn, names, dof_units) -> None:
     """The snapshots side by side in the group's frame, each shifted right by one width."""
     pts = np.concatenate([rel[:, drawn, :2].reshape(-1, 2), rel_des[:, drawn, :2].reshape(-1, 2)])
     width = max(float(np.ptp(pts[:, 0])), float(np.ptp(pts[:, 1])), 1e-6) * 1.35
@@ -124,14 +141,13 @@ def _group_frame(ax, t, snaps, rel, rel_des, drawn, names) -> None:
         ax.annotate(f"t = {t[k]:.3g} s", (dx + np.mean(d[:, 0]), float(pts[:, 1].max())), ha="center",
                     va="bottom", fontsize=8, xytext=(0, 4), textcoords="offset points")
     ax.set_aspect("equal", adjustable="datalim")
-    ax_names = _axis_names(names, rel.shape[2])
-    ax.set_xlabel(f"{ax_names[0]}- q_L (snapshots shifted right)")
-    ax.set_ylabel(f"{ax_names[1]}- q_L" if len(ax_names) > 1 else "")
+    ax.set_xlabel(f"{names[0]} - q_L [{dof_units[0]}] (snapshots shifted right)")
+    ax.set_ylabel(f"{names[1]} - q_L [{dof_units[1]}]" if len(names) > 1 else "")
     ax.set_title("formation in the group's frame: q_i - q_L (dots), desired slots (rings)", fontsize=9)
     ax.grid(True, alpha=0.3)
 
 
-def _log_errors(ax, result, scenario, metrics) -> None:
+def _log_errors(ax, result, scenario, metrics, ylabel: str) -> None:
     t = result.t
     k = 0
     floor = 10.0 ** shape.LOG_FLOOR  # log_error_lines floors there
@@ -153,7 +169,7 @@ def _log_errors(ax, result, scenario, metrics) -> None:
     ax.set_ylim(floor, None)
     ax.yaxis.set_major_formatter(SuperscriptLogFormatter())
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("|e|")
+    ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3, which="both")
     thin_lines(ax)
     _title(ax, "fig. 6.5 over its whole range: |e|, log scale")
@@ -181,7 +197,7 @@ def _components(ax, t, arr, sym, title, ylabel, names) -> None:
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)
 
 
-def _agent_inputs(ax, t, T, names) -> None:
+def _agent_inputs(ax, t, T, names, ylabel: str) -> None:
     N, n, m = T.shape
     if n <= MAX_LINES_AGENTS:
         for i in range(n):
@@ -191,7 +207,7 @@ def _agent_inputs(ax, t, T, names) -> None:
         ax.plot(t, np.abs(T).max(axis=(1, 2)), lw=0.9, color=series_color(0), label="max |T_i|")
         ax.plot(t, np.sqrt(np.mean(T ** 2, axis=(1, 2))), lw=0.9, color=series_color(1), label="rms T_i")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("T_i")
+    ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     thin_lines(ax)
     _title(ax, "the agents' inputs T_i")
