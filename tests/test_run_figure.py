@@ -4,7 +4,9 @@ extremes keeps its peaks and its floor, and that the fast PNG writer writes the 
 
 from __future__ import annotations
 
+import importlib.util
 import math
+from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
@@ -16,7 +18,7 @@ from formation_mj.sinks import metrics as metrics_mod
 from formation_mj.sinks import plots, run_figure
 from formation_mj.sinks.plots import m4_rows
 
-from conftest import ROOT
+from conftest import ROOT, seed
 
 SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
 SUP = str.maketrans("-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079")
@@ -233,7 +235,67 @@ def test_seed_figure_png_is_deterministic_and_drawn(seed_figure):
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 500
 
 
-# -- mixed joints ------------------------------------------------------------------------------
+# -- 1-DOF agents, mixed joints ------------------------------------------------------------------
+def _suite() -> Path:
+    """dm_control's suite folder, found without importing dm_control (its MJCF files only)."""
+    spec = importlib.util.find_spec("dm_control")
+    if spec is None:
+        pytest.fail("dm-control is not installed: it is in the test extra (pip install -e '.[test]')")
+    return Path(spec.submodule_search_locations[0]) / "suite"
+
+
+@pytest.fixture(scope="module")
+def pendulum_figure(tmp_path_factory):
+    """Three of dm_control's pendulums (one hinge each, upright at q = 0, a motor limited to
+    +-1 N m): the computed torque law asks for up to ~200 N m, the motors give 1 and gravity's
+    torque reaches 4.9 N m, so the pendulums fall away and their errors stay far above the threshold."""
+    d = seed(agents={"model": str(_suite() / "pendulum.xml"), "count": 3, "actuators": "torque",
+                     "base_positions": [[0, 0, 0], [1, 0, 0], [2, 0, 0]],
+                     "initial_positions": [[0.1], [-0.2], [0.3]], "_replace": True},
+             duration=2.0, sim={"timestep": 0.005, "integrator": "RK4", "gravity": [0, 0, -9.81]},
+             average={"kind": "polynomial", "coefficients": [[0.0, 0.1]], "_replace": True},
+             formation={"initial": [[0.2], [0.2]], "transitions": [], "_replace": True},
+             controller={"kind": "computed_torque", "kp": 100.0, "kv": 20.0, "_replace": True})
+    return _draw(tmp_path_factory, formation_mj.scenario_from_dict(d))
+
+
+def test_a_1dof_figure_draws_one_coordinate_and_invents_no_second(pendulum_figure):
+    fig, result = pendulum_figure["fig"], pendulum_figure["result"]
+    assert pendulum_figure["plant"].info.joint_names == ("hinge",) and result.q.shape[1:] == (3, 1)
+    axes = fig.axes
+    assert len(axes) == 6 and all(ax.name == "rectilinear" for ax in axes)  # no 3-D panel, no dummy axis
+    labels = [(ax.get_xlabel(), ax.get_ylabel()) for ax in axes]
+    assert labels[:2] == [("t [s]", "hinge [rad]"),
+                          ("agents 0-2 left to right, at each snapshot time", "hinge - q_L [rad]")]
+    # a hinge: angles in rad, torques in N m
+    assert [y for _, y in labels[2:]] == ["|e| [rad]", "e [rad]", "T_a [N m]", "T_i [N m]"]
+    assert not [lab for pair in labels for lab in pair if "q1" in lab or not lab]
+    assert axes[0].get_title().startswith("fig. 6.4: trajectories q_i(t)")
+    # the trajectories are q_i(t) against t; at each snapshot the agents and their desired q_i^d
+    t, q = result.t, result.q[..., 0]
+    for i, line in enumerate(axes[0].lines[:3]):
+        assert line.get_ydata().max() == q[:, i].max() and line.get_ydata().min() == q[:, i].min()
+        assert line.get_xdata()[0] == t[0] and line.get_xdata()[-1] == t[-1]
+    snaps = run_figure.snapshot_rows(t)
+    qd = shape.desired_q(None, pendulum_figure["plant"], result, snaps)
+    marks = axes[0].lines[3:]
+    assert len(marks) == 2 * len(snaps)
+    for f, k in enumerate(snaps):
+        np.testing.assert_array_equal(marks[2 * f].get_xdata(), np.full(3, t[k]))
+        np.testing.assert_array_equal(marks[2 * f].get_ydata(), qd[f, :, 0])
+        np.testing.assert_array_equal(marks[2 * f + 1].get_ydata(), q[k])
+    # the formation: q_i - q_L (dots) and q_i^d - q_L^d (rings) against the agent's index, per snapshot
+    rel, rel_des = shape.group_frame(result, qd, snaps)
+    dots, rings = axes[1].collections[1::2], axes[1].collections[0::2]
+    assert len(dots) == len(rings) == len(snaps)
+    for f in range(len(snaps)):
+        np.testing.assert_array_equal(dots[f].get_offsets(), np.c_[4 * f + np.arange(3), rel[f, :, 0]])
+        np.testing.assert_array_equal(rings[f].get_offsets(), np.c_[4 * f + np.arange(3), rel_des[f, :, 0]])
+    assert [tk.get_text() for tk in axes[1].get_xticklabels()] == [f"t = {t[k]:.3g} s" for k in snaps]
+    a, b = pendulum_figure["paths"]
+    assert a.read_bytes() == b.read_bytes()
+
+
 def test_mixed_agents_axes_name_both_units(tmp_path_factory):
     """planar_body_offset: x, y slides and a theta hinge."""
     sc = formation_mj.load_scenario(ROOT / "scenarios" / "planar_bodies.toml", overrides=["duration=0.2"])

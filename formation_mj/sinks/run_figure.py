@@ -62,8 +62,12 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     grid = fig.add_gridspec(2, 3, left=0.045, right=0.985, bottom=0.06, top=0.9, wspace=0.2, hspace=0.3)
     fig.suptitle(f"{scenario.name}: {n} x {scenario.agents.info.path.stem}, {scenario.controller}", fontsize=11)
     axis = [f"{name} [{unit}]" for name, unit in zip(names, dof_units)]  # (m,) each coordinate, its unit
-    _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, axis)
-    _group_frame(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, names, dof_units)
+    if m == 1:  # one coordinate: q_i(t) against t and q_i - q_L against the agent (no invented second axis)
+        _qt(fig.add_subplot(grid[0, 0]), result, qd, snaps, drawn, axis[0])
+        _group_line(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, f"{names[0]} - q_L [{dof_units[0]}]")
+    else:
+        _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, axis)
+        _group_frame(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, names, dof_units)
     _log_errors(fig.add_subplot(grid[0, 2]), result, scenario, metrics, f"|e| [{pos}]")
     _components(fig.add_subplot(grid[1, 0]), t, result.e, "e", "fig. 6.5: errors e", f"e [{pos}]", names)
     _components(fig.add_subplot(grid[1, 1]), t, result.ua, "T", "figs. 6.6-6.8: inputs T_a", f"T_a [{force}]",
@@ -143,6 +147,44 @@ def _group_frame(ax, t, snaps, rel, rel_des, drawn, names, dof_units) -> None:
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel(f"{names[0]} - q_L [{dof_units[0]}] (snapshots shifted right)")
     ax.set_ylabel(f"{names[1]} - q_L [{dof_units[1]}]" if len(names) > 1 else "")
+    ax.set_title("formation in the group's frame: q_i - q_L (dots), desired slots (rings)", fontsize=9)
+    ax.grid(True, alpha=0.3)
+
+
+def _qt(ax, result, qd, snaps, drawn, ylabel: str) -> None:
+    """1-DOF agents' trajectory panel: q_i(t) against t, and at each snapshot time the desired
+    q_i^d (rings) and the agents (dots)."""
+    t, q = result.t, result.q[..., 0]
+    for i in drawn:
+        ax.plot(t, q[:, i], color=series_color(i), lw=1.0)
+    for f, k in enumerate(snaps):
+        ax.plot(np.full(len(drawn), t[k]), qd[f, drawn, 0], ls="none", marker="o", ms=7, mfc="none",
+                mec="0.35", mew=1.0)
+        ax.plot(np.full(len(drawn), t[k]), q[k, drawn], ls="none", marker="o", ms=3, color="0.15")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    thin_lines(ax)
+    _title(ax, "fig. 6.4: trajectories q_i(t), formation at snapshots\n(dots: the agents, rings: desired q_i^d)")
+
+
+def _group_line(ax, t, snaps, rel, rel_des, drawn, ylabel: str) -> None:
+    """1-DOF agents' formation panel: q_i - q_L (dots) and q_i^d - q_L^d (rings) against the
+    agent's index i, the snapshots side by side (snapshot f at f (n + 1) + i)."""
+    n = rel.shape[1]
+    colors = [series_color(i) for i in drawn]
+    for f in range(len(snaps)):
+        x = f * (n + 1) + drawn
+        a, d = rel[f, drawn, 0], rel_des[f, drawn, 0]
+        ax.plot(x, d, color="0.6", lw=0.8, ls="--")
+        ax.plot(x, a, color="0.2", lw=0.9)
+        ax.scatter(x, d, s=60, facecolors="none", edgecolors=colors, lw=1.0)
+        ax.scatter(x, a, s=14, c=colors, zorder=3)
+    ax.set_xticks(np.arange(len(snaps)) * (n + 1) + (n - 1) / 2, [f"t = {t[k]:.3g} s" for k in snaps], fontsize=8)
+    ax.set_xlim(-1, len(snaps) * (n + 1) - 1)
+    ax.set_xlabel(f"agents 0-{n - 1} left to right, at each snapshot time" if n > 1
+                  else "agent 0, at each snapshot time")
+    ax.set_ylabel(ylabel)
     ax.set_title("formation in the group's frame: q_i - q_L (dots), desired slots (rings)", fontsize=9)
     ax.grid(True, alpha=0.3)
 
