@@ -102,6 +102,48 @@ def test_superscript_log_formatter_writes_matplotlibs_decades_in_plain_text():
     assert "$" not in f(1e-16)
 
 
+# -- the log panel's range -----------------------------------------------------------------------
+def test_log_range_is_a_decade_either_side_of_the_finite_values_and_marks():
+    y = np.array([np.nan, np.inf, 3e-4, 2.0, 0.0])  # a diverged run's NaN and inf, an exact zero: not drawn
+    assert shape.log_range([y], marks=[1e-3]) == (3e-4 / 10, 20.0)
+    assert shape.log_range([y], marks=[1e-6]) == (1e-6 / 10, 20.0)  # the threshold below the data
+    assert shape.log_range([y, np.array([[50.0]])]) == (3e-4 / 10, 500.0)
+    floor = 10.0 ** shape.LOG_FLOOR
+    assert shape.log_range([np.array([floor, 1.0])]) == (floor, 10.0)  # never below the floor
+    assert shape.log_range([np.array([np.nan])]) == (floor, 1.0)
+
+
+# -- the legend placed off the curves -----------------------------------------------------------
+def test_place_legend_finds_the_gap_between_curves_and_marks():
+    """Curves along the top and the bottom, a reference line across the middle: the legend's
+    default corners (upper/lower right) would cover a curve, and eight entries in one column
+    are taller than either free band, so the legend goes into a band in two columns."""
+    from matplotlib.path import Path as DrawnPath
+
+    fig = plots.new_canvas(5, 3)
+    ax = fig.add_subplot()
+    x = np.linspace(0, 10, 200)
+    curves = [ax.plot(x, np.full_like(x, v), label=f"at {v}")[0] for v in (0.9, 0.1)]
+    marks = [ax.axhline(0.5, label="a threshold")]
+    for k in range(5):
+        ax.plot([], [], label=f"entry {k}")
+    ax.set_xlim(0, 10)
+    ax.set_ylim(0, 1)
+    one_column = ax.legend(fontsize=7, loc="upper right")
+    fig.canvas.draw()
+    band = ax.transData.transform([(0, 0.5), (0, 0.9)])[:, 1]
+    assert one_column.get_window_extent().height > band[1] - band[0]  # (one column fits in no band)
+    legend = plots.place_legend(ax, curves, marks=marks, fontsize=7)
+    fig.canvas.draw()
+    box = legend.get_window_extent()
+    assert ax.get_legend() is legend and len(legend.get_texts()) == 8
+    assert box.height < band[1] - band[0]  # (so in two columns)
+    assert ax.get_window_extent().contains(box.x0, box.y0) and ax.get_window_extent().contains(box.x1, box.y1)
+    for line in curves + marks:
+        xy = line.get_transform().transform(np.c_[line.get_xdata(), line.get_ydata()])
+        assert box.count_contains(xy) == 0 and not DrawnPath(xy).intersects_bbox(box, filled=False), line.get_label()
+
+
 # -- the PNG writer ------------------------------------------------------------------------------
 def test_fast_save_writes_the_pixels_savefig_writes(tmp_path):
     fig = plots.new_canvas(4, 3)
@@ -201,7 +243,7 @@ def test_seed_figure_draws_every_series_to_its_peaks_and_floor(seed_figure):
         px_drawn = np.floor(log_ax.transData.transform(np.c_[line.get_xdata(), drawn])[:, 0])
         assert _column_extremes(px_drawn, drawn) == _column_extremes(px_full, y)
     assert min(y.min() for y in expected) == floor  # the seed's e_E reaches the floor ...
-    assert log_ax.get_ylim()[0] == floor  # ... and the axis goes down to it
+    assert log_ax.get_ylim() == (floor, 10 * max(y.max() for y in expected))  # ... and the axis goes down to it
 
 
 def test_seed_figure_log_axis_labels_are_its_decades(seed_figure):
@@ -235,7 +277,7 @@ def test_seed_figure_png_is_deterministic_and_drawn(seed_figure):
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 500
 
 
-# -- 1-DOF agents, mixed joints ------------------------------------------------------------------
+# -- 1-DOF agents, mixed joints, the log panel's range and legend -----------------------------------
 def _suite() -> Path:
     """dm_control's suite folder, found without importing dm_control (its MJCF files only)."""
     spec = importlib.util.find_spec("dm_control")
@@ -247,7 +289,7 @@ def _suite() -> Path:
 @pytest.fixture(scope="module")
 def pendulum_figure(tmp_path_factory):
     """Three of dm_control's pendulums (one hinge each, upright at q = 0, a motor limited to
-    +-1 N m): the computed torque law asks for up to ~200 N m, the motors give 1 and gravity's
+    +-1 N m): the computed torque law asks for up to ~120 N m, the motors give 1 and gravity's
     torque reaches 4.9 N m, so the pendulums fall away and their errors stay far above the threshold."""
     d = seed(agents={"model": str(_suite() / "pendulum.xml"), "count": 3, "actuators": "torque",
                      "base_positions": [[0, 0, 0], [1, 0, 0], [2, 0, 0]],
@@ -296,6 +338,26 @@ def test_a_1dof_figure_draws_one_coordinate_and_invents_no_second(pendulum_figur
     assert a.read_bytes() == b.read_bytes()
 
 
+def test_the_log_range_is_the_datas_and_the_legend_covers_no_curve(pendulum_figure):
+    """The pendulums' errors stay near 1 (never below 1e-2): the axis spans a decade either side
+    of what is drawn (the threshold line included), not down to the 1e-16 floor, and the legend
+    sits off the curves."""
+    fig, result, m = pendulum_figure["fig"], pendulum_figure["result"], pendulum_figure["metrics"]
+    ax = fig.axes[2]
+    drawn = [10.0 ** c for name, err, kind in shape.error_series(result)
+             for c in shape.log_error_lines(name, err, rows=kind, per_row_limit=0)[0].T]
+    lo = min(min(y.min() for y in drawn), m["settling_threshold"])
+    assert lo == 1e-3 and min(y.min() for y in drawn) > 1e-2
+    assert ax.get_ylim() == (lo / 10, 10 * max(y.max() for y in drawn))
+    from matplotlib.path import Path as DrawnPath
+
+    box = ax.get_legend().get_window_extent()
+    for line in ax.lines[:len(drawn)]:
+        xy = ax.transData.transform(np.c_[line.get_xdata(), line.get_ydata()])  # (pixels, as drawn)
+        assert box.count_contains(xy) == 0, line.get_label()
+        assert not DrawnPath(xy).intersects_bbox(box, filled=False), line.get_label()  # nor crosses it
+
+
 def test_mixed_agents_axes_name_both_units(tmp_path_factory):
     """planar_body_offset: x, y slides and a theta hinge."""
     sc = formation_mj.load_scenario(ROOT / "scenarios" / "planar_bodies.toml", overrides=["duration=0.2"])
@@ -303,4 +365,5 @@ def test_mixed_agents_axes_name_both_units(tmp_path_factory):
     axes = fig.axes
     assert [ax.get_ylabel() for ax in axes[2:]] == ["|e| [m or rad]", "e [m or rad]", "T_a [N or N m]",
                                                     "T_i [N or N m]"]
-    assert (axes[0].get_xlabel(), axes[0].get_ylabel()) == ("x [m]", "y [m]")
+    assert (axes[0].get_xlabel(), axes[0].get_ylabel()) == ("x [m]", "y [m]")  # the slides' own unit
+    assert (axes[1].get_xlabel(), axes[1].get_ylabel()) == ("x - q_L [m] (snapshots shifted right)", "y - q_L [m]")

@@ -122,3 +122,15 @@ def log_error_lines(name: str, err: np.ndarray, *, rows: str = "decomposed", per
             cols.extend(row_max(a[:, j]) for j in range(1, n))
             labels.extend(f"log10 max|{name}_E[{j}]|" for j in range(1, n))
     return log10_abs(np.stack(cols, axis=1)), labels
+
+
+def log_range(values, *, marks=(), floor: float = 10.0 ** LOG_FLOOR) -> tuple[float, float]:
+    """(lo, hi) of a log axis showing ``values`` (arrays, any shapes) and the levels ``marks``
+    (a threshold): a decade below the smallest positive finite one (not below ``floor``, where
+    :func:`log10_abs` floors) and a decade above the largest. (floor, 1) when there is none."""
+    parts = [np.ravel(np.asarray(v, dtype=np.float64)) for v in values] + [np.asarray(marks, dtype=np.float64)]
+    v = np.concatenate(parts)
+    v = v[np.isfinite(v) & (v > 0)]
+    if not v.size:
+        return floor, 1.0
+    return max(floor, float(v.min()) / 10), 10 * float(v.max())

@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.path import Path as DrawnPath
 from matplotlib.ticker import LogFormatterSciNotation
+from matplotlib.transforms import Bbox
 
 # Tableau 10, as in the rerun recordings.
 COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
@@ -124,3 +126,55 @@ def thin_lines(ax, *, dpi: float = DPI, factor: int = 2) -> None:
             continue
         rows = m4_rows(np.floor(left + (x - x0) / (x1 - x0) * width), y)
         line.set_data(x[rows], y[rows])
+
+
+def place_legend(ax, curves, *, marks=(), rows: int = 24, **kwargs):
+    """Adds ``ax``'s legend (``ax.legend(**kwargs)``, one column or two) where it covers no point
+    and crosses no segment of the lines ``curves`` and as few of the lines ``marks`` (reference
+    lines: a threshold, a time) as it can. The spots tried: the legend's box against the
+    axes' right, left and centre, ``rows`` heights from the top down (the first clear one in
+    that order; one column before two). Where every spot covers a curve, the one covering the
+    fewest (points + segments crossing). Call it once the axes' limits and position are final
+    and the curves are as they will be drawn (after :func:`thin_lines`). Returns the legend."""
+    renderer = ax.figure.canvas.get_renderer()
+    frame = ax.get_window_extent(renderer)
+    paths = [[_drawn_runs(line) for line in group] for group in (curves, marks)]
+    best = None
+    for ncol in (1, 2):
+        legend = ax.legend(ncols=ncol, loc="upper right", **kwargs)  # (its size; "best" would search)
+        size = legend.get_window_extent(renderer)
+        pad = renderer.points_to_pixels(legend.borderaxespad * legend.prop.get_size_in_points())
+        for box in _legend_spots(frame, size.width, size.height, rows, pad=pad):
+            score = tuple(sum(_covers(box, runs) for runs in group) for group in paths)
+            if best is None or score < best[0]:
+                best = (score, ncol, box)
+            if best[0] == (0, 0):
+                break
+        if best[0] == (0, 0):
+            break
+    _, ncol, box = best
+    anchor = ax.transAxes.inverted().transform((box.x0, box.y0))
+    return ax.legend(ncols=ncol, loc="lower left", bbox_to_anchor=tuple(anchor), borderaxespad=0, **kwargs)
+
+
+def _legend_spots(frame, width: float, height: float, rows: int, *, pad: float):
+    """The legend boxes (display pixels) :func:`place_legend` tries, in its order of preference."""
+    x0, x1 = frame.x0 + pad, frame.x1 - pad - width
+    y_top, y_bottom = frame.y1 - pad - height, frame.y0 + pad
+    for y in np.linspace(y_top, y_bottom, rows) if y_top > y_bottom else [y_top]:
+        for x in (x1, x0, (x0 + x1) / 2):
+            yield Bbox.from_bounds(x, y, width, height)
+
+
+def _drawn_runs(line) -> list:
+    """A line as drawn, in display pixels: its finite runs, each (k, 2) (a NaN breaks a line)."""
+    xy = line.get_transform().transform_path(line.get_path()).vertices
+    ok = np.isfinite(xy).all(axis=1)
+    edges = np.flatnonzero(np.diff(np.r_[False, ok, False].astype(np.int8)))
+    return [xy[a:b] for a, b in zip(edges[::2], edges[1::2])]
+
+
+def _covers(box, runs) -> int:
+    """How much of a drawn line the box covers: its points inside plus its runs that cross it."""
+    inside = sum(int(box.count_contains(xy)) for xy in runs)
+    return inside + sum(len(xy) > 1 and DrawnPath(xy).intersects_bbox(box, filled=False) for xy in runs)

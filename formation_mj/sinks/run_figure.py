@@ -10,9 +10,19 @@ Panels:
   desired slots q_i^d - q_L^d (rings), so the shape and its changes show at any scale;
 * log10-scale errors (fig. 6.5 across its whole range): max |.| over the L row and over the E
   rows of every error series of :func:`formation_mj.maths.shape.error_series`, with the settling
-  threshold, the settling time and the steady window;
+  threshold, the settling time and the steady window; the axis spans a decade either side of
+  the curves and the threshold (not below the 1e-16 floor), the legend sits where it covers no
+  curve (:func:`formation_mj.sinks.plots.place_legend`);
 * the error components, linear (fig. 6.5 left); the inputs T_a (figs. 6.6-6.8); the sliding
   variable s (fig. 6.9) for sliding mode, else the agents' inputs T_i.
+
+Agents with one DOF (a pendulum's hinge) have no second coordinate to draw: their first panel
+is q_i(t) against t, with the agents (dots) and their desired q_i^d (rings) at the snapshot
+times, and the second q_i - q_L against the agent's index, the snapshots side by side.
+
+Every axis names its unit from the agents' joint types (:mod:`formation_mj.units`): a
+coordinate in m (slide) or rad (hinge), errors and s in the agents' units ("m or rad" where
+they have both), inputs in N, N m or "N or N m".
 
 Above :data:`MAX_LINES_AGENTS` agents the per-coordinate panels show max |.| and RMS over the
 E rows instead, and at most :data:`MAX_DRAWN_AGENTS` trajectories are drawn (evenly chosen).
@@ -24,7 +34,7 @@ import numpy as np
 
 from .. import units
 from ..maths import shape
-from .plots import SuperscriptLogFormatter, new_canvas, save, series_color, thin_lines
+from .plots import SuperscriptLogFormatter, new_canvas, place_legend, save, series_color, thin_lines
 
 MAX_LINES_AGENTS = 8  # up to this many agents, one line per decomposed coordinate
 MAX_DRAWN_AGENTS = 40  # trajectories and snapshot chains drawn at most
@@ -190,32 +200,33 @@ def _group_line(ax, t, snaps, rel, rel_des, drawn, ylabel: str) -> None:
 
 
 def _log_errors(ax, result, scenario, metrics, ylabel: str) -> None:
+    """The errors' log panel, its range the data's (:func:`formation_mj.maths.shape.log_range`:
+    a decade either side of the curves and the threshold) and its legend off the curves."""
     t = result.t
-    k = 0
-    floor = 10.0 ** shape.LOG_FLOOR  # log_error_lines floors there
+    curves = []
     for name, err, kind in shape.error_series(result):
         values, labels = shape.log_error_lines(name, err, rows=kind, per_row_limit=0)
         for col, lab in zip(values.T, labels):
-            ax.semilogy(t, 10.0 ** col, lw=1.0, color=series_color(k), label=lab.removeprefix("log10 "))
-            k += 1
+            y = 10.0 ** col
+            curves += ax.semilogy(t, y, lw=1.0, color=series_color(len(curves)), label=lab.removeprefix("log10 "))
     thr = float(scenario.metrics.threshold)
-    ax.axhline(thr, color="k", lw=0.8, ls=":", label=f"settling threshold {thr:g}")
+    marks = [ax.axhline(thr, color="k", lw=0.8, ls=":", label=f"settling threshold {thr:g}")]
     if metrics:
         ts = metrics.get("settling_time")
         if ts is not None:
-            ax.axvline(ts, color="k", lw=0.8, ls="--", label=f"settling time {ts:.3g} s")
+            marks.append(ax.axvline(ts, color="k", lw=0.8, ls="--", label=f"settling time {ts:.3g} s"))
         start = metrics.get("steady_window_start")
         if start is not None:
             ax.axvspan(start, t[-1], color="0.5", alpha=0.08, lw=0,
                        label=f"steady window from {start:.3g} s")
-    ax.set_ylim(floor, None)
+    ax.set_ylim(*shape.log_range([c.get_ydata() for c in curves], marks=[thr]))
     ax.yaxis.set_major_formatter(SuperscriptLogFormatter())
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3, which="both")
     thin_lines(ax)
     _title(ax, "fig. 6.5 over its whole range: |e|, log scale")
-    ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
+    place_legend(ax, curves, marks=marks, fontsize=7, framealpha=0.85)
 
 
 def _components(ax, t, arr, sym, title, ylabel, names) -> None:
