@@ -1,7 +1,9 @@
 """Headless matplotlib helpers (the Agg canvas, no pyplot and no global backend state).
 
-Used by ``formation-mj compare`` (the error-norm overlay) and :mod:`formation_mj.commands.reproduce`
-(the report's figures). PNGs are written with a small palette-friendly DPI so they stay well
+Used by ``formation-mj run`` (:mod:`formation_mj.sinks.run_figure`), ``formation-mj compare`` (the
+error-norm overlay) and :mod:`formation_mj.commands.reproduce` (the report's figures): the canvas,
+the PNG writer, line thinning (:func:`thin_lines`) and a legend placed off the curves
+(:func:`place_legend`). PNGs are written with a small palette-friendly DPI so they stay well
 under 300 KB.
 """
 
