@@ -4,7 +4,9 @@ extremes keeps its peaks and its floor, and that the fast PNG writer writes the 
 
 from __future__ import annotations
 
+import importlib.util
 import math
+from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
@@ -16,7 +18,7 @@ from formation_mj.sinks import metrics as metrics_mod
 from formation_mj.sinks import plots, run_figure
 from formation_mj.sinks.plots import m4_rows
 
-from conftest import ROOT
+from conftest import ROOT, seed
 
 SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
 SUP = str.maketrans("-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079")
@@ -100,6 +102,48 @@ def test_superscript_log_formatter_writes_matplotlibs_decades_in_plain_text():
     assert "$" not in f(1e-16)
 
 
+# -- the log panel's range -----------------------------------------------------------------------
+def test_log_range_is_a_decade_either_side_of_the_finite_values_and_marks():
+    y = np.array([np.nan, np.inf, 3e-4, 2.0, 0.0])  # a diverged run's NaN and inf, an exact zero: not drawn
+    assert shape.log_range([y], marks=[1e-3]) == (3e-4 / 10, 20.0)
+    assert shape.log_range([y], marks=[1e-6]) == (1e-6 / 10, 20.0)  # the threshold below the data
+    assert shape.log_range([y, np.array([[50.0]])]) == (3e-4 / 10, 500.0)
+    floor = 10.0 ** shape.LOG_FLOOR
+    assert shape.log_range([np.array([floor, 1.0])]) == (floor, 10.0)  # never below the floor
+    assert shape.log_range([np.array([np.nan])]) == (floor, 1.0)
+
+
+# -- the legend placed off the curves -----------------------------------------------------------
+def test_place_legend_finds_the_gap_between_curves_and_marks():
+    """Curves along the top and the bottom, a reference line across the middle: the legend's
+    default corners (upper/lower right) would cover a curve, and eight entries in one column
+    are taller than either free band, so the legend goes into a band in two columns."""
+    from matplotlib.path import Path as DrawnPath
+
+    fig = plots.new_canvas(5, 3)
+    ax = fig.add_subplot()
+    x = np.linspace(0, 10, 200)
+    curves = [ax.plot(x, np.full_like(x, v), label=f"at {v}")[0] for v in (0.9, 0.1)]
+    marks = [ax.axhline(0.5, label="a threshold")]
+    for k in range(5):
+        ax.plot([], [], label=f"entry {k}")
+    ax.set_xlim(0, 10)
+    ax.set_ylim(0, 1)
+    one_column = ax.legend(fontsize=7, loc="upper right")
+    fig.canvas.draw()
+    band = ax.transData.transform([(0, 0.5), (0, 0.9)])[:, 1]
+    assert one_column.get_window_extent().height > band[1] - band[0]  # (one column fits in no band)
+    legend = plots.place_legend(ax, curves, marks=marks, fontsize=7)
+    fig.canvas.draw()
+    box = legend.get_window_extent()
+    assert ax.get_legend() is legend and len(legend.get_texts()) == 8
+    assert box.height < band[1] - band[0]  # (so in two columns)
+    assert ax.get_window_extent().contains(box.x0, box.y0) and ax.get_window_extent().contains(box.x1, box.y1)
+    for line in curves + marks:
+        xy = line.get_transform().transform(np.c_[line.get_xdata(), line.get_ydata()])
+        assert box.count_contains(xy) == 0 and not DrawnPath(xy).intersects_bbox(box, filled=False), line.get_label()
+
+
 # -- the PNG writer ------------------------------------------------------------------------------
 def test_fast_save_writes_the_pixels_savefig_writes(tmp_path):
     fig = plots.new_canvas(4, 3)
@@ -120,9 +164,8 @@ def test_fast_save_writes_the_pixels_savefig_writes(tmp_path):
 
 
 # -- the seed's run figure -----------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def seed_figure(tmp_path_factory):
-    scenario = formation_mj.load_scenario(SEED_FILE)
+def _draw(tmp_path_factory, scenario):
+    """Runs ``scenario`` and writes its figure twice: {fig (the first), result, metrics, paths, plant}."""
     plant = formation_mj.build_plant(scenario)
     result = formation_mj.run(scenario, plant=plant)
     m = metrics_mod.compute(result, threshold=scenario.metrics.threshold, after=scenario.metrics.after,
@@ -137,7 +180,13 @@ def seed_figure(tmp_path_factory):
             run_figure.write_run_figure(tmp / name, scenario, plant, result, m)
     finally:
         mp.undo()
-    return {"fig": figs[0], "result": result, "metrics": m, "paths": (tmp / "a.png", tmp / "b.png")}
+    return {"fig": figs[0], "result": result, "metrics": m, "paths": (tmp / "a.png", tmp / "b.png"),
+            "plant": plant}
+
+
+@pytest.fixture(scope="module")
+def seed_figure(tmp_path_factory):
+    return _draw(tmp_path_factory, formation_mj.load_scenario(SEED_FILE))
 
 
 def test_seed_figure_has_its_panels_titles_labels_and_legends(seed_figure):
@@ -150,9 +199,11 @@ def test_seed_figure_has_its_panels_titles_labels_and_legends(seed_figure):
         "formation in the group's frame: q_i - q_L (dots), desired slots (rings)",
         "fig. 6.5 over its whole range: |e|, log scale",
         "fig. 6.5: errors e", "figs. 6.6-6.8: inputs T_a", "the agents' inputs T_i"]
-    assert [ax.get_ylabel() for ax in axes[2:]] == ["|e|", "e", "T_a", "T_i"]
+    # point masses (x, y slides): lengths in m, forces in N
+    assert [ax.get_ylabel() for ax in axes[2:]] == ["|e| [m]", "e [m]", "T_a [N]", "T_i [N]"]
     assert all(ax.get_xlabel() == "t [s]" for ax in axes[2:])
-    assert axes[0].get_zlabel() == "t [s]"
+    assert (axes[0].get_xlabel(), axes[0].get_ylabel(), axes[0].get_zlabel()) == ("x [m]", "y [m]", "t [s]")
+    assert (axes[1].get_xlabel(), axes[1].get_ylabel()) == ("x - q_L [m] (snapshots shifted right)", "y - q_L [m]")
     log_legend = [t.get_text() for t in axes[2].get_legend().get_texts()]
     ts = seed_figure["metrics"]["settling_time"]
     start = seed_figure["metrics"]["steady_window_start"]
@@ -192,7 +243,7 @@ def test_seed_figure_draws_every_series_to_its_peaks_and_floor(seed_figure):
         px_drawn = np.floor(log_ax.transData.transform(np.c_[line.get_xdata(), drawn])[:, 0])
         assert _column_extremes(px_drawn, drawn) == _column_extremes(px_full, y)
     assert min(y.min() for y in expected) == floor  # the seed's e_E reaches the floor ...
-    assert log_ax.get_ylim()[0] == floor  # ... and the axis goes down to it
+    assert log_ax.get_ylim() == (floor, 10 * max(y.max() for y in expected))  # ... and the axis goes down to it
 
 
 def test_seed_figure_log_axis_labels_are_its_decades(seed_figure):
@@ -224,3 +275,95 @@ def test_seed_figure_png_is_deterministic_and_drawn(seed_figure):
     img = iio.imread(a)
     assert img.shape == (860, 1500, 3)
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 500
+
+
+# -- 1-DOF agents, mixed joints, the log panel's range and legend -----------------------------------
+def _suite() -> Path:
+    """dm_control's suite folder, found without importing dm_control (its MJCF files only)."""
+    spec = importlib.util.find_spec("dm_control")
+    if spec is None:
+        pytest.fail("dm-control is not installed: it is in the test extra (pip install -e '.[test]')")
+    return Path(spec.submodule_search_locations[0]) / "suite"
+
+
+@pytest.fixture(scope="module")
+def pendulum_figure(tmp_path_factory):
+    """Three of dm_control's pendulums (one hinge each, upright at q = 0, a motor limited to
+    +-1 N m): the computed torque law asks for up to ~120 N m, the motors give 1 and gravity's
+    torque reaches 4.9 N m, so the pendulums fall away and their errors stay far above the threshold."""
+    d = seed(agents={"model": str(_suite() / "pendulum.xml"), "count": 3, "actuators": "torque",
+                     "base_positions": [[0, 0, 0], [1, 0, 0], [2, 0, 0]],
+                     "initial_positions": [[0.1], [-0.2], [0.3]], "_replace": True},
+             duration=2.0, sim={"timestep": 0.005, "integrator": "RK4", "gravity": [0, 0, -9.81]},
+             average={"kind": "polynomial", "coefficients": [[0.0, 0.1]], "_replace": True},
+             formation={"initial": [[0.2], [0.2]], "transitions": [], "_replace": True},
+             controller={"kind": "computed_torque", "kp": 100.0, "kv": 20.0, "_replace": True})
+    return _draw(tmp_path_factory, formation_mj.scenario_from_dict(d))
+
+
+def test_a_1dof_figure_draws_one_coordinate_and_invents_no_second(pendulum_figure):
+    fig, result = pendulum_figure["fig"], pendulum_figure["result"]
+    assert pendulum_figure["plant"].info.joint_names == ("hinge",) and result.q.shape[1:] == (3, 1)
+    axes = fig.axes
+    assert len(axes) == 6 and all(ax.name == "rectilinear" for ax in axes)  # no 3-D panel, no dummy axis
+    labels = [(ax.get_xlabel(), ax.get_ylabel()) for ax in axes]
+    assert labels[:2] == [("t [s]", "hinge [rad]"),
+                          ("agents 0-2 left to right, at each snapshot time", "hinge - q_L [rad]")]
+    # a hinge: angles in rad, torques in N m
+    assert [y for _, y in labels[2:]] == ["|e| [rad]", "e [rad]", "T_a [N m]", "T_i [N m]"]
+    assert not [lab for pair in labels for lab in pair if "q1" in lab or not lab]
+    assert axes[0].get_title().startswith("fig. 6.4: trajectories q_i(t)")
+    # the trajectories are q_i(t) against t; at each snapshot the agents and their desired q_i^d
+    t, q = result.t, result.q[..., 0]
+    for i, line in enumerate(axes[0].lines[:3]):
+        assert line.get_ydata().max() == q[:, i].max() and line.get_ydata().min() == q[:, i].min()
+        assert line.get_xdata()[0] == t[0] and line.get_xdata()[-1] == t[-1]
+    snaps = run_figure.snapshot_rows(t)
+    qd = shape.desired_q(None, pendulum_figure["plant"], result, snaps)
+    marks = axes[0].lines[3:]
+    assert len(marks) == 2 * len(snaps)
+    for f, k in enumerate(snaps):
+        np.testing.assert_array_equal(marks[2 * f].get_xdata(), np.full(3, t[k]))
+        np.testing.assert_array_equal(marks[2 * f].get_ydata(), qd[f, :, 0])
+        np.testing.assert_array_equal(marks[2 * f + 1].get_ydata(), q[k])
+    # the formation: q_i - q_L (dots) and q_i^d - q_L^d (rings) against the agent's index, per snapshot
+    rel, rel_des = shape.group_frame(result, qd, snaps)
+    dots, rings = axes[1].collections[1::2], axes[1].collections[0::2]
+    assert len(dots) == len(rings) == len(snaps)
+    for f in range(len(snaps)):
+        np.testing.assert_array_equal(dots[f].get_offsets(), np.c_[4 * f + np.arange(3), rel[f, :, 0]])
+        np.testing.assert_array_equal(rings[f].get_offsets(), np.c_[4 * f + np.arange(3), rel_des[f, :, 0]])
+    assert [tk.get_text() for tk in axes[1].get_xticklabels()] == [f"t = {t[k]:.3g} s" for k in snaps]
+    a, b = pendulum_figure["paths"]
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_the_log_range_is_the_datas_and_the_legend_covers_no_curve(pendulum_figure):
+    """The pendulums' errors stay near 1 (never below 1e-2): the axis spans a decade either side
+    of what is drawn (the threshold line included), not down to the 1e-16 floor, and the legend
+    sits off the curves."""
+    fig, result, m = pendulum_figure["fig"], pendulum_figure["result"], pendulum_figure["metrics"]
+    ax = fig.axes[2]
+    drawn = [10.0 ** c for name, err, kind in shape.error_series(result)
+             for c in shape.log_error_lines(name, err, rows=kind, per_row_limit=0)[0].T]
+    lo = min(min(y.min() for y in drawn), m["settling_threshold"])
+    assert lo == 1e-3 and min(y.min() for y in drawn) > 1e-2
+    assert ax.get_ylim() == (lo / 10, 10 * max(y.max() for y in drawn))
+    from matplotlib.path import Path as DrawnPath
+
+    box = ax.get_legend().get_window_extent()
+    for line in ax.lines[:len(drawn)]:
+        xy = ax.transData.transform(np.c_[line.get_xdata(), line.get_ydata()])  # (pixels, as drawn)
+        assert box.count_contains(xy) == 0, line.get_label()
+        assert not DrawnPath(xy).intersects_bbox(box, filled=False), line.get_label()  # nor crosses it
+
+
+def test_mixed_agents_axes_name_both_units(tmp_path_factory):
+    """planar_body_offset: x, y slides and a theta hinge."""
+    sc = formation_mj.load_scenario(ROOT / "scenarios" / "planar_bodies.toml", overrides=["duration=0.2"])
+    fig = _draw(tmp_path_factory, sc)["fig"]
+    axes = fig.axes
+    assert [ax.get_ylabel() for ax in axes[2:]] == ["|e| [m or rad]", "e [m or rad]", "T_a [N or N m]",
+                                                    "T_i [N or N m]"]
+    assert (axes[0].get_xlabel(), axes[0].get_ylabel()) == ("x [m]", "y [m]")  # the slides' own unit
+    assert (axes[1].get_xlabel(), axes[1].get_ylabel()) == ("x - q_L [m] (snapshots shifted right)", "y - q_L [m]")

@@ -10,9 +10,19 @@ Panels:
   desired slots q_i^d - q_L^d (rings), so the shape and its changes show at any scale;
 * log10-scale errors (fig. 6.5 across its whole range): max |.| over the L row and over the E
   rows of every error series of :func:`formation_mj.maths.shape.error_series`, with the settling
-  threshold, the settling time and the steady window;
+  threshold, the settling time and the steady window; the axis spans a decade either side of
+  the curves and the threshold (not below the 1e-16 floor), the legend sits where it covers no
+  curve (:func:`formation_mj.sinks.plots.place_legend`);
 * the error components, linear (fig. 6.5 left); the inputs T_a (figs. 6.6-6.8); the sliding
   variable s (fig. 6.9) for sliding mode, else the agents' inputs T_i.
+
+Agents with one DOF (a pendulum's hinge) have no second coordinate to draw: their first panel
+is q_i(t) against t, with the agents (dots) and their desired q_i^d (rings) at the snapshot
+times, and the second q_i - q_L against the agent's index, the snapshots side by side.
+
+Every axis names its unit from the agents' joint types (:mod:`formation_mj.units`): a
+coordinate in m (slide) or rad (hinge), errors and s in the agents' units ("m or rad" where
+they have both), inputs in N, N m or "N or N m".
 
 Above :data:`MAX_LINES_AGENTS` agents the per-coordinate panels show max |.| and RMS over the
 E rows instead, and at most :data:`MAX_DRAWN_AGENTS` trajectories are drawn (evenly chosen).
@@ -22,8 +32,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import units
 from ..maths import shape
-from .plots import SuperscriptLogFormatter, new_canvas, save, series_color, thin_lines
+from .plots import SuperscriptLogFormatter, new_canvas, place_legend, save, series_color, thin_lines
 
 MAX_LINES_AGENTS = 8  # up to this many agents, one line per decomposed coordinate
 MAX_DRAWN_AGENTS = 40  # trajectories and snapshot chains drawn at most
@@ -46,7 +57,9 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     """
     t = result.t
     n, m = result.q.shape[1:]
-    names = tuple(plant.info.joint_names)
+    names, dof_units = _dof_names(plant.info, m), _dof_units(plant.info.joint_types, m)
+    types = plant.info.joint_types
+    pos, force = units.position_unit(types), units.force_unit(types)
     snaps = snapshot_rows(t)
     qd = shape.desired_q(scenario, plant, result, snaps)
     rel, rel_des = shape.group_frame(result, qd, snaps)
@@ -58,15 +71,22 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
     fig = new_canvas(15, 8.6)
     grid = fig.add_gridspec(2, 3, left=0.045, right=0.985, bottom=0.06, top=0.9, wspace=0.2, hspace=0.3)
     fig.suptitle(f"{scenario.name}: {n} x {scenario.agents.info.path.stem}, {scenario.controller}", fontsize=11)
-    _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, names)
-    _group_frame(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, names)
-    _log_errors(fig.add_subplot(grid[0, 2]), result, scenario, metrics)
-    _components(fig.add_subplot(grid[1, 0]), t, result.e, "e", "fig. 6.5: errors e", "e", names)
-    _components(fig.add_subplot(grid[1, 1]), t, result.ua, "T", "figs. 6.6-6.8: inputs T_a", "T_a", names)
-    if result.s is not None:
-        _components(fig.add_subplot(grid[1, 2]), t, result.s, "s", "fig. 6.9: sliding variable s", "s", names)
+    axis = [f"{name} [{unit}]" for name, unit in zip(names, dof_units)]  # (m,) each coordinate, its unit
+    if m == 1:  # one coordinate: q_i(t) against t and q_i - q_L against the agent (no invented second axis)
+        _qt(fig.add_subplot(grid[0, 0]), result, qd, snaps, drawn, axis[0])
+        _group_line(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, f"{names[0]} - q_L [{dof_units[0]}]")
     else:
-        _agent_inputs(fig.add_subplot(grid[1, 2]), t, result.T, names)
+        _xyt(fig.add_subplot(grid[0, 0], projection="3d"), result, qd, snaps, drawn, axis)
+        _group_frame(fig.add_subplot(grid[0, 1]), t, snaps, rel, rel_des, drawn, names, dof_units)
+    _log_errors(fig.add_subplot(grid[0, 2]), result, scenario, metrics, f"|e| [{pos}]")
+    _components(fig.add_subplot(grid[1, 0]), t, result.e, "e", "fig. 6.5: errors e", f"e [{pos}]", names)
+    _components(fig.add_subplot(grid[1, 1]), t, result.ua, "T", "figs. 6.6-6.8: inputs T_a", f"T_a [{force}]",
+                names)
+    if result.s is not None:
+        _components(fig.add_subplot(grid[1, 2]), t, result.s, "s", "fig. 6.9: sliding variable s",
+                    f"s [{units.rate_unit(types)}]", names)
+    else:
+        _agent_inputs(fig.add_subplot(grid[1, 2]), t, result.T, names, f"T_i [{force}]")
     save(fig, path, compress_level=1)  # (RGB at zlib level 1: half the encoding time of RGBA at 6, ~5% smaller)
 
 
@@ -81,11 +101,23 @@ def _title(ax, text: str) -> None:
     ax.set_title(text, fontsize=9, y=1.0 if below and not fmt.get_offset() else None)
 
 
-def _axis_names(names, m):
-    return [f"{names[k]} " if k < len(names) else f"q{k} " for k in range(min(m, 2))]
+def _dof_names(info, m: int) -> tuple[str, ...]:
+    """(m,) each DOF's name: its joint's (the DOF's label where joints have several DOFs),
+    q{k} where the agent file names none."""
+    names = tuple(info.joint_names) if len(info.joint_names) == m else tuple(getattr(info, "dof_labels", ()))
+    return tuple(names[k] if k < len(names) and names[k] else f"q{k}" for k in range(m))
 
 
-def _xyt(ax, result, qd, snaps, drawn, names) -> None:
+def _dof_units(joint_types, m: int) -> tuple[str, ...]:
+    """(m,) each DOF's coordinate unit from its joint's type (:func:`formation_mj.units.dof_position_units`);
+    the agents' units for every DOF where the types are not one per DOF."""
+    if len(joint_types) == m:
+        return units.dof_position_units(joint_types)
+    return (units.position_unit(joint_types),) * m
+
+
+def _xyt(ax, result, qd, snaps, drawn, axis) -> None:
+    """The 3-D panel: x-y-t trajectories of the first two coordinates (``axis``: their labels)."""
     t, q = result.t, result.q
     step = max(1, len(t) // 1500)
     rows = np.arange(0, len(t), step)
@@ -100,16 +132,15 @@ def _xyt(ax, result, qd, snaps, drawn, names) -> None:
         d = qd[f, drawn]
         ax.plot(d[:, 0], d[:, 1] if q.shape[2] > 1 else 0 * d[:, 0], np.full(len(drawn), t[k]),
                 color="0.45", lw=0.8, ls="--")
-    ax_names = _axis_names(names, q.shape[2])
-    ax.set_xlabel(ax_names[0])
-    ax.set_ylabel(ax_names[1] if len(ax_names) > 1 else "")
+    ax.set_xlabel(axis[0])
+    ax.set_ylabel(axis[1] if len(axis) > 1 else "")
     ax.set_zlabel("t [s]")
     ax.view_init(elev=22, azim=-60)
     ax.set_title("fig. 6.4: trajectories, formation at snapshots\n(dark: the agents' chain, dashed: desired)",
                  fontsize=9)
 
 
-def _group_frame(ax, t, snaps, rel, rel_des, drawn, names) -> None:
+def _group_frame(ax, t, snaps, rel, rel_des, drawn, names, dof_units) -> None:
     """The snapshots side by side in the group's frame, each shifted right by one width."""
     pts = np.concatenate([rel[:, drawn, :2].reshape(-1, 2), rel_des[:, drawn, :2].reshape(-1, 2)])
     width = max(float(np.ptp(pts[:, 0])), float(np.ptp(pts[:, 1])), 1e-6) * 1.35
@@ -124,40 +155,78 @@ def _group_frame(ax, t, snaps, rel, rel_des, drawn, names) -> None:
         ax.annotate(f"t = {t[k]:.3g} s", (dx + np.mean(d[:, 0]), float(pts[:, 1].max())), ha="center",
                     va="bottom", fontsize=8, xytext=(0, 4), textcoords="offset points")
     ax.set_aspect("equal", adjustable="datalim")
-    ax_names = _axis_names(names, rel.shape[2])
-    ax.set_xlabel(f"{ax_names[0]}- q_L (snapshots shifted right)")
-    ax.set_ylabel(f"{ax_names[1]}- q_L" if len(ax_names) > 1 else "")
+    ax.set_xlabel(f"{names[0]} - q_L [{dof_units[0]}] (snapshots shifted right)")
+    ax.set_ylabel(f"{names[1]} - q_L [{dof_units[1]}]" if len(names) > 1 else "")
     ax.set_title("formation in the group's frame: q_i - q_L (dots), desired slots (rings)", fontsize=9)
     ax.grid(True, alpha=0.3)
 
 
-def _log_errors(ax, result, scenario, metrics) -> None:
+def _qt(ax, result, qd, snaps, drawn, ylabel: str) -> None:
+    """1-DOF agents' trajectory panel: q_i(t) against t, and at each snapshot time the desired
+    q_i^d (rings) and the agents (dots)."""
+    t, q = result.t, result.q[..., 0]
+    for i in drawn:
+        ax.plot(t, q[:, i], color=series_color(i), lw=1.0)
+    for f, k in enumerate(snaps):
+        ax.plot(np.full(len(drawn), t[k]), qd[f, drawn, 0], ls="none", marker="o", ms=7, mfc="none",
+                mec="0.35", mew=1.0)
+        ax.plot(np.full(len(drawn), t[k]), q[k, drawn], ls="none", marker="o", ms=3, color="0.15")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    thin_lines(ax)
+    _title(ax, "fig. 6.4: trajectories q_i(t), formation at snapshots\n(dots: the agents, rings: desired q_i^d)")
+
+
+def _group_line(ax, t, snaps, rel, rel_des, drawn, ylabel: str) -> None:
+    """1-DOF agents' formation panel: q_i - q_L (dots) and q_i^d - q_L^d (rings) against the
+    agent's index i, the snapshots side by side (snapshot f at f (n + 1) + i)."""
+    n = rel.shape[1]
+    colors = [series_color(i) for i in drawn]
+    for f in range(len(snaps)):
+        x = f * (n + 1) + drawn
+        a, d = rel[f, drawn, 0], rel_des[f, drawn, 0]
+        ax.plot(x, d, color="0.6", lw=0.8, ls="--")
+        ax.plot(x, a, color="0.2", lw=0.9)
+        ax.scatter(x, d, s=60, facecolors="none", edgecolors=colors, lw=1.0)
+        ax.scatter(x, a, s=14, c=colors, zorder=3)
+    ax.set_xticks(np.arange(len(snaps)) * (n + 1) + (n - 1) / 2, [f"t = {t[k]:.3g} s" for k in snaps], fontsize=8)
+    ax.set_xlim(-1, len(snaps) * (n + 1) - 1)
+    ax.set_xlabel(f"agents 0-{n - 1} left to right, at each snapshot time" if n > 1
+                  else "agent 0, at each snapshot time")
+    ax.set_ylabel(ylabel)
+    ax.set_title("formation in the group's frame: q_i - q_L (dots), desired slots (rings)", fontsize=9)
+    ax.grid(True, alpha=0.3)
+
+
+def _log_errors(ax, result, scenario, metrics, ylabel: str) -> None:
+    """The errors' log panel, its range the data's (:func:`formation_mj.maths.shape.log_range`:
+    a decade either side of the curves and the threshold) and its legend off the curves."""
     t = result.t
-    k = 0
-    floor = 10.0 ** shape.LOG_FLOOR  # log_error_lines floors there
+    curves = []
     for name, err, kind in shape.error_series(result):
         values, labels = shape.log_error_lines(name, err, rows=kind, per_row_limit=0)
         for col, lab in zip(values.T, labels):
-            ax.semilogy(t, 10.0 ** col, lw=1.0, color=series_color(k), label=lab.removeprefix("log10 "))
-            k += 1
+            y = 10.0 ** col
+            curves += ax.semilogy(t, y, lw=1.0, color=series_color(len(curves)), label=lab.removeprefix("log10 "))
     thr = float(scenario.metrics.threshold)
-    ax.axhline(thr, color="k", lw=0.8, ls=":", label=f"settling threshold {thr:g}")
+    marks = [ax.axhline(thr, color="k", lw=0.8, ls=":", label=f"settling threshold {thr:g}")]
     if metrics:
         ts = metrics.get("settling_time")
         if ts is not None:
-            ax.axvline(ts, color="k", lw=0.8, ls="--", label=f"settling time {ts:.3g} s")
+            marks.append(ax.axvline(ts, color="k", lw=0.8, ls="--", label=f"settling time {ts:.3g} s"))
         start = metrics.get("steady_window_start")
         if start is not None:
             ax.axvspan(start, t[-1], color="0.5", alpha=0.08, lw=0,
                        label=f"steady window from {start:.3g} s")
-    ax.set_ylim(floor, None)
+    ax.set_ylim(*shape.log_range([c.get_ydata() for c in curves], marks=[thr]))
     ax.yaxis.set_major_formatter(SuperscriptLogFormatter())
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("|e|")
+    ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3, which="both")
     thin_lines(ax)
     _title(ax, "fig. 6.5 over its whole range: |e|, log scale")
-    ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
+    place_legend(ax, curves, marks=marks, fontsize=7, framealpha=0.85)
 
 
 def _components(ax, t, arr, sym, title, ylabel, names) -> None:
@@ -181,7 +250,7 @@ def _components(ax, t, arr, sym, title, ylabel, names) -> None:
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)
 
 
-def _agent_inputs(ax, t, T, names) -> None:
+def _agent_inputs(ax, t, T, names, ylabel: str) -> None:
     N, n, m = T.shape
     if n <= MAX_LINES_AGENTS:
         for i in range(n):
@@ -191,7 +260,7 @@ def _agent_inputs(ax, t, T, names) -> None:
         ax.plot(t, np.abs(T).max(axis=(1, 2)), lw=0.9, color=series_color(0), label="max |T_i|")
         ax.plot(t, np.sqrt(np.mean(T ** 2, axis=(1, 2))), lw=0.9, color=series_color(1), label="rms T_i")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("T_i")
+    ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     thin_lines(ax)
     _title(ax, "the agents' inputs T_i")
