@@ -66,6 +66,17 @@ def test_the_markdown_table(compared):
     lines = [x for x in (out / "seed_ch6.compare.md").read_text().splitlines() if x.startswith("|")]
     assert all(x.count("|") == len(VARIANTS) + 2 for x in lines)
     assert any(x.startswith("| steady-state band |") for x in lines)
+    # the physical error q - q^d as the console table has it: with a wrong model the decomposed e
+    # reads far below where the agents are, so e alone would mislead
+    labels = [x.split("|")[1].strip() for x in lines[2:]]
+    for row in ("max abs e_q", "max abs e_q after", "settling time e_q [s]", "steady band e_q"):
+        assert row in labels, row
+    by = {x.split("|")[1].strip(): x.split("|")[2:-1] for x in lines[2:]}
+    doc = json.loads((out / "seed_ch6.compare.json").read_text())
+    for k, r in enumerate(doc["runs"]):  # the cells are the run's metrics
+        assert float(by["max abs e_q after"][k]) == pytest.approx(r["metrics"]["max_abs_e_q_after"], rel=5e-3)
+    # the window of the steady band e_q is said, as on the console
+    assert "steady band e_q" in (out / "seed_ch6.compare.md").read_text().split("| metric")[0]
 
 
 def test_the_png_is_a_small_png(compared):

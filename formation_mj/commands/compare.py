@@ -30,7 +30,8 @@ as ``formation-mj run`` writes at the root) plus ``/compare/max_abs_e/VARIANT``,
 ``/compare/max_abs_e_q/VARIANT``, ``/compare/log10_max_abs_e_q/VARIANT`` (e_q = q - q^d, as
 ``run`` reports it); ``.json`` one entry per variant (its spec, the resolved scenario, its control
 path and the metrics of :mod:`formation_mj.sinks.metrics`); ``.md`` the metrics table in
-Markdown; ``.png`` the error norms max |e(t)| and max |e_q(t)| of all runs, each on a log axis.
+Markdown (the console's metric rows, e_q's among them); ``.png`` the error norms max |e(t)| and
+max |e_q(t)| of all runs, each on a log axis.
 """
 
 from __future__ import annotations
@@ -269,8 +270,9 @@ def _cell(metrics: dict, key: str, fmt: str) -> str:
     return fmt.format(v)
 
 
-# The physical error q - q^d (console table only: TABLE_ROWS is also the reproduction document's
-# comparison table, whose numbers stay put).
+# The physical error q - q^d, in the console and the Markdown table (so in the reproduction
+# document's comparison table too), after TABLE_ROWS: the keys reproduce.py stores and checks
+# stay TABLE_ROWS'.
 PHYSICAL_ROWS = [
     ("max abs e_q", "max_abs_e_q", "{:.3g}"),
     ("max abs e_q after", "max_abs_e_q_after", "{:.3g}"),
@@ -331,7 +333,7 @@ def _band_e_q_lines(runs: list[Run]) -> list[str]:
 def markdown_table(runs: list[Run]) -> str:
     head = ["metric"] + [f"{r.variant.label} (`{r.variant.name}`)" for r in runs]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(r) + " |" for r in table_rows(runs)]
+    lines += ["| " + " | ".join(r) + " |" for r in table_rows(runs, TABLE_ROWS + PHYSICAL_ROWS)]
     return "\n".join(lines)
 
 
@@ -455,8 +457,8 @@ def write_outputs(outs, source, runs: list[Run], *, rerun: bool = True) -> dict:
     stem = outs.stem
     title = f"{stem}: " + " vs ".join(r.variant.name for r in runs)
     outs.write(".compare.png", lambda p: plot_error_norms(p, runs, title))
-    outs.write(".compare.md", lambda p: p.write_text(f"# {title}\n\n{units_line(runs).strip()}\n\n"
-                                                     f"{markdown_table(runs)}\n"))
+    notes = "\n\n".join(x.strip() for x in [units_line(runs)] + _band_e_q_lines(runs))  # (+ the e_q band's window)
+    outs.write(".compare.md", lambda p: p.write_text(f"# {title}\n\n{notes}\n\n{markdown_table(runs)}\n"))
     if rerun:
         outs.write(".compare.rrd", lambda p: write_recording(p, runs, f"{stem}.compare"))
     doc = json_document(source, runs)
