@@ -58,6 +58,14 @@ def test_the_bundled_sweep_writes_table_bands_and_plot(pooled):
     assert p_.shape == (5, len(bands["t"])) and np.all(p_[0] <= p_[2]) and np.all(p_[2] <= p_[4])
     assert [e["grid_point"] for e in doc["percentiles"]] == ["all", 0, 1]
     assert len(list((out / "estimate_mass_spread.runs").glob("*.npz"))) == 8
+    # the bands of the physical error max_i,k |q_ik - q^d_ik| too: the median over each grid
+    # point's runs of their recorded e_q (the kept runs), row by row
+    assert "max_abs_e_q" in doc["bands"]["series"]
+    for g in (0, 1):
+        names = [r["name"] for r in doc["runs"] if r["grid_point"] == g]
+        e_q = np.stack([np.abs(np.load(out / "estimate_mass_spread.runs" / f"{n}.npz")["e_q"]).max(axis=(1, 2))
+                        for n in names])
+        np.testing.assert_array_equal(bands[f"g{g}_max_abs_e_q"][2], np.percentile(e_q, 50, axis=0))
     assert "controller.gamma=250" in p.stdout
 
 
@@ -282,6 +290,35 @@ def test_the_series_store_gives_the_same_bands_block_by_block(tmp_path):
     other.add(0, {"t": t, "norms": {s: t for s in sweep.SERIES}})
     other.add(1, {"t": t * 2, "norms": {s: t for s in sweep.SERIES}})
     assert other.bands(job_list, [0, 1]) == {}  # no shared time grid: no bands
+
+
+def test_the_band_figure_shows_e_and_e_q_with_units(tmp_path):
+    """Bands of max |e(t)| and, beside them, of max |e_q(t)| (where the agents are against where
+    they should be), then the box plot; every axis in the agents' unit (point masses: m)."""
+    import matplotlib.pyplot as plt
+
+    spec = sweep.load_spec(SPEC)
+    job_list = sweep.jobs(spec)
+    assert sweep.error_unit(job_list) == "m"
+    arms = _spec(tmp_path, '[[axes]]\nkey = "duration"\nvalues = [1.0]\n', "arms.toml")
+    arms.write_text(arms.read_text().replace(str(BASE), str(ROOT / "scenarios" / "arms_sync.toml")))
+    assert sweep.error_unit(sweep.jobs(sweep.load_spec(arms))) == "rad"  # hinge arms
+    t = np.arange(50) * 0.1
+    store = sweep.SeriesStore(tmp_path / "s")
+    for k in range(len(job_list)):
+        store.add(k, {"t": t, "norms": {s: np.exp(-t) * (1 + k) for s in sweep.SERIES}, "metrics": {}})
+    band = store.bands(job_list, range(len(job_list)), ["controller.gamma"])
+    rows = [{"grid_point": j.grid_point, "controller.gamma": j.values["controller.gamma"],
+             "steady_band_e_q": 0.1 * (1 + k)} for k, j in enumerate(job_list)]
+    fig = sweep.summary_figure(spec, band, rows, ["controller.gamma"], unit="m")
+    try:
+        labels = [ax.get_ylabel() for ax in fig.axes]
+        assert len(fig.axes) == 3, labels
+        assert labels[0].startswith("max |e(t)| [m]") and labels[1].startswith("max |e_q(t)| [m]"), labels
+        assert labels[2].startswith("steady_band_e_q [m]"), labels
+        assert fig.axes[1].get_lines() and all(ax.get_xlabel() == "t [s]" for ax in fig.axes[:2])
+    finally:
+        plt.close(fig)
 
 
 def test_a_job_that_raises_is_a_failed_row_in_the_process_pool_too(tmp_path):

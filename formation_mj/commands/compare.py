@@ -240,7 +240,12 @@ def _kinds(runs: list[Run]) -> set:
 
 def error_unit(runs: list[Run]) -> str:
     """The errors' unit over the runs' agents: m (slide joints), rad (hinges) or both."""
-    kinds = _kinds(runs)
+    return joint_unit(_kinds(runs))
+
+
+def joint_unit(kinds) -> str:
+    """The errors' unit for agents with these joint types: m, rad, or "m or rad"."""
+    kinds = set(kinds)
     return "rad" if kinds == {"hinge"} else "m or rad" if "hinge" in kinds else "m"
 
 

@@ -491,7 +491,8 @@ def run_job(job: Job, *, keep_payload: bool = False, paths: dict | None = None) 
     e = np.abs(result.e)
     e_L, e_E = metrics_mod.row_max(e[:, 0]), (metrics_mod.row_max(e[:, 1:]) if e.shape[1] > 1
                                               else np.zeros(len(result.t)))
-    norms = {"max_abs_e": np.maximum(e_L, e_E), "max_abs_e_L": e_L, "max_abs_e_E": e_E}
+    norms = {"max_abs_e": np.maximum(e_L, e_E), "max_abs_e_L": e_L, "max_abs_e_E": e_E,
+             "max_abs_e_q": metrics_mod.row_max(np.abs(result.e_q))}  # (where the agents are vs should be)
     out = {"index": job.index, "metrics": m, "t": result.t, "norms": norms}
     if job.keep_dir or keep_payload:
         from ..outputs import json_safe as _json_safe
@@ -1125,7 +1126,7 @@ def csv_text(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
-SERIES = ("max_abs_e", "max_abs_e_L", "max_abs_e_E")
+SERIES = ("max_abs_e", "max_abs_e_L", "max_abs_e_E", "max_abs_e_q")
 
 
 class SeriesStore:
@@ -1156,7 +1157,8 @@ class SeriesStore:
             elif not np.array_equal(t, self.t[:len(t)]):
                 self.shared = False
         if self.shared:
-            np.save(self.folder / f"{k}.npy", np.stack([result["norms"][s] for s in SERIES]))
+            missing = np.full(len(t), np.nan)  # (a result without e_q: no band of it)
+            np.save(self.folder / f"{k}.npy", np.stack([result["norms"].get(s, missing) for s in SERIES]))
             self.lengths[k] = len(t)
         return {key: v for key, v in result.items() if key not in ("t", "norms", "keep")}
 
@@ -1284,37 +1286,65 @@ def _plot_metrics_against(path, spec: Spec, rows: list[dict]) -> None:
     plt.close(fig)
 
 
-def plot_summary(path, spec: Spec, band: dict, rows: list[dict], grid_keys) -> None:
+def error_unit(job_list: list[Job]) -> str:
+    """The errors' unit over the runs' agents (validated on the driver): m (slide joints), rad
+    (hinges), "m or rad" (both; also when a run's scenario is not at hand)."""
+    from .compare import joint_unit
+
+    kinds = set()
+    for j in job_list:
+        if j.validated is None:
+            return "m or rad"
+        kinds.update(j.validated[1].agents.info.joint_types)
+    return joint_unit(kinds)
+
+
+def plot_summary(path, spec: Spec, band: dict, rows: list[dict], grid_keys, *, unit: str = "m or rad") -> None:
     """Error-norm percentile bands per grid point and the spread of the steady-state band (or,
     with a [summary] table, its metrics against its x)."""
     if spec.summary:
         return _plot_metrics_against(path, spec, rows)
+    fig = summary_figure(spec, band, rows, grid_keys, unit=unit)
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def summary_figure(spec: Spec, band: dict, rows: list[dict], grid_keys, *, unit: str = "m or rad"):
+    """The figure of :func:`plot_summary` (a pyplot figure: the caller closes it): percentile
+    bands per grid point of max |e(t)| (decomposed) and of max |e_q(t)| (the agents' own error
+    q - q^d), and a box plot of the runs' steady band, every axis in ``unit``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [2.2, 1]})
+    fig, (ax, qx, bx) = plt.subplots(1, 3, figsize=(16, 4.5), gridspec_kw={"width_ratios": [2.2, 2.2, 1]})
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     labels = {}
     for g in sorted({r["grid_point"] for r in rows}):
         first = next(r for r in rows if r["grid_point"] == g)
         labels[g] = ", ".join(f"{k}={_short(first[k])}" for k in grid_keys) or "all runs"
+    for a, series, name in ((ax, "max_abs_e", "max |e(t)|"), (qx, "max_abs_e_q", "max |e_q(t)|")):
+        if band:
+            t = band["t"]
+            for k, grp in enumerate(band["groups"]):
+                c = colors[k % len(colors)]
+                p = np.maximum(grp[series], 1e-12)
+                a.fill_between(t, p[0], p[4], color=c, alpha=0.15, lw=0)
+                a.fill_between(t, p[1], p[3], color=c, alpha=0.3, lw=0)
+                a.plot(t, p[2], color=c, lw=1.4, label=f"{labels[grp['grid_point']]} (n={grp['runs']})")
+            a.set_yscale("log")
+            a.set_xlabel("t [s]")
+            a.set_ylabel(f"{name} [{unit}]  (p5-p95, p25-p75, median)")
+        else:
+            a.text(0.5, 0.5, "runs do not share a time grid: no bands", ha="center", transform=a.transAxes)
+        a.grid(True, which="both", alpha=0.3)
+    ax.set_title("decomposed e", fontsize=9)
+    qx.set_title("physical e_q = q - q^d", fontsize=9)
     if band:
-        t = band["t"]
-        for k, grp in enumerate(band["groups"]):
-            c = colors[k % len(colors)]
-            p = np.maximum(grp["max_abs_e"], 1e-12)
-            ax.fill_between(t, p[0], p[4], color=c, alpha=0.15, lw=0)
-            ax.fill_between(t, p[1], p[3], color=c, alpha=0.3, lw=0)
-            ax.plot(t, p[2], color=c, lw=1.4, label=f"{labels[grp['grid_point']]} (n={grp['runs']})")
-        ax.set_yscale("log")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("max |e(t)|  (p5-p95, p25-p75, median)")
         ax.legend(fontsize=8, loc="best")
-    else:
-        ax.text(0.5, 0.5, "runs do not share a time grid: no bands", ha="center", transform=ax.transAxes)
-    ax.grid(True, which="both", alpha=0.3)
     metric = next((k for k in ("steady_band_e_q", "steady_state_band") if any(r.get(k) is not None for r in rows)),
                   "max_abs_e_E")
     data, names = [], []
@@ -1325,12 +1355,11 @@ def plot_summary(path, spec: Spec, band: dict, rows: list[dict], grid_keys) -> N
     bx.boxplot(data, whis=(5, 95))
     bx.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=7, ha="right")
     bx.set_yscale("log")
-    bx.set_ylabel(f"{metric} (whiskers p5-p95)")
+    bx.set_ylabel(f"{metric} [{unit}] (whiskers p5-p95)")
     bx.grid(True, which="both", alpha=0.3)
     fig.suptitle(f"{spec.name}: {len(rows)} runs", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def _short(v):
@@ -1445,15 +1474,16 @@ def _run_sweep(spec, outs, *, workers, ray_address, keep_runs, log, max_runs, ra
     if band:
         arrays = {"t": band["t"], "percentiles": np.array(PERCENTILES, float)}
         for grp in band["groups"]:
-            for s in ("max_abs_e", "max_abs_e_L", "max_abs_e_E"):
+            for s in SERIES:
                 arrays[f"g{grp['grid_point']}_{s}"] = grp[s]
         outs.write(".sweep.bands.npz", lambda p: np.savez(p, **arrays))
         doc["bands"] = {"file": str(outs.final(".sweep.bands.npz")), "percentiles": list(PERCENTILES),
-                        "series": ["max_abs_e", "max_abs_e_L", "max_abs_e_E"],
+                        "series": list(SERIES),
                         "groups": [{"grid_point": g["grid_point"], "values": g["values"], "runs": g["runs"],
                                     "arrays": f"g{g['grid_point']}_<series>"} for g in band["groups"]]}
     if not interrupted:  # (stopping promptly matters more than the plot: matplotlib takes seconds to load)
-        outs.write(".sweep.png", lambda p: plot_summary(p, spec, band, rows, grid_keys))
+        unit = error_unit(job_list)
+        outs.write(".sweep.png", lambda p: plot_summary(p, spec, band, rows, grid_keys, unit=unit))
     doc["outputs"] = {s.removeprefix(".sweep.").removeprefix("."): str(p) for s, p in outs.written.items()} | {
         "json": str(outs.final(".sweep.json"))}
     outs.write(".sweep.json", lambda p: p.write_text(
