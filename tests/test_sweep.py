@@ -321,6 +321,46 @@ def test_the_band_figure_shows_e_and_e_q_with_units(tmp_path):
         plt.close(fig)
 
 
+def test_an_override_of_an_axis_key_is_noted_as_unused(tmp_path, capsys):
+    """The axes apply last: a --set (or the spec's `set`) of a swept key, or of a key inside a
+    swept table, is overridden in every run, and the sweep says so in one line per key."""
+    from formation_mj.commands.cli import main
+
+    spec = _spec(tmp_path, 'name = "k"\nset = ["duration=0.2", "estimate.masses=[1, 2, 3, 4]"]\n' + AXIS +
+                 '[[axes]]\nkey = "estimate"\nvalues = [{}]\n')
+    out = tmp_path / "o"
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--set", "controller.gamma=300",
+                 "--set", "controller.lambda=2"]) == 0
+    notes = [x for x in capsys.readouterr().err.splitlines() if x.startswith("note: ")]
+    assert notes == [
+        "note: set estimate.masses: the sweep's axis 'estimate' sets it in every run (the axes apply last): "
+        "this value is not used",
+        "note: --set controller.gamma: the sweep's axis 'controller.gamma' sets it in every run (the axes apply "
+        "last): this value is not used"], notes
+    doc = json.loads((out / "k.sweep.json").read_text())
+    assert doc["runs"][0]["controller.gamma"] == 150.0  # the axis's value, as said
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_the_notes_name_each_unused_key_once_and_name_and_seed_too():
+    """A key set twice is one line, named as its last setting; the sweep's own name and seed for
+    each run replace any override of them; a table override with one member swept is still used
+    (its other members are not replaced) and so has no note."""
+    notes = sweep.unused_override_notes(
+        ("controller.gamma=1", "name=x", "controller={kind='computed_torque', gamma=3}"),
+        ("controller.gamma=2", "seed=5", "agents.initial_positions[1]=[0, 0]", "duration=3"),
+        ["controller.gamma", "agents.initial_positions"])
+    assert [n.split(":")[1].strip() for n in notes] == [
+        "set name", "--set controller.gamma", "--set seed", "--set agents.initial_positions[1]"], notes
+    assert "axis 'agents.initial_positions'" in notes[3] and "NAME_INDEX" in notes[0] and "seed" in notes[2]
+    assert all("\n" not in n and n.endswith("this value is not used") for n in notes)
+    # a seed axis: the axis is the one that replaces the override
+    assert sweep.unused_override_notes((), ("seed=5",), ["seed"]) == (
+        "note: --set seed: the sweep's axis 'seed' sets it in every run (the axes apply last): this value is "
+        "not used",)
+
+
 def test_a_job_that_raises_is_a_failed_row_in_the_process_pool_too(tmp_path):
     jobs = sweep.jobs(sweep.load_spec(_spec(tmp_path, AXIS.replace("[150.0]", "[150.0, 250.0]")), ["duration=1"]))
     jobs[1] = dataclasses.replace(jobs[1], data=dict(jobs[1].data, duration="long"))

@@ -167,6 +167,7 @@ class Spec:
     overrides: tuple
     axes: tuple
     summary: dict | None = None  # {"x": key, "metrics": [names]}: the figure plots those against x
+    notes: tuple = ()  # one line per override no run uses (:func:`unused_override_notes`)
 
     @property
     def grid_axes(self):
@@ -247,8 +248,41 @@ def load_spec(path, overrides=()) -> Spec:
     if has_random and "samples" not in doc:
         c.fail("samples", "missing: the number of random draws per grid point")
     summary = _summary(c, doc, base_data, axes)
+    notes = unused_override_notes(tuple(raw_set), tuple(overrides), [a.key for a in axes])
     return Spec(path=path, name=name, description=description, base_path=base_path, base_data=base_data,
-                seed=seed, samples=samples, overrides=sets, axes=tuple(axes), summary=summary)
+                seed=seed, samples=samples, overrides=sets, axes=tuple(axes), summary=summary, notes=notes)
+
+
+def _covers(key: str, inner: str) -> bool:
+    """Whether setting ``key`` replaces ``inner`` (the same key path, or one inside its table or list)."""
+    return inner == key or inner.startswith(key + ".") or inner.startswith(key + "[")
+
+
+def unused_override_notes(sets, overrides, axis_keys) -> tuple:
+    """One ``note:`` line per key of the spec's ``set`` (``sets``) or of ``--set`` (``overrides``)
+    that every run replaces: a key an axis sets, or one inside a table or list an axis sets (the
+    axes apply last), ``name`` (each run is named NAME_INDEX) and ``seed`` (each run's is drawn
+    from the spec's seed). A key set more than once is named once, as the last override to set
+    it (the one in force before the axes)."""
+    last = {}
+    for label, items in (("set", sets), ("--set", overrides)):
+        for item in items:
+            key = item.split("=", 1)[0].strip()
+            last.pop(key, None)  # (re-inserted: the order of the lines is that of the last setting)
+            last[key] = label
+    notes = []
+    for key, label in last.items():
+        axis = next((a for a in axis_keys if _covers(a, key)), None)
+        if axis is not None:
+            notes.append(f"note: {label} {key}: the sweep's axis {axis!r} sets it in every run (the axes apply "
+                         "last): this value is not used")
+        elif _covers("name", key):
+            notes.append(f"note: {label} {key}: the sweep names every run NAME_INDEX from its spec's name: "
+                         "this value is not used")
+        elif _covers("seed", key):
+            notes.append(f"note: {label} {key}: the sweep gives every run its own seed drawn from the spec's "
+                         "seed (an axis of `seed` chooses them): this value is not used")
+    return tuple(notes)
 
 
 def _check_base(c: Checker, base_data: dict, base_path: Path, base_rel: str, sets, overrides, axis_keys) -> None:
@@ -1538,6 +1572,8 @@ def cmd(args) -> int:
     if args.ray:  # connected (bounded by --ray-timeout) before the output set is opened
         ray, started = connect_ray(args.ray, args.workers, args.ray_timeout, args.ray_ship)
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    for note in spec.notes if log else ():
+        log(note)
     try:
         doc = run_sweep(spec, args.out, workers=args.workers, ray_address=args.ray, keep_runs=args.keep_runs,
                         log=log, max_runs=args.max_runs, ray_timeout=args.ray_timeout, ray_ship=args.ray_ship,
