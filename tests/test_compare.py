@@ -126,6 +126,72 @@ def test_bad_selections_are_one_line_errors_with_exit_2(tmp_path, args, message)
     assert not list(tmp_path.iterdir())  # nothing written
 
 
+def _folder(p: Path) -> Path:
+    p.mkdir()
+    return p
+
+
+def _binary(p: Path) -> Path:
+    p.write_bytes(b"\x00\xff not toml")
+    return p
+
+
+@pytest.mark.parametrize("make, problem", [
+    (_folder, "is a directory, not a regular file"),
+    (lambda d: _folder(d.with_suffix(".toml")), "is a directory, not a regular file"),
+    (_binary, "not UTF-8 text"),
+    (lambda d: Path("/dev/null"), "is a character device, not a regular file"),
+])
+def test_a_controllers_path_that_is_no_scenario_file_is_one_line_naming_it(tmp_path, make, problem):
+    """A directory (with or without .toml), a file that is not TOML, a device: the argument is
+    taken as the path it is (no variant name has '/' or '.'), and the error names it."""
+    arg = make(tmp_path / "given")
+    out = tmp_path / "o"
+    p = _cli("compare", COMPARE, "--out", out, "--controllers", f"ct,{arg}")
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {COMPARE}: --controllers {arg}: {problem}"), p.stderr
+    assert not out.exists()
+
+
+def test_a_variant_that_differs_in_more_than_compare_varies_is_noted(tmp_path, capsys):
+    """A --controllers file's tables besides [controller] and [estimate] are not used: a note
+    names those that differ from the base's (--set applies to both: duration=0.2 here is not
+    one); a [compare.NAME] variant whose run differs from the first in more than controller,
+    estimate, sensing and decomposition (here its duration and masses) is a different task."""
+    ct = ROOT / "scenarios" / "seed_ch6_ct.toml"
+    other = tmp_path / "fine_step.toml"
+    other.write_text((ROOT / "scenarios" / "seed_ch6_smc_sat.toml").read_text().replace(
+        "timestep = 0.01", "timestep = 0.005").replace("duration = 50.0", "duration = 20.0"))
+    assert main(["compare", str(ct), "--out", str(tmp_path / "a"), "--no-rerun", "--set", "duration=0.2",
+                 "--controllers", f"{ct},{other}"]) == 0
+    notes = [x for x in capsys.readouterr().err.splitlines() if x.startswith("note: ")]
+    assert notes == [f"note: --controllers {other}: the run takes only its [controller] and [estimate]; its "
+                     "sim.timestep, sim.control_period differ from the base scenario's, which the run uses"], notes
+    scen = tmp_path / "s.toml"
+    scen.write_text(ct.read_text() + '\n[compare.a]\n[compare.b]\nset = ["seed=3", '
+                                     '"agents.masses=[1, 2, 3, 4]", "controller.kp=20"]\n'
+                                     '[compare.c]\nset = ["controller.kp=30"]\n')
+    assert main(["compare", str(scen), "--out", str(tmp_path / "b"), "--no-rerun", "--set", "duration=0.2"]) == 0
+    notes = [x for x in capsys.readouterr().err.splitlines() if x.startswith("note: ")]
+    assert notes == ["note: variant b differs from a in more than controller, estimate, sensing and "
+                     "decomposition: seed 3 vs 0, agents.masses (its metrics are of a different task)"], notes
+    assert main(["compare", str(scen), "--out", str(tmp_path / "b"), "--no-rerun", "--quiet",
+                 "--set", "duration=0.2"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_the_bundled_variants_are_one_task_each():
+    """No note for the bundled compare scenarios: their variants vary what compare varies."""
+    from formation_mj.commands import compare
+
+    for name in ("seed_ch6_compare", "arms_sync", "sensing", "master_slave_arms", "actuator_limits",
+                 "disturbance_rejection", "planar_wrong_model"):
+        _, variants = compare.load_variants(ROOT / "scenarios" / f"{name}.toml")
+        assert compare.mismatch_notes(variants) == [], name
+        assert all(not v.notes for v in variants), name
+
+
 def test_a_scenario_without_variants_needs_controllers(tmp_path):
     p = _cli("compare", ROOT / "scenarios" / "seed_ch6_ct.toml", "--out", tmp_path)
     assert p.returncode == 2 and "no [compare.NAME] tables" in p.stderr and len(p.stderr.strip().splitlines()) == 1

@@ -21,7 +21,12 @@ A *variant* is data, never code. It is either
 The variant is built as: base scenario -> tables replaced -> the variant's ``set`` -> the
 command line's ``--set`` (so ``--set duration=10`` shortens every run). Every variant is
 validated as a full scenario before anything runs, and ``formation-mj validate`` checks the
-``[compare]`` tables of a file too.
+``[compare]`` tables of a file too. An entry of ``--controllers`` that is not a variant name
+(names have no '/' or '.') is a path; one that is no scenario file is a one-line error naming it.
+A note (one line, on stderr) names what a variant says that its run does not use (a
+``--controllers`` file's tables besides [controller] and [estimate] that differ from the
+base's), and a variant whose run differs from the first one's in more than compare varies
+(:data:`VARIED`: e.g. its duration or masses), whose metrics are then of a different task.
 
 Outputs (``DIR/NAME.compare.*``, one output set of :mod:`formation_mj.outputs`: written together or not at all):
 ``.rrd`` one recording, each run under its own entity prefix ``/VARIANT/...`` (the same layout
@@ -84,6 +89,7 @@ class Variant:
     label: str
     spec: dict
     scenario: object
+    notes: tuple = ()  # one-line notes of what the variant's definition says that is not used
 
 
 @dataclasses.dataclass
@@ -100,7 +106,12 @@ def _file_variant(spec: str, base: dict, *, source, base_dir, overrides) -> Vari
     from ..model.scenario import read_scenario_toml
 
     path = Path(spec)
-    other = read_scenario_toml(path)
+    try:
+        other = read_scenario_toml(path)
+    except ScenarioError as exc:  # (not found, a directory, not TOML: named as the argument it is)
+        raise ScenarioError(source, f"--controllers {spec}", f"{exc.key + ': ' if exc.key else ''}{exc.problem}"
+                            f"{'' if spec.lower().endswith('.toml') else ' (give a [compare.NAME] name or a scenario .toml file)'}") \
+            from None
     if not isinstance(other.get("controller"), dict):
         raise ScenarioError(path, "controller", "missing table (a scenario file given to --controllers "
                                                 "contributes its [controller] and [estimate])")
@@ -114,7 +125,99 @@ def _file_variant(spec: str, base: dict, *, source, base_dir, overrides) -> Vari
     if not name[:1].isalpha():
         name = "v" + name
     sc = _build(base, table, source=source, base_dir=base_dir, where=f"--controllers {spec}", overrides=overrides)
-    return Variant(name=name, label=path.stem, spec={"file": str(path)}, scenario=sc)
+    unused = unused_tables(other, sc.resolved, base=base, base_dir=path.parent, overrides=overrides)
+    notes = (f"note: --controllers {spec}: the run takes only its [controller] and [estimate]; its "
+             f"{_listed(unused)} {'differs' if len(unused) == 1 else 'differ'} from the base scenario's, which "
+             "the run uses",) if unused else ()
+    return Variant(name=name, label=path.stem, spec={"file": str(path)}, scenario=sc, notes=notes)
+
+
+#: What compare varies between its runs: a variant's controller and model, how it senses and
+#: decomposes, and how it is recorded and measured (the settling thresholds have their own line).
+#: A difference anywhere else (duration, seed, sim, agents, references, obstacles, disturbances)
+#: makes the variants different tasks: :func:`mismatch_notes` says so.
+VARIED = ("name", "description", "controller", "estimate", "sensing", "decomposition", "output", "metrics")
+
+
+def differing(a: dict, b: dict, *, skip=()) -> list[str]:
+    """The dotted key paths where two resolved scenarios (or tables of one) differ, tables
+    recursed, top-level keys in ``skip`` left out."""
+    out = []
+    for key in dict.fromkeys([*a, *b]):
+        if key in skip:
+            continue
+        if key not in a or key not in b:
+            out.append(key)
+        elif isinstance(a[key], dict) and isinstance(b[key], dict):
+            out += [f"{key}.{p}" for p in differing(a[key], b[key])]
+        elif a[key] != b[key]:
+            out.append(key)
+    return out
+
+
+def unused_tables(other: dict, resolved: dict, *, base: dict, base_dir: Path, overrides=()) -> list[str]:
+    """The key paths where the scenario of a ``--controllers`` file (``other``, its document;
+    ``base_dir`` its folder) is not the run's (``resolved``: the variant's resolved scenario,
+    ``base`` the base document), outside its [controller] and [estimate] (which the run takes):
+    what the file says that the run does not use. The command line's ``--set`` applies to
+    both. A file that is not a full scenario is compared table by table (each put in the base)."""
+    from ..model.scenario import apply_overrides, scenario_from_dict
+
+    skip = ("name", "description", "controller", "estimate", "compare")
+    doc = {k: v for k, v in other.items() if k != "compare"}
+    try:
+        mine = scenario_from_dict(apply_overrides(doc, overrides), base_dir=base_dir).resolved
+        return differing(mine, resolved, skip=skip)
+    except ScenarioError:
+        pass
+    out = []
+    for key in other:
+        if key in skip:
+            continue
+        try:
+            data = apply_overrides({k: v for k, v in base.items() if k != "compare"} | {key: other[key]}, overrides)
+            table = scenario_from_dict(data, base_dir=base_dir).resolved
+        except ScenarioError:
+            out.append(key)
+            continue
+        out += differing({key: table.get(key)}, {key: resolved.get(key)})
+    return out
+
+
+def _listed(paths: list[str], most: int = 4) -> str:
+    return ", ".join(paths[:most]) + (", ..." if len(paths) > most else "")
+
+
+def _short(v) -> str:
+    return f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+
+
+def mismatch_notes(variants: list["Variant"]) -> list[str]:
+    """One ``note:`` line per variant whose run differs from the first variant's in more than
+    what compare varies (:data:`VARIED`): its key paths (at most 4, scalars with both values)."""
+    notes = []
+    for v in variants[1:]:
+        first, mine = variants[0].scenario.resolved, v.scenario.resolved
+        paths = differing(mine, first, skip=VARIED)
+        if not paths:
+            continue
+        shown = []
+        for p in paths[:4]:
+            a, b = _get(first, p), _get(mine, p)
+            scalar = all(isinstance(x, (int, float, str)) for x in (a, b))
+            shown.append(f"{p} {_short(b)} vs {_short(a)}" if scalar else p)
+        notes.append(f"note: variant {v.name} differs from {variants[0].name} in more than controller, estimate, "
+                     f"sensing and decomposition: {', '.join(shown)}{', ...' if len(paths) > 4 else ''} "
+                     "(its metrics are of a different task)")
+    return notes
+
+
+def _get(data: dict, path: str):
+    for seg in path.split("."):
+        if not isinstance(data, dict) or seg not in data:
+            return None
+        data = data[seg]
+    return data
 
 
 def load_variants(path, controllers: list[str] | None = None, overrides=()) -> tuple[dict, list[Variant]]:
@@ -144,13 +247,13 @@ def load_variants(path, controllers: list[str] | None = None, overrides=()) -> t
     variants, seen = [], set()
     for spec in controllers:
         spec = spec.strip()
-        if spec.endswith(".toml"):
-            v = _file_variant(spec, base, source=path, base_dir=path.parent, overrides=overrides)
-        elif spec in tables:
+        if spec in tables:
             table = tables[spec]
             sc = _build(base, table, source=path, base_dir=path.parent, where=f"compare.{spec}",
                         overrides=overrides)
             v = Variant(name=spec, label=table.get("label", spec), spec=_spec_of(table), scenario=sc)
+        elif spec.lower().endswith(".toml") or "/" in spec or Path(spec).exists():  # (no variant name has . or /)
+            v = _file_variant(spec, base, source=path, base_dir=path.parent, overrides=overrides)
         else:
             close = difflib.get_close_matches(spec, list(tables), n=1, cutoff=0.5)
             hint = f"; did you mean '{close[0]}'?" if close else ""
@@ -504,6 +607,9 @@ def cmd(args) -> int:
         check_memory(v.scenario)
     out = args.out
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr))
+    if log:  # what the variants define that their runs do not use, or that makes them different tasks
+        for line in [n for v in variants for n in v.notes] + mismatch_notes(variants):
+            log(line)
     if log:  # what MuJoCo's compiler warned of in the variants' agent and estimate files, once each, as `run` says it
         from ..outputs import compile_note_lines
 
