@@ -555,3 +555,40 @@ def test_an_estimate_model_files_compile_warnings_are_the_same_notes(tmp_path):
     quiet = _cli("run", SEED_FILE, *where, "--set", "duration=0.05", "--out", tmp_path / "o", "--no-rerun",
                  "--no-plot", "--quiet")
     assert quiet.returncode == 0 and "settotalmass" not in quiet.stderr, quiet.stderr
+
+
+@pytest.mark.parametrize("name, content, problem", [
+    ("text.xml", "just some words <b>", "not an MJCF file: not XML (an agent file is MJCF XML"),
+    ("empty.xml", "  \n", "not an MJCF file: the file is empty"),
+    ("page.xml", "<?xml version='1.0'?>\n<!-- a page -->\n<html><body/></html>", "its root element is <html>, not <mujoco>"),
+    ("arm.urdf", '<robot name="arm"><link name="a"/></robot>', "its root element is <robot>, not <mujoco> (a URDF"),
+    ("run.toml", 'name = "x"\nduration = 1\n', "a TOML file, not an agent MJCF file: info describes one agent's"),
+    ("folder.xml", None, "is a directory, not a regular file"),
+])
+def test_info_of_a_file_that_is_no_agent_says_what_it_is_in_one_line(tmp_path, capsys, name, content, problem):
+    """Not XML, empty, XML of another root (a web page, a URDF), a scenario, a directory: one
+    line naming the argument and what it is, exit 2, nothing on stdout."""
+    p = tmp_path / name
+    p.mkdir() if content is None else p.write_text(content)
+    assert main(["info", str(p)]) == 2
+    out, err = capsys.readouterr()
+    assert err.count("\n") == 1 and err.startswith(f"error: {p}: ") and problem in err, err
+    assert out == ""
+
+
+def test_info_of_an_empty_argument_is_not_the_working_directory(capsys):
+    assert main(["info", " "]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: AGENT.xml ' ': empty; give an agent MJCF file") and \
+        "point_mass" in err, err
+
+
+def test_an_unnamed_body_is_called_so_in_the_walk_s_problems(tmp_path, capsys):
+    """A joint's body without a name was "on body ''": it is the unnamed body and its id."""
+    p = tmp_path / "ball.xml"
+    p.write_text('<mujoco><worldbody><body><joint name="b" type="ball"/><geom size=".1"/></body></worldbody>'
+                 '<actuator><motor joint="b"/></actuator></mujoco>')
+    assert main(["info", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "joint 'b' (on the unnamed body 1) is a ball joint" in err, err
+    assert "''" not in err

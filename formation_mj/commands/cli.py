@@ -391,12 +391,16 @@ def cmd_list(args) -> int:
 def cmd_info(args) -> int:
     import math
 
-    from ..model.agents import examine_agent, not_found_hint, resolve_agent_path
+    from ..model.agents import bundled_agents, examine_agent, not_found_hint, resolve_agent_path
     from ..errors import ModelError
     from ..model.robots import Adaptation
 
     if not (math.isfinite(args.timestep) and args.timestep > 0):
         _error(f"--timestep {args.timestep:g}: must be a positive number of seconds")
+        return EXIT_INVALID
+    if not args.agent.strip():
+        _error(f"AGENT.xml {args.agent!r}: empty; give an agent MJCF file or a bundled agent's name "
+               f"({', '.join(bundled_agents())})")
         return EXIT_INVALID
     path = resolve_agent_path(args.agent, Path.cwd())
     adaptation = Adaptation(actuators=args.actuators, lock_joints=tuple(args.lock), base=args.base)
@@ -405,6 +409,9 @@ def cmd_info(args) -> int:
     except ModelError as exc:
         if not path.exists():
             raise ModelError(path, f"file not found{not_found_hint(args.agent)}") from None
+        if path.suffix.lower() == ".toml" and exc.reason.startswith("not an MJCF file"):
+            raise ModelError(path, "a TOML file, not an agent MJCF file: info describes one agent's .xml "
+                                   "(`formation-mj validate` checks a scenario)") from None
         raise exc
     print(info.describe(timestep=args.timestep, integrator=args.integrator))
     if info.problems:

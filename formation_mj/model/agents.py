@@ -334,7 +334,7 @@ def _parse(path: Path, adaptation: Adaptation):
     except UnicodeDecodeError:
         raise ModelError(path, "unreadable: not UTF-8 text") from None
     if "<mujoco" not in text:
-        raise ModelError(path, "not an MJCF file (no <mujoco> element)")
+        raise ModelError(path, f"not an MJCF file: {not_mjcf_reason(text)}")
     names_files = _check_referenced_files(path, text)
     with captured() as warnings:  # MuJoCo's parser warnings: here, not in MUJOCO_LOG.TXT of the working directory
         try:
@@ -349,6 +349,24 @@ def _parse(path: Path, adaptation: Adaptation):
                                    f"{w.strip().splitlines()[0] if w.strip() else 'NaN'})")
         print(f"warning: {path}: MuJoCo: {w.strip()}", file=sys.stderr)
     return spec, adapt(spec, path, adaptation)
+
+
+_PROLOG = re.compile(r"\A(?:\s+|<\?.*?\?>|<!--.*?-->|<!DOCTYPE[^>]*>)*", re.S)
+_ROOT = re.compile(r"<\s*([A-Za-z_][\w.:-]*)")
+
+
+def not_mjcf_reason(text: str) -> str:
+    """Why ``text`` (with no ``<mujoco``) is not an agent file, as a user would want to hear it:
+    empty, not XML, or XML of another root element (a URDF's <robot>, say)."""
+    text = text.lstrip("\ufeff")
+    if not text.strip():
+        return "the file is empty (an agent file is MJCF XML: <mujoco>...</mujoco>)"
+    body = text[_PROLOG.match(text).end():]
+    root = _ROOT.match(body)
+    if root is None:
+        return "not XML (an agent file is MJCF XML: <mujoco>...</mujoco>)"
+    urdf = " (a URDF file: formation_mj reads MJCF)" if root.group(1) == "robot" else ""
+    return f"its root element is <{root.group(1)}>, not <mujoco>{urdf}"
 
 
 def _spec_of_text(path: Path, text: str, warnings: list):
@@ -499,9 +517,10 @@ def _same_setting(a, b) -> bool:
 
 def _joint_label(model: mujoco.MjModel, j: int, renamed=()) -> str:
     name, body = model.joint(j).name, model.body(model.jnt_bodyid[j]).name
+    on = f"body '{body}'" if body else f"the unnamed body {int(model.jnt_bodyid[j])}"
     if name in renamed:
-        return f"(unnamed in the file, here '{name}') on body '{body}'"
-    return f"'{name}' (on body '{body}')"
+        return f"(unnamed in the file, here '{name}') on {on}"
+    return f"'{name}' (on {on})"
 
 
 def _check_joints(model, problems, renamed=()) -> list:
