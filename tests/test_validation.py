@@ -188,10 +188,61 @@ def test_transitions_must_be_ordered_and_not_overlap(tmp_path, capsys):
     d = seed()
     d["formation"]["transitions"][1]["start"] = 20.0
     _expect(capsys, _write(tmp_path, d), "formation.transitions[1].start",
-            "20 is before the previous transition's end (21)")
+            "20 is before the end of transitions[0] (21): the transitions must be in time order")
     d = seed()
     d["formation"]["transitions"][0]["end"] = 9.0
     _expect(capsys, _write(tmp_path, d), "formation.transitions[0].end", "must be after start (10)")
+
+
+def _third(**kw) -> dict:
+    """The seed scenario with a third transition (after its two): 50 -> 60 s, back to the line."""
+    return {"start": 50.0, "end": 60.0, "to": [[0, 10], [0, 10], [0, 10]]} | kw
+
+
+@pytest.mark.parametrize("transitions, key, fragment", [
+    # each problem is named with its transition's index (here the third, [2])
+    ([_third(start=None)], "formation.transitions[2].start", "missing"),
+    ([_third(end=None)], "formation.transitions[2].end", "missing"),
+    ([_third(to=None)], "formation.transitions[2].to", "missing"),
+    ([_third(start="50")], "formation.transitions[2].start", "expected a number, got a string"),
+    ([_third(end=True)], "formation.transitions[2].end", "expected a number, got a boolean"),
+    ([_third(start=40.0)], "formation.transitions[2].start",
+     "40 is before the end of transitions[1] (45): the transitions must be in time order"),
+    ([_third(end=50.0)], "formation.transitions[2].end", "50 must be after start (50)"),
+    ([_third(to=[[0, 10], [0, 10]])], "formation.transitions[2].to", "expected shape 3 x 2 (count-1 rows x 2 DOFs), got 2 x 2"),
+    ([_third(to=[0, 10, 0])], "formation.transitions[2].to", "got 3"),
+    ([_third(to=[[0, 10], [0], [0, 10]])], "formation.transitions[2].to", "rows have unequal lengths (2, 1, 2)"),
+    ([_third(to=[[0, 10], [True, 1], [0, 10]])], "formation.transitions[2].to", "([1][0] is a boolean)"),
+    ([_third(to=[[0, 10], [0, 10], [0, "x"]])], "formation.transitions[2].to", "([2][1] is a string)"),
+    ([_third(time=55.0)], "formation.transitions[2].time", "unknown key; known keys: end, start, to"),
+    ([5], "formation.transitions[2]", "expected a table (start, end, to), got 5"),
+])
+def test_a_bad_transition_is_named_by_its_index(tmp_path, capsys, transitions, key, fragment):
+    d = seed()
+    d["duration"] = 70.0
+    d["formation"]["transitions"] += [{k: v for k, v in t.items() if v is not None} if isinstance(t, dict) else t
+                                      for t in transitions]
+    _expect(capsys, _write(tmp_path, d), key, fragment)
+
+
+CT_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
+
+
+def test_a_transition_s_non_finite_entry_is_located(tmp_path, capsys):
+    """(TOML has nan: the entry is named by its row and column, as the other checks name theirs.)"""
+    p = tmp_path / "x.toml"
+    p.write_text(CT_FILE.read_text().replace("to = [[0, 10], [-20, -10], [0, 10]]", "to = [[0, 10], [-20, nan], [0, 10]]"))
+    _expect(capsys, p, "formation.transitions[1].to", "all values must be finite, got nan at [1][1]")
+
+
+def test_a_single_bracket_transitions_table_says_so(tmp_path, capsys):
+    p = tmp_path / "x.toml"
+    text = CT_FILE.read_text()
+    head = text.index("[[formation.transitions]]")
+    tail = text.index("[controller]")
+    p.write_text(text[:head] + "[formation.transitions]\nstart = 10.0\nend = 21.0\n"
+                 "to = [[0, 10], [-10, -10], [0, 10]]\n\n" + text[tail:])
+    _expect(capsys, p, "formation.transitions", "got one table ([formation.transitions] has single brackets)")
 
 
 def test_control_period_must_be_a_multiple_of_the_timestep(tmp_path, capsys):
@@ -360,8 +411,8 @@ def test_invalid_run_exits_2_with_no_traceback_and_no_output(tmp_path):
                        capture_output=True, text=True)
     assert p.returncode == 2
     assert "Traceback" not in p.stderr
-    assert p.stderr.strip() == (f"error: {path}: formation.transitions[1].start: 20 is before the previous "
-                                f"transition's end (21)")
+    assert p.stderr.strip() == (f"error: {path}: formation.transitions[1].start: 20 is before the end of "
+                                "transitions[0] (21): the transitions must be in time order, one after another")
     assert not out.exists()  # validation runs before any output is touched
 
 
@@ -413,3 +464,4 @@ def test_mutated_scenarios_give_only_clean_validation_errors(mutations):
         assert "\n" not in text
     else:
         assert sc.n >= 2
+

@@ -433,14 +433,17 @@ class Checker:
             self.fail(name, f"rows have unequal lengths ({', '.join(map(str, lengths))}): every row needs "
                             "the same number of entries")
         if arr is None:
+            bad = _first_non_number(v)
             self.fail(name, f"expected {'a list of numbers' if len(shape) == 1 else 'a list of lists of numbers'}"
-                            f", got {_short(v)}")
+                            f", got {_short(v)}{f' ({bad})' if bad else ''}")
         if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
             want = " x ".join("any" if s is None else str(s) for s in shape)
             got = " x ".join(str(s) for s in arr.shape) if arr.ndim else "a scalar"
             self.fail(name, f"expected shape {want}{f' ({what})' if what else ''}, got {got}")
         if not np.all(np.isfinite(arr)):
-            self.fail(name, "all values must be finite")
+            at = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0]) if arr.ndim else ()
+            where = "".join(f"[{i}]" for i in at)
+            self.fail(name, f"all values must be finite{f', got {_fmt(arr[at])} at {where}' if where else ''}")
         if positive and np.any(arr <= 0):
             self.fail(name, f"all values must be positive, got {_fmt(arr[arr <= 0][0])}")
         if nonneg and np.any(arr < 0):
@@ -480,6 +483,21 @@ def _ragged_rows(v):
 def _typename(v) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
             dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _first_non_number(v, at: str = "") -> str | None:
+    """Where in a nested list ``v`` its first entry that is no number is, and what it is
+    (``"[1][0] is a boolean"``); None when every leaf is a number."""
+    if not isinstance(v, list):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            kind = {bool: "a boolean", str: "a string", dict: "a table"}.get(type(v), type(v).__name__)
+            return f"{at} is {kind}" if at else None
+        return None
+    for i, x in enumerate(v):
+        found = _first_non_number(x, f"{at}[{i}]")
+        if found:
+            return found
+    return None
 
 
 def _short(v) -> str:
@@ -682,9 +700,15 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
                        what=f"count-1 rows q_i - q_(i+1) x {m} DOFs")
     transitions = []
     raw_tr = ft.get("transitions", [])
-    if not isinstance(raw_tr, list) or not all(isinstance(x, dict) for x in raw_tr):
-        cf.fail("transitions", "expected an array of tables ([[formation.transitions]])")
+    if not isinstance(raw_tr, list):
+        got = "one table ([formation.transitions] has single brackets)" if isinstance(raw_tr, dict) else \
+            _short(raw_tr)
+        cf.fail("transitions", f"expected an array of tables ([[formation.transitions]], one per transition), "
+                               f"got {got}")
     prev_end = None
+    for i, tr in enumerate(raw_tr):
+        if not isinstance(tr, dict):
+            cf.fail(f"transitions[{i}]", f"expected a table (start, end, to), got {_short(tr)}")
     for i, tr in enumerate(raw_tr):
         ct = Checker(source, f"formation.transitions[{i}]")
         ct.unknown(tr, TRANSITION_KEYS)
@@ -693,7 +717,8 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         if end <= start:
             ct.fail("end", f"{_fmt(end)} must be after start ({_fmt(start)})")
         if prev_end is not None and start < prev_end:
-            ct.fail("start", f"{_fmt(start)} is before the previous transition's end ({_fmt(prev_end)})")
+            ct.fail("start", f"{_fmt(start)} is before the end of transitions[{i - 1}] ({_fmt(prev_end)}): the "
+                             "transitions must be in time order, one after another")
         to = ct.array(tr, "to", (n - 1, m), required=True, what=f"count-1 rows x {m} DOFs")
         transitions.append(Transition(start=start, end=end, to=to))
         prev_end = end
