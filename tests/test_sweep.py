@@ -67,6 +67,9 @@ def test_the_bundled_sweep_writes_table_bands_and_plot(pooled):
                         for n in names])
         np.testing.assert_array_equal(bands[f"g{g}_max_abs_e_q"][2], np.percentile(e_q, 50, axis=0))
     assert "controller.gamma=250" in p.stdout
+    # the summary's first line names every output written, the bands' .npz among them
+    assert p.stdout.splitlines()[0] == (f"estimate_mass_spread: 8 runs -> {out / 'estimate_mass_spread.sweep.json'} "
+                                        "(+ .csv, .bands.npz, .png, estimate_mass_spread.runs/)"), p.stdout
 
 
 def test_same_spec_and_seed_give_the_same_table(tmp_path, pooled):

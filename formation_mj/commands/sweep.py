@@ -1608,8 +1608,10 @@ EXIT_RUNS_FAILED = 4
 
 
 def summary_text(doc: dict) -> str:
-    lines = [f"{doc['name']}: {len(doc['runs'])} runs -> {doc['outputs']['json']} (+ .csv"
-             f"{', .png' if 'png' in doc['outputs'] else ''})"]
+    others = [f".{k}" for k in ("csv", "bands.npz", "png") if k in doc["outputs"]] + (
+        [f"{Path(doc['outputs']['runs']).name}/"] if "runs" in doc["outputs"] else [])
+    lines = [f"{doc['name']}: {len(doc['runs'])} runs -> {doc['outputs']['json']}"
+             f"{' (+ ' + ', '.join(others) + ')' if others else ''}"]
     for entry in doc["percentiles"]:
         head = "all runs" if entry["grid_point"] == "all" else ", ".join(
             f"{k}={_short(v)}" for k, v in entry.get("values", {}).items())
