@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -465,3 +466,31 @@ def test_mutated_scenarios_give_only_clean_validation_errors(mutations):
     else:
         assert sc.n >= 2
 
+
+def test_the_readme_says_which_shapes_the_sliding_mode_gains_and_the_estimate_masses_take():
+    """lambda, gamma, m1, m2: a number, one per DOF (m) or count x m (one row per decomposed
+    coordinate), as the README's rows say; estimate.masses: one per agent only. The code and
+    the text are checked together, so that neither can change alone."""
+    from conftest import SMC
+
+    text = " ".join((ROOT / "README.md").read_text().split())
+    gamma_row = text[text.index("| `gamma` | sliding mode γ"):][:400]
+    m12_row = text[text.index("| `m1`, `m2` | uncertainty bounds"):][:300]
+    for row in (gamma_row, m12_row):
+        assert "a list of m (" in row and "per DOF" in row and "`count` × m (" in row and \
+            "per decomposed coordinate" in row, row
+    masses_row = text[text.index("| `masses` | believed total mass per agent"):][:250]
+    assert "one per agent, not per DOF" in masses_row, masses_row
+    n, m = 4, 2  # the seed scenario: 4 planar point masses
+    for key in ("lambda", "gamma", "m1", "m2"):
+        for value in (3.0, [3.0, 4.0], [[3.0, 4.0]] * n):
+            sc = formation_mj.scenario_from_dict(seed(controller=dict(SMC, _replace=True, **{key: value})), source="x.toml")
+            got = {"lambda": sc.controller_params.lam}.get(key, getattr(sc.controller_params, key, None))
+            np.testing.assert_array_equal(got, np.broadcast_to(np.asarray(value, float), (n, m)))
+        with pytest.raises(ScenarioError, match=rf"controller.{key}: expected a number, a list of {m} \(one per "
+                                                rf"DOF\) or {n} x {m} \(one row per decomposed coordinate\)"):
+            formation_mj.scenario_from_dict(seed(controller=dict(SMC, _replace=True, **{key: [[3.0, 4.0]] * (n - 1)})),
+                                            source="x.toml")
+    for bad in ([[37.0, 37.0]] * n, 37.0):
+        with pytest.raises(ScenarioError, match=r"estimate.masses: expected shape 4 \(one per agent\)"):
+            formation_mj.scenario_from_dict(seed(estimate={"masses": bad}), source="x.toml")
