@@ -643,3 +643,30 @@ def test_style_stores_what_the_archetype_stores():
     ]
     for archetype, styled in cases:
         assert batches(styled) == batches(archetype), type(archetype).__name__
+
+
+def test_the_readme_s_marker_colours_are_the_recorded_ones(runs, server):
+    """The README's Agents view: trails, desired-position dots and agent points in each agent's
+    palette colour (agent0 blue, agent1 orange, agent2 green), the desired paths lighter; read
+    back from the recording, so a change of either the code or the text fails here."""
+    from conftest import ROOT
+
+    def packed(rgb):
+        r, g, b = (int(c) for c in rgb)
+        return (r << 24) | (g << 16) | (b << 8) | 255
+
+    n = runs["ct"]["plant"].layout.n
+    palette = [packed(R.PALETTE[i % len(R.PALETTE)]) for i in range(n)]
+    for entity, archetype in (("/world/desired", "Points3D"), ("/world/agents", "Points3D"),
+                              ("/world/trails", "LineStrips3D")):
+        static = _read(server, "ct", [entity], index=None)
+        assert static.column(f"{entity}:{archetype}:colors").to_pylist()[0] == palette, entity
+    light = _read(server, "ct", ["/world/desired_trails"], index=None).column(
+        "/world/desired_trails:LineStrips3D:colors").to_pylist()[0]
+    for c, base in zip(light, R.PALETTE):
+        rgb = [(c >> s) & 255 for s in (24, 16, 8)]
+        assert all(x >= y for x, y in zip(rgb, base)) and sum(rgb) > sum(int(y) for y in base)  # lighter
+    text = " ".join((ROOT / "README.md").read_text().split())
+    assert "agent0 blue, agent1 orange, agent2 green" in text
+    assert R.COLOR_NAMES[:3] == ("blue", "orange", "green")
+    assert "desired positions (`world/desired`: a large dot in the agent's colour)" in text

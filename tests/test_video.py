@@ -274,3 +274,20 @@ def test_group_frame_video_from_the_command_line(tmp_path):
         assert not (mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
     doc = __import__("json").loads((tmp_path / "seed_ch6_ct.json").read_text())
     assert doc["scenario"]["output"]["video_frame"] == "group"
+
+
+def test_the_desired_discs_look_as_the_readme_says(short_video):
+    """The discs' RGBA is orange (1, 0.55, 0.1); lit by the scene they come out yellow, which is
+    what the README tells a viewer to look for: the mean colour of the disc pixels of the
+    frames has green near red and little blue (an orange would have green near half of red)."""
+    from formation_mj.sinks import video
+
+    assert video._DESIRED_RGBA[:3] == (1.0, 0.55, 0.1)
+    _, path, _ = short_video
+    frames = np.stack(list(iio.imiter(path))).astype(int)
+    disc = _orange_mask(frames)  # (red high, blue low: orange and yellow alike)
+    assert disc.sum() > len(frames) * 4 * 20
+    r, g, b = frames[disc].mean(axis=0)
+    assert r > 220 and g > 0.8 * r and b < 0.35 * r, (r, g, b)  # yellow, as rendered (not 255, 140, 25)
+    text = " ".join((ROOT / "README.md").read_text().split())
+    assert "the desired positions as yellow discs under the agents (RGBA 1, 0.55, 0.1: orange, rendered yellow" in text
