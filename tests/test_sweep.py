@@ -346,6 +346,17 @@ def test_an_override_of_an_axis_key_is_noted_as_unused(tmp_path, capsys):
     assert capsys.readouterr().err == ""
 
 
+def test_validate_of_a_spec_gives_the_same_notes(tmp_path, capsys):
+    from formation_mj.commands.cli import main
+
+    spec = _spec(tmp_path, 'name = "k"\n' + AXIS)
+    assert main(["validate", str(spec), "--set", "controller.gamma=300", "--set", "duration=1"]) == 0
+    out, err = capsys.readouterr()
+    assert err.splitlines() == ["note: --set controller.gamma: the sweep's axis 'controller.gamma' sets it in every "
+                                "run (the axes apply last): this value is not used"], err
+    assert out.startswith(f"ok: {spec} (sweep spec k: 1 runs of ")
+
+
 def test_the_notes_name_each_unused_key_once_and_name_and_seed_too():
     """A key set twice is one line, named as its last setting; the sweep's own name and seed for
     each run replace any override of them; a table override with one member swept is still used

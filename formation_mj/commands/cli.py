@@ -202,6 +202,8 @@ def _validate_sweep(path, overrides) -> bool:
     except FormationError as exc:
         _error(str(exc))
         return False
+    for note in spec.notes:  # (an override every run replaces: as `sweep` says it)
+        print(note, file=sys.stderr)
     print(f"ok: {path} (sweep spec {spec.name}: {len(job_list)} runs of {spec.base_path}, each valid)")
     return True
 
