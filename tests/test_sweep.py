@@ -58,7 +58,18 @@ def test_the_bundled_sweep_writes_table_bands_and_plot(pooled):
     assert p_.shape == (5, len(bands["t"])) and np.all(p_[0] <= p_[2]) and np.all(p_[2] <= p_[4])
     assert [e["grid_point"] for e in doc["percentiles"]] == ["all", 0, 1]
     assert len(list((out / "estimate_mass_spread.runs").glob("*.npz"))) == 8
+    # the bands of the physical error max_i,k |q_ik - q^d_ik| too: the median over each grid
+    # point's runs of their recorded e_q (the kept runs), row by row
+    assert "max_abs_e_q" in doc["bands"]["series"]
+    for g in (0, 1):
+        names = [r["name"] for r in doc["runs"] if r["grid_point"] == g]
+        e_q = np.stack([np.abs(np.load(out / "estimate_mass_spread.runs" / f"{n}.npz")["e_q"]).max(axis=(1, 2))
+                        for n in names])
+        np.testing.assert_array_equal(bands[f"g{g}_max_abs_e_q"][2], np.percentile(e_q, 50, axis=0))
     assert "controller.gamma=250" in p.stdout
+    # the summary's first line names every output written, the bands' .npz among them
+    assert p.stdout.splitlines()[0] == (f"estimate_mass_spread: 8 runs -> {out / 'estimate_mass_spread.sweep.json'} "
+                                        "(+ .csv, .bands.npz, .png, estimate_mass_spread.runs/)"), p.stdout
 
 
 def test_same_spec_and_seed_give_the_same_table(tmp_path, pooled):
@@ -282,6 +293,86 @@ def test_the_series_store_gives_the_same_bands_block_by_block(tmp_path):
     other.add(0, {"t": t, "norms": {s: t for s in sweep.SERIES}})
     other.add(1, {"t": t * 2, "norms": {s: t for s in sweep.SERIES}})
     assert other.bands(job_list, [0, 1]) == {}  # no shared time grid: no bands
+
+
+def test_the_band_figure_shows_e_and_e_q_with_units(tmp_path):
+    """Bands of max |e(t)| and, beside them, of max |e_q(t)| (where the agents are against where
+    they should be), then the box plot; every axis in the agents' unit (point masses: m)."""
+    import matplotlib.pyplot as plt
+
+    spec = sweep.load_spec(SPEC)
+    job_list = sweep.jobs(spec)
+    assert sweep.error_unit(job_list) == "m"
+    arms = _spec(tmp_path, '[[axes]]\nkey = "duration"\nvalues = [1.0]\n', "arms.toml")
+    arms.write_text(arms.read_text().replace(str(BASE), str(ROOT / "scenarios" / "arms_sync.toml")))
+    assert sweep.error_unit(sweep.jobs(sweep.load_spec(arms))) == "rad"  # hinge arms
+    t = np.arange(50) * 0.1
+    store = sweep.SeriesStore(tmp_path / "s")
+    for k in range(len(job_list)):
+        store.add(k, {"t": t, "norms": {s: np.exp(-t) * (1 + k) for s in sweep.SERIES}, "metrics": {}})
+    band = store.bands(job_list, range(len(job_list)), ["controller.gamma"])
+    rows = [{"grid_point": j.grid_point, "controller.gamma": j.values["controller.gamma"],
+             "steady_band_e_q": 0.1 * (1 + k)} for k, j in enumerate(job_list)]
+    fig = sweep.summary_figure(spec, band, rows, ["controller.gamma"], unit="m")
+    try:
+        labels = [ax.get_ylabel() for ax in fig.axes]
+        assert len(fig.axes) == 3, labels
+        assert labels[0].startswith("max |e(t)| [m]") and labels[1].startswith("max |e_q(t)| [m]"), labels
+        assert labels[2].startswith("steady_band_e_q [m]"), labels
+        assert fig.axes[1].get_lines() and all(ax.get_xlabel() == "t [s]" for ax in fig.axes[:2])
+    finally:
+        plt.close(fig)
+
+
+def test_an_override_of_an_axis_key_is_noted_as_unused(tmp_path, capsys):
+    """The axes apply last: a --set (or the spec's `set`) of a swept key, or of a key inside a
+    swept table, is overridden in every run, and the sweep says so in one line per key."""
+    from formation_mj.commands.cli import main
+
+    spec = _spec(tmp_path, 'name = "k"\nset = ["duration=0.2", "estimate.masses=[1, 2, 3, 4]"]\n' + AXIS +
+                 '[[axes]]\nkey = "estimate"\nvalues = [{}]\n')
+    out = tmp_path / "o"
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--set", "controller.gamma=300",
+                 "--set", "controller.lambda=2"]) == 0
+    notes = [x for x in capsys.readouterr().err.splitlines() if x.startswith("note: ")]
+    assert notes == [
+        "note: set estimate.masses: the sweep's axis 'estimate' sets it in every run (the axes apply last): "
+        "this value is not used",
+        "note: --set controller.gamma: the sweep's axis 'controller.gamma' sets it in every run (the axes apply "
+        "last): this value is not used"], notes
+    doc = json.loads((out / "k.sweep.json").read_text())
+    assert doc["runs"][0]["controller.gamma"] == 150.0  # the axis's value, as said
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_validate_of_a_spec_gives_the_same_notes(tmp_path, capsys):
+    from formation_mj.commands.cli import main
+
+    spec = _spec(tmp_path, 'name = "k"\n' + AXIS)
+    assert main(["validate", str(spec), "--set", "controller.gamma=300", "--set", "duration=1"]) == 0
+    out, err = capsys.readouterr()
+    assert err.splitlines() == ["note: --set controller.gamma: the sweep's axis 'controller.gamma' sets it in every "
+                                "run (the axes apply last): this value is not used"], err
+    assert out.startswith(f"ok: {spec} (sweep spec k: 1 runs of ")
+
+
+def test_the_notes_name_each_unused_key_once_and_name_and_seed_too():
+    """A key set twice is one line, named as its last setting; the sweep's own name and seed for
+    each run replace any override of them; a table override with one member swept is still used
+    (its other members are not replaced) and so has no note."""
+    notes = sweep.unused_override_notes(
+        ("controller.gamma=1", "name=x", "controller={kind='computed_torque', gamma=3}"),
+        ("controller.gamma=2", "seed=5", "agents.initial_positions[1]=[0, 0]", "duration=3"),
+        ["controller.gamma", "agents.initial_positions"])
+    assert [n.split(":")[1].strip() for n in notes] == [
+        "set name", "--set controller.gamma", "--set seed", "--set agents.initial_positions[1]"], notes
+    assert "axis 'agents.initial_positions'" in notes[3] and "NAME_INDEX" in notes[0] and "seed" in notes[2]
+    assert all("\n" not in n and n.endswith("this value is not used") for n in notes)
+    # a seed axis: the axis is the one that replaces the override
+    assert sweep.unused_override_notes((), ("seed=5",), ["seed"]) == (
+        "note: --set seed: the sweep's axis 'seed' sets it in every run (the axes apply last): this value is "
+        "not used",)
 
 
 def test_a_job_that_raises_is_a_failed_row_in_the_process_pool_too(tmp_path):

@@ -167,6 +167,7 @@ class Spec:
     overrides: tuple
     axes: tuple
     summary: dict | None = None  # {"x": key, "metrics": [names]}: the figure plots those against x
+    notes: tuple = ()  # one line per override no run uses (:func:`unused_override_notes`)
 
     @property
     def grid_axes(self):
@@ -247,8 +248,41 @@ def load_spec(path, overrides=()) -> Spec:
     if has_random and "samples" not in doc:
         c.fail("samples", "missing: the number of random draws per grid point")
     summary = _summary(c, doc, base_data, axes)
+    notes = unused_override_notes(tuple(raw_set), tuple(overrides), [a.key for a in axes])
     return Spec(path=path, name=name, description=description, base_path=base_path, base_data=base_data,
-                seed=seed, samples=samples, overrides=sets, axes=tuple(axes), summary=summary)
+                seed=seed, samples=samples, overrides=sets, axes=tuple(axes), summary=summary, notes=notes)
+
+
+def _covers(key: str, inner: str) -> bool:
+    """Whether setting ``key`` replaces ``inner`` (the same key path, or one inside its table or list)."""
+    return inner == key or inner.startswith(key + ".") or inner.startswith(key + "[")
+
+
+def unused_override_notes(sets, overrides, axis_keys) -> tuple:
+    """One ``note:`` line per key of the spec's ``set`` (``sets``) or of ``--set`` (``overrides``)
+    that every run replaces: a key an axis sets, or one inside a table or list an axis sets (the
+    axes apply last), ``name`` (each run is named NAME_INDEX) and ``seed`` (each run's is drawn
+    from the spec's seed). A key set more than once is named once, as the last override to set
+    it (the one in force before the axes)."""
+    last = {}
+    for label, items in (("set", sets), ("--set", overrides)):
+        for item in items:
+            key = item.split("=", 1)[0].strip()
+            last.pop(key, None)  # (re-inserted: the order of the lines is that of the last setting)
+            last[key] = label
+    notes = []
+    for key, label in last.items():
+        axis = next((a for a in axis_keys if _covers(a, key)), None)
+        if axis is not None:
+            notes.append(f"note: {label} {key}: the sweep's axis {axis!r} sets it in every run (the axes apply "
+                         "last): this value is not used")
+        elif _covers("name", key):
+            notes.append(f"note: {label} {key}: the sweep names every run NAME_INDEX from its spec's name: "
+                         "this value is not used")
+        elif _covers("seed", key):
+            notes.append(f"note: {label} {key}: the sweep gives every run its own seed drawn from the spec's "
+                         "seed (an axis of `seed` chooses them): this value is not used")
+    return tuple(notes)
 
 
 def _check_base(c: Checker, base_data: dict, base_path: Path, base_rel: str, sets, overrides, axis_keys) -> None:
@@ -491,7 +525,8 @@ def run_job(job: Job, *, keep_payload: bool = False, paths: dict | None = None) 
     e = np.abs(result.e)
     e_L, e_E = metrics_mod.row_max(e[:, 0]), (metrics_mod.row_max(e[:, 1:]) if e.shape[1] > 1
                                               else np.zeros(len(result.t)))
-    norms = {"max_abs_e": np.maximum(e_L, e_E), "max_abs_e_L": e_L, "max_abs_e_E": e_E}
+    norms = {"max_abs_e": np.maximum(e_L, e_E), "max_abs_e_L": e_L, "max_abs_e_E": e_E,
+             "max_abs_e_q": metrics_mod.row_max(np.abs(result.e_q))}  # (where the agents are vs should be)
     out = {"index": job.index, "metrics": m, "t": result.t, "norms": norms}
     if job.keep_dir or keep_payload:
         from ..outputs import json_safe as _json_safe
@@ -1125,7 +1160,7 @@ def csv_text(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
-SERIES = ("max_abs_e", "max_abs_e_L", "max_abs_e_E")
+SERIES = ("max_abs_e", "max_abs_e_L", "max_abs_e_E", "max_abs_e_q")
 
 
 class SeriesStore:
@@ -1156,7 +1191,8 @@ class SeriesStore:
             elif not np.array_equal(t, self.t[:len(t)]):
                 self.shared = False
         if self.shared:
-            np.save(self.folder / f"{k}.npy", np.stack([result["norms"][s] for s in SERIES]))
+            missing = np.full(len(t), np.nan)  # (a result without e_q: no band of it)
+            np.save(self.folder / f"{k}.npy", np.stack([result["norms"].get(s, missing) for s in SERIES]))
             self.lengths[k] = len(t)
         return {key: v for key, v in result.items() if key not in ("t", "norms", "keep")}
 
@@ -1284,37 +1320,65 @@ def _plot_metrics_against(path, spec: Spec, rows: list[dict]) -> None:
     plt.close(fig)
 
 
-def plot_summary(path, spec: Spec, band: dict, rows: list[dict], grid_keys) -> None:
+def error_unit(job_list: list[Job]) -> str:
+    """The errors' unit over the runs' agents (validated on the driver): m (slide joints), rad
+    (hinges), "m or rad" (both; also when a run's scenario is not at hand)."""
+    from ..units import position_unit
+
+    kinds = set()
+    for j in job_list:
+        if j.validated is None:
+            return "m or rad"
+        kinds.update(j.validated[1].agents.info.joint_types)
+    return position_unit(kinds)
+
+
+def plot_summary(path, spec: Spec, band: dict, rows: list[dict], grid_keys, *, unit: str = "m or rad") -> None:
     """Error-norm percentile bands per grid point and the spread of the steady-state band (or,
     with a [summary] table, its metrics against its x)."""
     if spec.summary:
         return _plot_metrics_against(path, spec, rows)
+    fig = summary_figure(spec, band, rows, grid_keys, unit=unit)
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def summary_figure(spec: Spec, band: dict, rows: list[dict], grid_keys, *, unit: str = "m or rad"):
+    """The figure of :func:`plot_summary` (a pyplot figure: the caller closes it): percentile
+    bands per grid point of max |e(t)| (decomposed) and of max |e_q(t)| (the agents' own error
+    q - q^d), and a box plot of the runs' steady band, every axis in ``unit``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [2.2, 1]})
+    fig, (ax, qx, bx) = plt.subplots(1, 3, figsize=(16, 4.5), gridspec_kw={"width_ratios": [2.2, 2.2, 1]})
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     labels = {}
     for g in sorted({r["grid_point"] for r in rows}):
         first = next(r for r in rows if r["grid_point"] == g)
         labels[g] = ", ".join(f"{k}={_short(first[k])}" for k in grid_keys) or "all runs"
+    for a, series, name in ((ax, "max_abs_e", "max |e(t)|"), (qx, "max_abs_e_q", "max |e_q(t)|")):
+        if band:
+            t = band["t"]
+            for k, grp in enumerate(band["groups"]):
+                c = colors[k % len(colors)]
+                p = np.maximum(grp[series], 1e-12)
+                a.fill_between(t, p[0], p[4], color=c, alpha=0.15, lw=0)
+                a.fill_between(t, p[1], p[3], color=c, alpha=0.3, lw=0)
+                a.plot(t, p[2], color=c, lw=1.4, label=f"{labels[grp['grid_point']]} (n={grp['runs']})")
+            a.set_yscale("log")
+            a.set_xlabel("t [s]")
+            a.set_ylabel(f"{name} [{unit}]  (p5-p95, p25-p75, median)")
+        else:
+            a.text(0.5, 0.5, "runs do not share a time grid: no bands", ha="center", transform=a.transAxes)
+        a.grid(True, which="both", alpha=0.3)
+    ax.set_title("decomposed e", fontsize=9)
+    qx.set_title("physical e_q = q - q^d", fontsize=9)
     if band:
-        t = band["t"]
-        for k, grp in enumerate(band["groups"]):
-            c = colors[k % len(colors)]
-            p = np.maximum(grp["max_abs_e"], 1e-12)
-            ax.fill_between(t, p[0], p[4], color=c, alpha=0.15, lw=0)
-            ax.fill_between(t, p[1], p[3], color=c, alpha=0.3, lw=0)
-            ax.plot(t, p[2], color=c, lw=1.4, label=f"{labels[grp['grid_point']]} (n={grp['runs']})")
-        ax.set_yscale("log")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("max |e(t)|  (p5-p95, p25-p75, median)")
         ax.legend(fontsize=8, loc="best")
-    else:
-        ax.text(0.5, 0.5, "runs do not share a time grid: no bands", ha="center", transform=ax.transAxes)
-    ax.grid(True, which="both", alpha=0.3)
     metric = next((k for k in ("steady_band_e_q", "steady_state_band") if any(r.get(k) is not None for r in rows)),
                   "max_abs_e_E")
     data, names = [], []
@@ -1325,12 +1389,11 @@ def plot_summary(path, spec: Spec, band: dict, rows: list[dict], grid_keys) -> N
     bx.boxplot(data, whis=(5, 95))
     bx.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=7, ha="right")
     bx.set_yscale("log")
-    bx.set_ylabel(f"{metric} (whiskers p5-p95)")
+    bx.set_ylabel(f"{metric} [{unit}] (whiskers p5-p95)")
     bx.grid(True, which="both", alpha=0.3)
     fig.suptitle(f"{spec.name}: {len(rows)} runs", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def _short(v):
@@ -1445,15 +1508,16 @@ def _run_sweep(spec, outs, *, workers, ray_address, keep_runs, log, max_runs, ra
     if band:
         arrays = {"t": band["t"], "percentiles": np.array(PERCENTILES, float)}
         for grp in band["groups"]:
-            for s in ("max_abs_e", "max_abs_e_L", "max_abs_e_E"):
+            for s in SERIES:
                 arrays[f"g{grp['grid_point']}_{s}"] = grp[s]
         outs.write(".sweep.bands.npz", lambda p: np.savez(p, **arrays))
         doc["bands"] = {"file": str(outs.final(".sweep.bands.npz")), "percentiles": list(PERCENTILES),
-                        "series": ["max_abs_e", "max_abs_e_L", "max_abs_e_E"],
+                        "series": list(SERIES),
                         "groups": [{"grid_point": g["grid_point"], "values": g["values"], "runs": g["runs"],
                                     "arrays": f"g{g['grid_point']}_<series>"} for g in band["groups"]]}
     if not interrupted:  # (stopping promptly matters more than the plot: matplotlib takes seconds to load)
-        outs.write(".sweep.png", lambda p: plot_summary(p, spec, band, rows, grid_keys))
+        unit = error_unit(job_list)
+        outs.write(".sweep.png", lambda p: plot_summary(p, spec, band, rows, grid_keys, unit=unit))
     doc["outputs"] = {s.removeprefix(".sweep.").removeprefix("."): str(p) for s, p in outs.written.items()} | {
         "json": str(outs.final(".sweep.json"))}
     outs.write(".sweep.json", lambda p: p.write_text(
@@ -1508,6 +1572,8 @@ def cmd(args) -> int:
     if args.ray:  # connected (bounded by --ray-timeout) before the output set is opened
         ray, started = connect_ray(args.ray, args.workers, args.ray_timeout, args.ray_ship)
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    for note in spec.notes if log else ():
+        log(note)
     try:
         doc = run_sweep(spec, args.out, workers=args.workers, ray_address=args.ray, keep_runs=args.keep_runs,
                         log=log, max_runs=args.max_runs, ray_timeout=args.ray_timeout, ray_ship=args.ray_ship,
@@ -1542,8 +1608,10 @@ EXIT_RUNS_FAILED = 4
 
 
 def summary_text(doc: dict) -> str:
-    lines = [f"{doc['name']}: {len(doc['runs'])} runs -> {doc['outputs']['json']} (+ .csv"
-             f"{', .png' if 'png' in doc['outputs'] else ''})"]
+    others = [f".{k}" for k in ("csv", "bands.npz", "png") if k in doc["outputs"]] + (
+        [f"{Path(doc['outputs']['runs']).name}/"] if "runs" in doc["outputs"] else [])
+    lines = [f"{doc['name']}: {len(doc['runs'])} runs -> {doc['outputs']['json']}"
+             f"{' (+ ' + ', '.join(others) + ')' if others else ''}"]
     for entry in doc["percentiles"]:
         head = "all runs" if entry["grid_point"] == "all" else ", ".join(
             f"{k}={_short(v)}" for k, v in entry.get("values", {}).items())
