@@ -32,8 +32,8 @@ looks down at -72°; the ground grid then moves under a still group, and the tra
 agent's motion relative to the centroid, so the formation's changes are what moves.
 
 Overlays. Every frame carries the time (``t = 12.40 s`` and the scenario's name, top left,
-drawn with Pillow), the desired positions (orange discs under the agents' root bodies at q^d =
-q - S^-1 e, from :func:`formation_mj.maths.shape.desired_q`, interpolated as q is) and a short trail
+drawn with Pillow), the desired positions (discs of RGBA orange, rendered yellow by the scene's
+lights, under the agents' root bodies at q^d = q - S^-1 e, from :func:`formation_mj.maths.shape.desired_q`, interpolated as q is) and a short trail
 behind each agent (:data:`TRAIL_S` seconds, within the scene's geom budget: see
 :func:`trail_layout`). The camera keeps the desired positions in view too.
 
@@ -352,7 +352,7 @@ def _add_trails(mujoco, scene, root_pos, j, frames, stride, width) -> None:
 
 
 def _add_desired(mujoco, scene, points, radius) -> None:
-    """The desired positions: flat orange discs, wider than the agents, just below each desired
+    """The desired positions: flat discs (RGBA orange, yellow as lit), wider than the agents, just below each desired
     root position (an agent on target sits on its disc and stays visible above it)."""
     disc = mujoco.mjtGeom.mjGEOM_CYLINDER
     rgba = np.asarray(_DESIRED_RGBA, dtype=np.float32)
