@@ -28,7 +28,13 @@ class Result:
         s: sliding variable (sliding-mode runs only, else None).
         u: actuator ctrl, per agent in the agent file's actuator order ((N, n, a) with a < m
             for an under-actuated agent).
-        ua: T_a, the decomposed input; T: per-agent joint forces S^T T_a.
+        ua: T_a, the decomposed input; T: per-agent joint forces S^T T_a. ``u``, ``ua`` and
+            ``T`` are the law's commands, whatever the actuators could apply.
+        T_applied: the joint forces MuJoCo's actuators applied at each row, per agent in its
+            joint order like T: ``d.qfrc_actuator`` for the row's state and ctrl, after the
+            ctrlrange, forcerange and actuatorfrcrange limits (0 on a DOF no actuator drives);
+            derived on first access (:mod:`formation_mj.simulation.applied`; None for a Result
+            made by hand). It equals T to round-off where nothing saturates.
         V: (N,) the controller's Lyapunov function.
         F: the disturbance joint forces applied at the step boundaries (runs with disturbances
             only, else None).
@@ -64,7 +70,7 @@ class Result:
     """
 
     ARRAYS = ("t", "q", "qvel", "qa", "qa_des", "e", "edot", "q_des", "qvel_des", "e_q", "edot_q", "s", "u", "ua",
-              "T", "V", "F", "q_hat", "qvel_hat", "z")
+              "T", "T_applied", "V", "F", "q_hat", "qvel_hat", "z")
     DERIVED = ("qa", "qa_des", "e", "edot", "u", "ua")
 
     def __init__(self, *, derive=None, diverged=None, interrupted=None, wall_time=0.0, collisions=None,

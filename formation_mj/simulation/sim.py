@@ -37,6 +37,7 @@ import mujoco
 import numpy as np
 
 from . import _kernels, _native, sensed_path, sensed_stage
+from .applied import Applied
 from . import plant as plant_mod
 from ..model.builder import Layout
 from .law_stage import KernelStage, PythonStage, StepClock
@@ -277,8 +278,9 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
                             act_dof=plant.layout.act_dof, ctrl_gain=plant.layout.ctrl_gain)
     else:
         derive = None
-    result = stage.rec.result(loop.rows, Physical(derive, phi=_physical_phi(stage, plant), reference=reference,
-                                                  times=refs.times, chunk=refs.chunk, log_every=timing.log_every))
+    physical = Physical(derive, phi=_physical_phi(stage, plant), reference=reference, times=refs.times,
+                        chunk=refs.chunk, log_every=timing.log_every)
+    result = stage.rec.result(loop.rows, Applied(physical, model=plant.model, layout=plant.layout))
     if dist is not None:
         result.F = dist.disturbances.sample(result.t)
     result.collisions = loop.collisions
