@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from ..maths.actuation import applied_forces
+from ..mujoco_warnings import captured
 
 _SCALAR_JOINTS = (int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE))
 _JOINT_TRN = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
@@ -101,18 +102,24 @@ def replay(model: mujoco.MjModel, layout, *, t: np.ndarray, q: np.ndarray, qvel:
     qpos_adr, dof_adr, act_adr = (np.asarray(a).ravel() for a in (layout.qpos_adr, layout.dof_adr, layout.act_adr))
     N = len(t)
     out = np.empty((N,) + np.shape(q)[1:])
-    for k in range(N):
-        d.time = t[k]
-        d.qpos[qpos_adr] = q[k].ravel()
-        d.qvel[dof_adr] = qvel[k].ravel()
-        d.ctrl[:] = 0.0
-        d.ctrl[act_adr] = u[k].ravel()
-        d.act[:] = 0.0
-        mujoco.mj_fwdPosition(model, d)
-        mujoco.mj_fwdVelocity(model, d)
-        mujoco.mj_fwdActuation(model, d)
-        out[k] = d.qfrc_actuator[dof_adr].reshape(out.shape[1:])
+    with captured():  # (a bad ctrl row warns: kept from MUJOCO_LOG.TXT; the run reported it already)
+        for k in range(N):
+            _replay_row(model, d, t[k], q[k], qvel[k], u[k], qpos_adr, dof_adr, act_adr, out[k])
     return out
+
+
+def _replay_row(model, d, t, q, qvel, u, qpos_adr, dof_adr, act_adr, out) -> None:
+    """One row of :func:`replay` into ``out`` (n, m)."""
+    d.time = t
+    d.qpos[qpos_adr] = q.ravel()
+    d.qvel[dof_adr] = qvel.ravel()
+    d.ctrl[:] = 0.0
+    d.ctrl[act_adr] = u.ravel()
+    d.act[:] = 0.0
+    mujoco.mj_fwdPosition(model, d)
+    mujoco.mj_fwdVelocity(model, d)
+    mujoco.mj_fwdActuation(model, d)
+    out[:] = d.qfrc_actuator[dof_adr].reshape(out.shape)
 
 
 class Applied:
