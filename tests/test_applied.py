@@ -247,3 +247,24 @@ def test_applied_forces_by_hand():
     assert (nan == 0).all() and not np.signbit(nan).any()  # a bad ctrl zeroes the whole step, +0.0
     with pytest.raises(ValueError, match="gear must be"):
         applied_forces(u, **{**kw, "gear": np.ones(2)})
+
+
+# ----------------------------------------------------------------------------- what the run says
+def test_metrics_and_console_say_when_the_applied_forces_differed():
+    from formation_mj.sinks.metrics import table
+
+    sc, plant, r = _run(formation_mj.load_scenario(ROOT / "scenarios" / "actuator_limits.toml"))
+    m = formation_mj.metrics_of(r, sc, plant=plant)
+    a = m["applied_forces"]
+    rows = (np.abs(r.T_applied - r.T) > 0).any(axis=(1, 2))
+    assert a["rows_differing"] == rows.sum() and a["rows_differing_fraction"] == rows.mean()
+    assert a["max_abs_difference"] == np.abs(r.T_applied - r.T).max() > 1000.0
+    lines = [ln for ln in table(m, "x").splitlines() if "applied != commanded" in ln]
+    assert lines == [f"  applied != commanded     in {rows.mean():.1%} of the rows, by up to "
+                     f"{a['max_abs_difference']:.4g}: T, T_a, u, effort and TV are the law's commands; "
+                     "T_applied (npz) is what the agents got"]
+    # an unlimited run: the figures say 0 and the console says nothing
+    sc, plant, r = _run(seed(duration=1.0))
+    m = formation_mj.metrics_of(r, sc, plant=plant)
+    assert m["applied_forces"]["rows_differing"] == 0 and m["applied_forces"]["max_abs_difference"] == 0.0
+    assert "applied" not in table(m, "x")

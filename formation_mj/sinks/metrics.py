@@ -22,6 +22,7 @@ import numpy as np
 from ..simulation.sim import Result
 from ..maths.synchrony import leader_follower  # noqa: F401  (below the controllers: master_slave reports it too)
 from ..maths.shape import row_max  # (N, ...) -> (N,) max over the trailing axes, fast for short ones
+from ..maths.actuation import ROUNDOFF, differing
 
 
 def _trapz(y: np.ndarray, t: np.ndarray) -> float:
@@ -76,6 +77,10 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
             time; RMS while a persistent disturbance acts).
         ctrl_range: (n, m, 2) the agents' actuator ctrl ranges (inf where unlimited), for the
             fraction of time each agent saturates.
+
+    The effort and total variations are of the law's commanded T (and T_a); where the run has
+    ``T_applied`` (what MuJoCo's actuators applied), ``applied_forces`` says how often and by how
+    much it differed from T (:func:`applied_forces_figures`).
     """
     t = result.t
     e = np.abs(result.e)
@@ -119,6 +124,9 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     }
     positions = scenario is not None and all(j == "slide" for j in scenario.agents.info.joint_types)
     out.update(physical_error(result, threshold, w, after, distances=positions))
+    applied = getattr(result, "T_applied", None)
+    if applied is not None:  # what the actuators applied against what the law commanded
+        out["applied_forces"] = applied_forces_figures(result.T, applied)
     if result.q_hat is not None:  # sensing: how good were the controller's estimates
         out["estimation_rms_q"] = float(np.sqrt(np.mean((result.q_hat - result.q) ** 2)))
         out["estimation_rms_qvel"] = float(np.sqrt(np.mean((result.qvel_hat - result.qvel) ** 2)))
@@ -173,6 +181,28 @@ def _integrals(result: Result, t: np.ndarray, span: float) -> tuple[float, float
     tv = float(np.abs(np.diff(T, axis=0)).sum()) / span if span > 0 else 0.0
     tv_a = float(np.abs(np.diff(result.ua, axis=0)).sum()) / span if span > 0 else 0.0
     return effort, tv, tv_a, "every step" if every == 1 else "recorded rows"
+
+
+
+def applied_forces_figures(T: np.ndarray, T_applied: np.ndarray) -> dict:
+    """How the joint forces the actuators applied differ from the law's commanded T, both
+    (N, n, m): ``rows_differing_fraction`` (rows where some |T_applied - T| > ``rtol`` |T|:
+    saturation, not round-off, :data:`formation_mj.maths.actuation.ROUNDOFF`),
+    ``rows_differing``, ``max_abs_difference`` (N or N m) and ``rtol``."""
+    d = differing(T, T_applied)
+    return {"rows_differing_fraction": d["fraction"], "rows_differing": d["rows"],
+            "max_abs_difference": d["max_abs"], "rtol": ROUNDOFF}
+
+
+def applied_forces_line(metrics: dict) -> str | None:
+    """The console's one line when the applied forces differed from the commanded ones (None:
+    they did not, or the run has no T_applied)."""
+    a = metrics.get("applied_forces")
+    if not a or not a["rows_differing"]:
+        return None
+    return (f"  {'applied != commanded':<24} in {a['rows_differing_fraction']:.1%} of the rows, by up to "
+            f"{a['max_abs_difference']:.4g}: T, T_a, u, effort and TV are the law's commands; T_applied (npz) is "
+            "what the agents got")
 
 
 def _own_error(result: Result, scenario):
@@ -404,6 +434,9 @@ def _extra_rows(metrics: dict) -> list[str]:
     for w in metrics.get("mujoco_warnings", ()):  # e.g. contacts dropped: the physics is not the model's
         hint = ": raise sim.memory" if "arena" in w.lower() else ""
         out.append(f"  {'MuJoCo warned':<24} {w}{hint}")
+    applied = applied_forces_line(metrics)
+    if applied:
+        out.append(applied)
     sat = metrics.get("saturated_fraction")
     if sat and max(sat) > 0:
         worst = int(np.argmax(sat))
