@@ -156,6 +156,24 @@ def test_divergence_exits_3_with_valid_partial_outputs(tmp_path):
     assert verify.returncode == 0, verify.stderr
 
 
+def test_a_diverged_run_with_huge_inputs_warns_nothing_on_the_console(tmp_path):
+    """A controller that believes the masses are 1e160 asks for T ~ 1e162 at t = 0 (MuJoCo: a bad
+    ctrl, the run stops there): T**2 overflows in the metrics, which report an inf or a number
+    and no numpy RuntimeWarning (Python's default filters print those, once per place)."""
+    d = seed(duration=30.0, estimate={"masses": [4e160, 2e160, 3e160, 1e160]})
+    scen = tmp_path / "huge.toml"
+    scen.write_text(dumps(d))
+    p = _cli("run", scen, "--out", tmp_path / "runs", "--no-plot")
+    assert p.returncode == 3, p.stderr
+    assert "diverged at t =" in p.stderr
+    console = p.stdout + p.stderr
+    assert "RuntimeWarning" not in console and "Warning:" not in console, console
+    # the actuators got nothing of it (MuJoCo zeroes a bad ctrl), and the run says so
+    assert "applied != commanded     in 100.0% of the rows" in p.stdout
+    with np.load(tmp_path / "runs" / "seed_test.npz") as z:
+        assert np.abs(z["T"]).max() > 1e160 and (z["T_applied"] == 0).all()
+
+
 def _line_matching(stream, fragment: str, *, timeout: float) -> str:
     """The first line of ``stream`` (a text pipe) that contains ``fragment``, read as it comes."""
     deadline = time.monotonic() + timeout

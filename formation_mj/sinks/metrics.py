@@ -128,10 +128,11 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     if applied is not None:  # what the actuators applied against what the law commanded
         out["applied_forces"] = applied_forces_figures(result.T, applied)
     if result.q_hat is not None:  # sensing: how good were the controller's estimates
-        out["estimation_rms_q"] = float(np.sqrt(np.mean((result.q_hat - result.q) ** 2)))
-        out["estimation_rms_qvel"] = float(np.sqrt(np.mean((result.qvel_hat - result.qvel) ** 2)))
-        out["estimation_rms_qvel_after"] = (float(np.sqrt(np.mean((result.qvel_hat[w] - result.qvel[w]) ** 2)))
-                                            if w.any() else None)
+        with _overflow_quiet():  # (a diverged run's estimates can be huge)
+            out["estimation_rms_q"] = float(np.sqrt(np.mean((result.q_hat - result.q) ** 2)))
+            out["estimation_rms_qvel"] = float(np.sqrt(np.mean((result.qvel_hat - result.qvel) ** 2)))
+            out["estimation_rms_qvel_after"] = (float(np.sqrt(np.mean((result.qvel_hat[w] - result.qvel[w]) ** 2)))
+                                                if w.any() else None)
     if result.collisions is not None:
         out["collisions"] = dict(result.collisions)
     if getattr(result, "mujoco_warnings", ()):
@@ -177,11 +178,19 @@ def _integrals(result: Result, t: np.ndarray, span: float) -> tuple[float, float
         return (sums["control_effort"], per_s(sums["total_variation_T"]), per_s(sums["total_variation_Ta"]),
                 "every step")
     T = result.T
-    effort = _trapz((T ** 2).sum(axis=(1, 2)), t)
-    tv = float(np.abs(np.diff(T, axis=0)).sum()) / span if span > 0 else 0.0
-    tv_a = float(np.abs(np.diff(result.ua, axis=0)).sum()) / span if span > 0 else 0.0
+    with _overflow_quiet():  # (a diverged run's T can be ~1e160: T**2 is inf, said as such, not warned)
+        effort = _trapz((T ** 2).sum(axis=(1, 2)), t)
+        tv = float(np.abs(np.diff(T, axis=0)).sum()) / span if span > 0 else 0.0
+        tv_a = float(np.abs(np.diff(result.ua, axis=0)).sum()) / span if span > 0 else 0.0
     return effort, tv, tv_a, "every step" if every == 1 else "recorded rows"
 
+
+def _overflow_quiet():
+    """numpy's overflow and invalid-operation warnings off for the block: a diverged run's
+    inputs reach 1e160 and more (a model that believes masses 1e160 asks for that at t = 0), and
+    their squares, sums and differences are inf or NaN, which the figures then are; a Python
+    RuntimeWarning on the console would say nothing more, and hides the run's own report."""
+    return np.errstate(over="ignore", invalid="ignore")
 
 
 def applied_forces_figures(T: np.ndarray, T_applied: np.ndarray) -> dict:
