@@ -643,3 +643,38 @@ def test_style_stores_what_the_archetype_stores():
     ]
     for archetype, styled in cases:
         assert batches(styled) == batches(archetype), type(archetype).__name__
+
+
+def test_no_applied_inputs_where_they_equal_the_commanded_ones(runs, server):
+    """An unsaturated run (point masses, no limits: T_applied == T) records no applied series and
+    no panel for them: its recording is what it was before T_applied existed."""
+    for name in ("ct", "smc", "offset"):
+        paths = server.get_dataset(name).schema().entity_paths()
+        assert not [p for p in paths if p.startswith("/inputs/T_applied")]
+        views = _flat(_blueprint_values(runs[name]["path"])["ViewBlueprint:display_name"])
+        assert not [v for v in views if "applied" in v]
+
+
+def test_saturated_run_records_the_applied_inputs_next_to_the_commanded_ones(tmp_path):
+    """actuator_limits (150 N per DOF) saturates at the formation change at 10 s: the recording has
+    /inputs/T_applied, the result's T_applied bit for bit, in its own panel beside the law's T_i
+    (whose panel holds /inputs/T only), with the same labels per agent and DOF."""
+    scenario = formation_mj.load_scenario(ROOT / "scenarios" / "actuator_limits.toml", overrides=["duration=12"])
+    plant = formation_mj.build_plant(scenario)
+    r = formation_mj.run(scenario, plant=plant)
+    path = tmp_path / "limits.rrd"
+    R.write_recording(path, scenario, plant, r)
+    N, n, m = r.T.shape
+    table = read_recording(path, ["/inputs/**"])
+    applied = _scalar_column(table, "/inputs/T_applied").reshape(N, n, m)
+    np.testing.assert_array_equal(applied, r.T_applied)
+    assert np.abs(applied).max() == 150.0 and np.abs(_scalar_column(table, "/inputs/T")).max() > 1000.0
+    np.testing.assert_array_equal(_scalar_column(table, "/inputs/T").reshape(N, n, m), r.T)
+    static = read_recording(path, ["/inputs/T", "/inputs/T_applied"], index=None)
+    commanded = static.column("/inputs/T:SeriesLines:names").to_pylist()[0]
+    assert static.column("/inputs/T_applied:SeriesLines:names").to_pylist()[0] == [f"applied {c}" for c in commanded]
+    values = _blueprint_values(path)
+    views = _flat(values["ViewBlueprint:display_name"])
+    assert [v for v in views if v.startswith("Inputs T_i applied by the actuators (after their limits)")]
+    queries = values["ViewContents:query"]
+    assert ["+ /inputs/T_applied"] in queries and ["+ /inputs/T"] in queries

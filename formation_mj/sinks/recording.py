@@ -32,7 +32,9 @@
   as record batches on the ``sim_time`` index: ``errors/e_L/x``, ``errors/e_E[j]/x`` (E rows
   1-based, components named by the DOF joint names), ``sliding/s_L/x``, ``sliding/s_E[j]/x``,
   ``inputs/T_a/T_L/x``, ``inputs/T_a/T_E[j]/x``, ``inputs/T/agent{i}/x`` (agent prefixes of the
-  composed model, 0-based) and ``lyapunov/V``. Their ``SeriesLines`` styling (name, colour) is
+  composed model, 0-based; the law's commands), ``inputs/T_applied`` (the joint forces MuJoCo's
+  actuators applied, ``Result.T_applied``, only where they differ from T: a limit saturated; in a
+  panel of its own next to T_i's) and ``lyapunov/V``. Their ``SeriesLines`` styling (name, colour) is
   static. Rerun's ``Scalar`` component is float64, so the stored values are the result's
   arrays bit for bit.
 
@@ -77,6 +79,7 @@ import rerun.blueprint as rrb
 
 from ..simulation import _kernels, _native
 from ..maths import shape
+from ..maths.actuation import differing
 
 TIMELINE = "sim_time"
 VISUAL_RATE_HZ = 30.0
@@ -677,7 +680,8 @@ def series_layout(result, names, *, summaries: bool | None = None):
     One entity per group, each row holding all its components (rerun draws one line per
     instance, named by ``SeriesLines``): ``errors/e_L`` (e_L.x, ...), ``errors/e_E`` (e_E[1].x,
     ..., 1-based rows), ``sliding/s_L`` and ``sliding/s_E`` (sliding mode), ``inputs/T_a/T_L``,
-    ``inputs/T_a/T_E``, ``inputs/T`` (agent0.x, ...), ``physical/e_q`` and ``physical/edot_q``
+    ``inputs/T_a/T_E``, ``inputs/T`` (agent0.x, ...; ``inputs/T_applied``, applied agent0.x, ...,
+    where the applied joint forces differ from T), ``physical/e_q`` and ``physical/edot_q``
     (agent0.x, ...: the physical errors q - q^d, qvel - qvel^d), ``lyapunov/V`` and, for a law with a
     few states of its own, ``controller/z``. With ``summaries``
     (default: more than :data:`MAX_SERIES_AGENTS` agents) the E rows and the agents' inputs are
@@ -693,7 +697,8 @@ def series_layout(result, names, *, summaries: bool | None = None):
         return arr[:, first:last].reshape(N, -1), labels
 
     def summary(label, arr):
-        vals = np.concatenate([np.abs(arr).max(axis=1), np.sqrt(np.mean(arr ** 2, axis=1))], axis=1)
+        with np.errstate(over="ignore"):  # (a diverged run's T ~ 1e160: its RMS is inf, not a warning)
+            vals = np.concatenate([np.abs(arr).max(axis=1), np.sqrt(np.mean(arr ** 2, axis=1))], axis=1)
         return vals, [f"max |{label}.{k}|" for k in names] + [f"rms {label}.{k}" for k in names]
 
     out = []
@@ -719,11 +724,27 @@ def series_layout(result, names, *, summaries: bool | None = None):
     else:
         out.append((entity_path("inputs", "T"), result.T.reshape(N, -1),
                     [f"agent{i}.{names[k]}" for i in range(n) for k in range(m)]))
+    out += _applied_layout(result, names, summaries, summary)
     out.append((entity_path("lyapunov", "V"), result.V.reshape(N, 1), ["V"]))
     z = getattr(result, "z", None)
     if z is not None and z.shape[1] <= MAX_STATE_SERIES:  # a law's few own states (the FRP's s: z[0])
         out.append((entity_path("controller", "z"), z, [f"z[{j}]" for j in range(z.shape[1])]))
     return out
+
+
+def _applied_layout(result, names, summaries: bool, summary) -> list:
+    """``inputs/T_applied`` (applied agent0.x, ...; ``inputs/T_applied_summary`` with
+    ``summaries``): the joint forces MuJoCo's actuators applied, where they differ from the
+    commanded T beyond round-off (a limit saturated); none otherwise, so an unsaturated run's
+    recording is what it was."""
+    applied = getattr(result, "T_applied", None)
+    if applied is None or not differing(result.T, applied)["rows"]:
+        return []
+    N, n, m = applied.shape
+    if summaries:
+        return [(entity_path("inputs", "T_applied_summary"), *summary("T_applied", applied))]
+    return [(entity_path("inputs", "T_applied"), applied.reshape(N, -1),
+             [f"applied agent{i}.{names[k]}" for i in range(n) for k in range(m)])]
 
 
 MAX_SERIES_AGENTS = 32
@@ -890,8 +911,13 @@ def _blueprint(sliding: bool, pos, pos_des, t, scale, distances: bool = False, *
                              series))
     panels += [_panel("Inputs T_a", "/inputs/T_a", [p for p in paths if p.startswith("/inputs/T_a/")], series),
                _panel("Inputs T_i", "/inputs", [p for p in paths if p.startswith("/inputs/T")
-                                                  and not p.startswith("/inputs/T_a")], series),
-               _panel("Lyapunov V", "/lyapunov", ["/lyapunov/V"], series)]
+                                                  and not p.startswith(("/inputs/T_a", "/inputs/T_applied"))],
+                      series)]
+    applied = [p for p in paths if p.startswith("/inputs/T_applied")]
+    if applied:  # (next to the commanded T_i, same colours per agent and DOF)
+        panels.append(_panel("Inputs T_i applied by the actuators (after their limits)", "/inputs", applied,
+                             series))
+    panels.append(_panel("Lyapunov V", "/lyapunov", ["/lyapunov/V"], series))
     panels.append(_panel("Physical error e_q = q - q^d", "/physical",
                          [p for p in paths if p.startswith("/physical/e_q")], series))
     if distances:
