@@ -8,8 +8,8 @@ from ..model.scenario import Scenario
 
 
 #: Arrays of (rows, n, m) float64 a run holds at its peak: the recorded block (up to 10), the
-#: derived arrays written to the .npz (up to 10) and the recording's temporaries.
-ARRAYS_AT_PEAK = 24
+#: derived arrays written to the .npz (up to 11, T_applied among them) and the recording's temporaries.
+ARRAYS_AT_PEAK = 25
 
 
 def available_memory() -> int:
