@@ -67,7 +67,7 @@ def _replayed(plant, r) -> np.ndarray:
 # ----------------------------------------------------------------------------- saturating runs
 def test_actuator_limits_scenario_applies_at_most_the_limit_bit_for_bit_as_mujoco():
     sc, plant, r = _run(formation_mj.load_scenario(ROOT / "scenarios" / "actuator_limits.toml"))
-    assert r._derive.how == "numpy" and r.control_path == "compiled"
+    assert r._derive.applied.how == "numpy" and r.control_path == "compiled"
     Ta = r.T_applied
     _assert_bits(Ta, _replayed(plant, r))
     assert np.abs(r.T).max() > 1000.0  # the law asks for kN at the formation changes ...
@@ -172,7 +172,7 @@ def test_forcerange_and_actuatorfrcrange_limits_bit_for_bit(tmp_path):
              average={"kind": "polynomial", "coefficients": [[0, 0, 0.05], [0, 0, 0.05], [0, 0.1, 0]]},
              formation={"_replace": True, "initial": [[0, 10, 1], [5, 0, -2]]})
     sc, plant, r = _run(d)
-    assert r._derive.how == "numpy"
+    assert r._derive.applied.how == "numpy"
     Ta = r.T_applied
     _assert_bits(Ta, _replayed(plant, r))
     assert Ta[..., 0].min() >= -30 * 2.5 and Ta[..., 0].max() <= 30 * 2.5  # forcerange x gear
@@ -223,7 +223,7 @@ def test_an_actuator_with_a_bias_type_is_replayed_through_mujoco(tmp_path):
     p = tmp_path / "biased.xml"
     p.write_text(BIASED)
     sc, plant, r = _run(seed(duration=3.0, agents={"model": str(p)}))
-    assert r._derive.how == "replay: an agent actuator has a bias"
+    assert r._derive.applied.how == "replay: an agent actuator has a bias"
     Ta = r.T_applied
     _assert_bits(Ta, _replayed(plant, r))
     assert np.abs(Ta[..., 0]).max() == 100.0 and np.abs(Ta[..., 1]).max() == 60.0

@@ -123,27 +123,23 @@ def _replay_row(model, d, t, q, qvel, u, qpos_adr, dof_adr, act_adr, out) -> Non
 
 
 class Applied:
-    """The derivation of ``T_applied`` (wrapping the run's other derivation ``inner``, or None):
-    numpy where :func:`simple_gap` allows it, else a replay; ``how`` says which ("numpy", or
-    "replay: REASON")."""
+    """The derivation of ``T_applied`` from a Result's ``u``, ``q``, ``qvel`` and ``t`` (the run's
+    :class:`formation_mj.simulation.recorder.Physical` holds it): numpy where :func:`simple_gap`
+    allows it, else a replay; ``how`` says which ("numpy", or "replay: REASON")."""
 
     NAMES = {"T_applied"}
 
-    def __init__(self, inner, *, model: mujoco.MjModel, layout):
-        self.inner, self.layout = inner, layout
+    def __init__(self, *, model: mujoco.MjModel, layout):
+        self.layout = layout
         gap = simple_gap(model, layout)
         self.tables = tables(model, layout) if gap is None else None
         self.model = model if gap is not None else None  # (kept only for a replay)
         self.how = "numpy" if gap is None else f"replay: {gap}"
-        self.names = self.NAMES | (inner.names if inner is not None else set())
-
-    def truncate(self, rows: int) -> None:
-        if self.inner is not None:
-            self.inner.truncate(rows)
+        self.names = self.NAMES
 
     def __call__(self, r, name: str) -> np.ndarray:
         if name not in self.NAMES:
-            return self.inner(r, name)
+            raise KeyError(name)
         if self.tables is not None:
             return applied_forces(r.u, **self.tables)
         return replay(self.model, self.layout, t=r.t, q=r.q, qvel=r.qvel, u=r.u)

@@ -272,20 +272,25 @@ class Physical:
     qvel_des = S_W^-1 qdot_a^d with the run's constant weights ``phi`` (n, m, m), those of the
     plant's true inertia blocks at the initial state (not the estimate's: where the agents
     should be is the scenario's), e_q = q - q_des, edot_q = qvel - qvel_des. Wraps the run's
-    other derivation (``inner``, or None)."""
+    other derivation (``inner``, or None); ``applied``, when given, derives ``T_applied``
+    (:class:`formation_mj.simulation.applied.Applied`)."""
 
     NAMES = {"q_des", "qvel_des", "e_q", "edot_q"}
 
-    def __init__(self, inner, *, phi: np.ndarray, reference, times: np.ndarray, chunk: int, log_every: int):
-        self.inner, self.phi = inner, phi
+    def __init__(self, inner, *, phi: np.ndarray, reference, times: np.ndarray, chunk: int, log_every: int,
+                 applied=None):
+        self.inner, self.phi, self.applied = inner, phi, applied
         self.reference, self.times, self.chunk, self.log_every = reference, times, chunk, log_every
-        self.names = self.NAMES | (inner.names if inner is not None else set())
+        self.names = (self.NAMES | (inner.names if inner is not None else set())
+                      | (applied.names if applied is not None else set()))
 
     def truncate(self, rows: int) -> None:
         if self.inner is not None:
             self.inner.truncate(rows)
 
     def __call__(self, r: Result, name: str) -> np.ndarray:
+        if self.applied is not None and name in self.applied.names:
+            return self.applied(r, name)
         if name not in self.NAMES:
             return self.inner(r, name)
         if name == "q_des":

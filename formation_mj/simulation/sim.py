@@ -278,9 +278,9 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
                             act_dof=plant.layout.act_dof, ctrl_gain=plant.layout.ctrl_gain)
     else:
         derive = None
-    physical = Physical(derive, phi=_physical_phi(stage, plant), reference=reference, times=refs.times,
-                        chunk=refs.chunk, log_every=timing.log_every)
-    result = stage.rec.result(loop.rows, Applied(physical, model=plant.model, layout=plant.layout))
+    result = stage.rec.result(loop.rows, Physical(derive, phi=_physical_phi(stage, plant), reference=reference,
+                                                  times=refs.times, chunk=refs.chunk, log_every=timing.log_every,
+                                                  applied=Applied(model=plant.model, layout=plant.layout)))
     if dist is not None:
         result.F = dist.disturbances.sample(result.t)
     result.collisions = loop.collisions
