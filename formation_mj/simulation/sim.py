@@ -37,6 +37,7 @@ import mujoco
 import numpy as np
 
 from . import _kernels, _native, sensed_path, sensed_stage
+from .applied import Applied
 from . import plant as plant_mod
 from ..model.builder import Layout
 from .law_stage import KernelStage, PythonStage, StepClock
@@ -278,7 +279,8 @@ def _result(stage: _Stage, loop: StepLoop, plant, refs, dist, *, reference, timi
     else:
         derive = None
     result = stage.rec.result(loop.rows, Physical(derive, phi=_physical_phi(stage, plant), reference=reference,
-                                                  times=refs.times, chunk=refs.chunk, log_every=timing.log_every))
+                                                  times=refs.times, chunk=refs.chunk, log_every=timing.log_every,
+                                                  applied=Applied(model=plant.model, layout=plant.layout)))
     if dist is not None:
         result.F = dist.disturbances.sample(result.t)
     result.collisions = loop.collisions
