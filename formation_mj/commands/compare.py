@@ -370,8 +370,8 @@ def _cell(metrics: dict, key: str, fmt: str) -> str:
 
 
 # The physical error q - q^d, in the console and the Markdown table (so in the reproduction
-# document's comparison table too), after TABLE_ROWS: the keys reproduce.py stores and checks
-# stay TABLE_ROWS'.
+# document's comparison table too), after TABLE_ROWS; reproduce.py stores and checks these keys
+# too (its prose quotes the e_q bands).
 PHYSICAL_ROWS = [
     ("max abs e_q", "max_abs_e_q", "{:.3g}"),
     ("max abs e_q after", "max_abs_e_q_after", "{:.3g}"),

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .compare import TABLE_ROWS
+from .compare import PHYSICAL_ROWS, TABLE_ROWS
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
@@ -470,7 +470,8 @@ def run_compare(log=None):
     return run_variants(variants, log=log)
 
 
-COMPARE_KEYS = [key for _, key, _ in TABLE_ROWS if key not in ("wall_time_s", "diverged")]
+COMPARE_KEYS = ([key for _, key, _ in TABLE_ROWS if key not in ("wall_time_s", "diverged")]
+                + [key for _, key, _ in PHYSICAL_ROWS])  # (e_q: where the agents are; the prose quotes it)
 
 
 def compare_numbers(runs) -> dict:
