@@ -163,7 +163,9 @@ def test_divergence_exits_3_with_valid_partial_outputs(tmp_path):
     out = tmp_path / "runs"
     p = _cli("run", scen, "--out", out, "--quiet")
     assert p.returncode == 3, p.stderr
-    assert "diverged at t =" in p.stderr and "Traceback" not in p.stderr
+    # (MuJoCo's own text says "Time = " of the failing stage; ours names the step and where the rows end)
+    assert "diverged in the step ending at t =" in p.stderr and "holds the rows recorded before it" in p.stderr
+    assert "Traceback" not in p.stderr
     doc = json.loads((out / "seed_test.json").read_text())
     m = doc["metrics"]
     assert m["diverged"] is True and 0 < m["diverged_time"] < 30
@@ -187,7 +189,7 @@ def test_a_diverged_run_with_huge_inputs_warns_nothing_on_the_console(tmp_path):
     scen.write_text(dumps(d))
     p = _cli("run", scen, "--out", tmp_path / "runs", "--no-plot")
     assert p.returncode == 3, p.stderr
-    assert "diverged at t =" in p.stderr
+    assert "diverged in the step ending at t =" in p.stderr
     console = p.stdout + p.stderr
     assert "RuntimeWarning" not in console and "Warning:" not in console, console
     # the actuators got nothing of it (MuJoCo zeroes a bad ctrl), and the run says so

@@ -321,7 +321,8 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
         return EXIT_INTERRUPTED
     if result.diverged is not None:
         t, reason = result.diverged
-        _error(f"{sc.name}: the simulation diverged at t = {t:.4g} s ({reason}); partial outputs written")
+        _error(f"{sc.name}: the simulation diverged in the step ending at t = {t:.4g} s ({reason}); "
+               f"{out}/{outs.target}.* holds the rows recorded before it")
         return EXIT_DIVERGED
     return EXIT_OK
 

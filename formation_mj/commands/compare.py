@@ -615,6 +615,7 @@ def cmd(args) -> int:
     for r in runs:
         if r.result.diverged is not None:
             t, reason = r.result.diverged
-            error(f"{r.variant.name}: the simulation diverged at t = {t:.4g} s ({reason}); partial outputs written")
+            error(f"{r.variant.name}: the simulation diverged in the step ending at t = {t:.4g} s ({reason}); "
+                  "the outputs hold its rows recorded before it")
             status = EXIT_DIVERGED
     return status

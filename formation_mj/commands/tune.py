@@ -319,7 +319,7 @@ def tune(scenario_path, params: str, objective: str, *, budget: int = 60, seed: 
             reason = None
             excess = 1.0
             if m["diverged"]:
-                reason = f"diverged at t = {m['diverged_time']:.4g} s"
+                reason = f"diverged in the step ending at t = {m['diverged_time']:.4g} s"
             elif not math.isfinite(J):
                 reason = "objective is not finite"
             elif max_force is not None and vals["max_force"] > max_force:

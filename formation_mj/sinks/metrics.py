@@ -501,7 +501,8 @@ def table(metrics: dict, title: str, *, joint_types=None) -> str:
         why = metrics.get("control_path_reason")
         lines.append(f"  {'control path':<24} {metrics['control_path']}" + (f" ({why})" if why else ""))
     if metrics.get("diverged"):
-        lines.append(f"  DIVERGED at t = {metrics['diverged_time']:.4g} s: {metrics['diverged_reason']}")
+        lines.append(f"  DIVERGED in the step ending at t = {metrics['diverged_time']:.4g} s (the rows end before it): "
+                     f"{metrics['diverged_reason']}")
     return "\n".join(lines)
 
 
