@@ -94,17 +94,23 @@ def test_a_kick_on_agents_already_off_target_gives_the_recovery_to_their_pre_kic
     the recovery to the pre-kick level (+ threshold) is the figure that says when the kick is over."""
     q0 = [[0, 30], [0, 20], [0, 10], [0, 0]]
     centre = float((MASSES * [30, 20, 10, 0]).sum() / MASSES.sum())
-    base = dict(duration=8.0, agents={"initial_positions": q0}, average={"coefficients": [[0.0], [centre]]},
-                disturbances=[{"kind": "kick", "impulse": [10.0, 0.0], "time": 2.0, "agents": [0]}])
+    # The kick at 6 s, when the start's transient is over, and no formation change: the offset of
+    # the wrong masses, a common translation Sum (phi_j - phi^_j) R_j, moves when the formation
+    # does, so the second before the kick is the rest level only without transitions. The kick
+    # along y, where the offset is (max |e_q| is over coordinates: one along x hides under it).
+    base = dict(duration=12.0, agents={"initial_positions": q0}, average={"coefficients": [[0.0], [centre]]},
+                formation={"transitions": []},
+                disturbances=[{"kind": "kick", "impulse": [0.0, 60.0], "time": 6.0, "agents": [0]}])
     sc, _, r = _run(seed(**base, estimate={"masses": [37.0, 24.0, 35.0, 9.0]}))
     m = metrics.compute(r, threshold=1e-3, scenario=sc)
     (kick,) = m["disturbance"]["kicks"]
-    before = (r.t < 2.0) & (r.t >= 1.0)
+    before = (r.t < 6.0) & (r.t >= 5.0)
     level = np.abs(r.e_q[before]).max()
     assert kick["level_before_q"] == level > 0.01  # the wrong masses' offset
     assert kick["recovery_time_q"] is None  # never below 1e-3: the offset stays
     assert 0 < kick["recovery_time_q_to_level"] < 6.0
-    back = np.flatnonzero(r.t >= 2.0 + kick["recovery_time_q_to_level"])
+    assert kick["peak_error_q"] > level + 0.01  # (the kick does push them further off)
+    back = np.flatnonzero(r.t >= 6.0 + kick["recovery_time_q_to_level"])
     assert np.abs(r.e_q[back]).max() < level + 1e-3
     assert "to its pre-kick level" in metrics.table(m, "x")
     # the exact model rests on target: the two recoveries agree
