@@ -268,3 +268,29 @@ def test_metrics_and_console_say_when_the_applied_forces_differed():
     m = formation_mj.metrics_of(r, sc, plant=plant)
     assert m["applied_forces"]["rows_differing"] == 0 and m["applied_forces"]["max_abs_difference"] == 0.0
     assert "applied" not in table(m, "x")
+
+
+def test_may_differ_is_false_only_without_any_limit():
+    """The recording skips deriving T_applied where nothing can saturate: no ctrl, force or joint
+    actuator-force limit on the agents (the seed's point masses); any one of them makes it True."""
+    from formation_mj.simulation.applied import may_differ
+
+    seed_plant = formation_mj.build_plant(formation_mj.load_scenario(ROOT / "scenarios" / "seed_ch6_ct.toml"))
+    assert not may_differ(seed_plant.model, seed_plant.layout)
+    limits = formation_mj.build_plant(formation_mj.load_scenario(ROOT / "scenarios" / "actuator_limits.toml"))
+    assert may_differ(limits.model, limits.layout)
+
+
+@pytest.mark.parametrize("limit", ['<motor joint="x" ctrlrange="-5 5"/>',
+                                   '<motor joint="x" forcerange="-5 5"/>',
+                                   '<motor joint="x"/>'])
+def test_may_differ_sees_each_kind_of_limit_alone(tmp_path, limit):
+    from formation_mj.simulation.applied import may_differ
+
+    jlim = ' actuatorfrcrange="-5 5"' if limit == '<motor joint="x"/>' else ""
+    agent = tmp_path / "one_limit.xml"
+    agent.write_text(f'<mujoco><worldbody><body><joint name="x" type="slide" axis="1 0 0"{jlim}/>'
+                     '<joint name="y" type="slide" axis="0 1 0"/><geom size=".2" mass="1"/></body></worldbody>'
+                     f'<actuator>{limit}<motor joint="y"/></actuator></mujoco>')
+    plant = formation_mj.build_plant(formation_mj.scenario_from_dict(seed(agents={"model": str(agent)})))
+    assert may_differ(plant.model, plant.layout)

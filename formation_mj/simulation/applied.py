@@ -91,6 +91,17 @@ def tables(model: mujoco.MjModel, layout) -> dict:
                 joint_range=_ranges(model.jnt_actfrclimited[jnt], model.jnt_actfrcrange[jnt]), m=int(layout.m))
 
 
+def may_differ(model: mujoco.MjModel, layout) -> bool:
+    """False when the agents' actuators cannot make ``T_applied`` differ from the commanded T
+    beyond round-off: simple actuators (:func:`simple_gap`) with no ctrl, force or joint
+    actuator-force limit on any agent. (A bad ctrl, NaN or beyond 1e10, which MuJoCo zeroes,
+    still can: it stops the run, as diverged, in that step.)"""
+    if simple_gap(model, layout) is not None:
+        return True
+    t = tables(model, layout)
+    return bool(any(np.isfinite(t[k]).any() for k in ("ctrl_range", "force_range", "joint_range")))
+
+
 def replay(model: mujoco.MjModel, layout, *, t: np.ndarray, q: np.ndarray, qvel: np.ndarray,
            u: np.ndarray) -> np.ndarray:
     """(N, n, m) ``qfrc_actuator`` of the agents' DOFs for each row: time t (N,), state q, qvel

@@ -78,6 +78,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..simulation import _kernels, _native
+from ..simulation.applied import may_differ
 from ..maths import shape
 from ..maths.actuation import differing
 
@@ -318,7 +319,7 @@ def _write(rec: rr.RecordingStream, scenario, plant, result, standalone: bool = 
     # them on its own threads while the visual frames below are computed. The blueprint goes
     # last, for the same reason (building it is Python work that overlaps the encoding).
     threshold = float(scenario.metrics.threshold)
-    series = series_layout(result, names)
+    series = series_layout(result, names, applied=may_differ(plant.model, plant.layout))
     log_series = _log_error_layout(result, threshold)
     from .metrics import min_agent_distance, planar_positions
 
@@ -674,7 +675,7 @@ def decomposed_labels(prefix: str, n: int):
     return [(0, f"{prefix}_L")] + [(j, f"{prefix}_E[{j}]") for j in range(1, n)]
 
 
-def series_layout(result, names, *, summaries: bool | None = None):
+def series_layout(result, names, *, summaries: bool | None = None, applied: bool = True):
     """The time-series entities of a run: a list of (path, values (N, K), labels (K,)).
 
     One entity per group, each row holding all its components (rerun draws one line per
@@ -686,7 +687,9 @@ def series_layout(result, names, *, summaries: bool | None = None):
     few states of its own, ``controller/z``. With ``summaries``
     (default: more than :data:`MAX_SERIES_AGENTS` agents) the E rows and the agents' inputs are
     max abs and RMS per DOF instead (``errors/e_E_summary`` ...): thousands of lines make the
-    viewer slow and unreadable, and the npz keeps every coordinate.
+    viewer slow and unreadable, and the npz keeps every coordinate. ``applied=False`` (the
+    plant's actuators cannot saturate: :func:`formation_mj.simulation.applied.may_differ`) skips
+    deriving T_applied to find it equal to T.
     """
     N, n, m = result.e.shape
     if summaries is None:
@@ -724,7 +727,8 @@ def series_layout(result, names, *, summaries: bool | None = None):
     else:
         out.append((entity_path("inputs", "T"), result.T.reshape(N, -1),
                     [f"agent{i}.{names[k]}" for i in range(n) for k in range(m)]))
-    out += _applied_layout(result, names, summaries, summary)
+    if applied or result.diverged is not None:  # (a diverged run's last row may hold a ctrl MuJoCo zeroed)
+        out += _applied_layout(result, names, summaries, summary)
     out.append((entity_path("lyapunov", "V"), result.V.reshape(N, 1), ["V"]))
     z = getattr(result, "z", None)
     if z is not None and z.shape[1] <= MAX_STATE_SERIES:  # a law's few own states (the FRP's s: z[0])
