@@ -193,3 +193,15 @@ def _renamed_blueprint_ids(contents: dict) -> dict:
         return v
 
     return {rename(e): {k: rename(rows) for k, rows in comps.items()} for e, comps in contents.items()}
+
+
+#: A two-slide agent MuJoCo's compiler warns of: settotalmass, deprecated (it rescales the masses
+#: to 3 kg; dm_control's cheetah uses it). The compile-note tests of run, validate, info, tune,
+#: compare and identify write it.
+SETTOTALMASS = """<mujoco>
+  <compiler settotalmass="3"/>
+  <worldbody><body><joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>
+    <geom size=".1" mass="1"/></body></worldbody>
+  <actuator><motor joint="x"/><motor joint="y"/></actuator>
+</mujoco>
+"""

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from formation_mj.commands.cli import main
-from conftest import ROOT, seed, cli as _cli
+from conftest import ROOT, SETTOTALMASS, seed, cli as _cli
 from test_validation import dumps
 
 SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
@@ -510,15 +510,6 @@ def test_a_run_says_which_earlier_members_it_removed(tmp_path, capsys):
     assert main(["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.3", "--no-rerun", "--no-plot",
                  "--quiet"]) == 0
     assert capsys.readouterr().err == ""
-
-
-SETTOTALMASS = """<mujoco>
-  <compiler settotalmass="3"/>
-  <worldbody><body><joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>
-    <geom size=".1" mass="1"/></body></worldbody>
-  <actuator><motor joint="x"/><motor joint="y"/></actuator>
-</mujoco>
-"""
 
 
 def test_mujoco_compile_warnings_are_one_line_notes_of_the_file(tmp_path):

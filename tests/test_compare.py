@@ -298,7 +298,7 @@ def test_the_png_draws_e_q_beside_e(monkeypatch, tmp_path):
 def test_compile_warnings_of_the_variants_files_are_runs_notes_once(tmp_path):
     """Every variant's estimate.model file here is one file with a deprecated compiler
     attribute: compare prints run's one-line note of it once, not once per variant."""
-    from test_cli import SETTOTALMASS
+    from conftest import SETTOTALMASS
 
     est = tmp_path / "stm.xml"
     est.write_text(SETTOTALMASS)

@@ -18,7 +18,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, SETTOTALMASS
 
 pytest.importorskip("scipy")
 pytest.importorskip("absl")
@@ -114,13 +114,6 @@ def test_identify_table_in_the_file_is_read_and_stripped(tmp_path):
     assert exp.duration == 0.25
 
 
-SETTOTALMASS = """<mujoco>
-  <compiler settotalmass="3"/>
-  <worldbody><body><joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>
-    <geom size=".1" mass="1"/></body></worldbody>
-  <actuator><motor joint="x"/><motor joint="y"/></actuator>
-</mujoco>
-"""
 STM_NOTE = ("the agent file uses compiler attribute 'settotalmass', which MuJoCo deprecates (it will be removed "
             "in a future release)")
 

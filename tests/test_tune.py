@@ -8,7 +8,7 @@ import tomllib
 
 import pytest
 
-from conftest import ROOT, cli as _cli
+from conftest import ROOT, SETTOTALMASS, cli as _cli
 from formation_mj.commands import tune
 from formation_mj.errors import ScenarioError
 from formation_mj.model.scenario import load_scenario
@@ -164,9 +164,7 @@ def test_tune_prints_the_agent_files_compile_notes_as_run_does(tmp_path):
     """An agent file MuJoCo's compiler warns of (a deprecated settotalmass) is noted once, in the
     line run prints (`note: FILE: ...`), with no Python warning print; --quiet prints none."""
     agent = tmp_path / "stm.xml"
-    agent.write_text('<mujoco><compiler settotalmass="3"/><worldbody><body><joint name="x" type="slide" '
-                     'axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/><geom size=".1" mass="1"/></body>'
-                     '</worldbody><actuator><motor joint="x"/><motor joint="y"/></actuator></mujoco>')
+    agent.write_text(SETTOTALMASS)
     scen = tmp_path / "s.toml"
     scen.write_text(CT.read_text().replace('model = "point_mass"', 'model = "stm.xml"'))
     args = ("tune", scen, "--params", "controller.kp", "--objective", "ise", "--budget", "2", "--set",
