@@ -79,11 +79,14 @@ def test_metrics_table_shows_what_the_scenario_has():
         "saturated_fraction": [0.0, 0.25, 0.1], "saturated_fraction_any": 0.3}, "x")
     for fragment in ("kick at 26 s", "peak |e_q| 0.5, back below the threshold 1.25 s later (agents 1)",
                      "kick at 47 s", "threshold never later (agents 0, 3)", "RMS e_q while disturbed  0.02",
-                     "estimation RMS q         0.001", "estimation RMS qvel after 0.01"[:24],
+                     "estimate RMS q           0.001", "estimate RMS qvel after  0.01",
                      "contact steps            7 (1 agent pairs touched)", "min agent distance       0.4",
                      "saturated (any agent)    30.0%", "saturated, worst agent   agent1: 25.0% of the steps"):
         assert fragment in text, (fragment, text)
     assert "kick" not in table(base, "x") and "saturated" not in table(base, "x")
+    from formation_mj.sinks.metrics import ROWS
+
+    assert [label for label, _, _ in ROWS if len(label) >= 24] == []  # (a longer label breaks the column)
 
 
 def test_metrics_table_header_gives_each_row_s_unit():
