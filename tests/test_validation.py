@@ -494,3 +494,21 @@ def test_the_readme_says_which_shapes_the_sliding_mode_gains_and_the_estimate_ma
     for bad in ([[37.0, 37.0]] * n, 37.0):
         with pytest.raises(ScenarioError, match=r"estimate.masses: expected shape 4 \(one per agent\)"):
             formation_mj.scenario_from_dict(seed(estimate={"masses": bad}), source="x.toml")
+
+
+def test_validate_reports_each_argument_in_the_order_given(tmp_path, capsys):
+    """Scenarios and sweep specs mixed: one line each, in the argument order (the specs came
+    first whatever the order), a bad one's error in its place, and the spec's base path as a user
+    would write it (scenarios/x.toml, not scenarios/sweeps/../x.toml)."""
+    from formation_mj.commands.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text((ROOT / "scenarios" / "seed_ch6_ct.toml").read_text().replace("duration = 50.0", "duration = -1.0"))
+    args = [str(ROOT / "scenarios" / "seed_ch6_ct.toml"), str(bad),
+            str(ROOT / "scenarios" / "sweeps" / "estimate_mass_spread.toml"), str(ROOT / "scenarios" / "sensing.toml")]
+    assert main(["validate", *args]) == 2
+    out, err = capsys.readouterr()
+    lines = out.splitlines()
+    assert [ln.split(" ")[1] for ln in lines] == [args[0], args[2], args[3]], lines
+    assert f"runs of {ROOT / 'scenarios' / 'seed_ch6_smc_sat.toml'}, each valid" in lines[1]
+    assert err.count("\n") == 1 and "duration" in err, err

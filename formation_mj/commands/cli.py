@@ -165,29 +165,29 @@ def _load_all(paths, overrides):
 
 
 def cmd_validate(args) -> int:
+    """Each argument in the order given: its errors, or its notes and one ``ok:`` line."""
+    failed = False
+    for path in args.scenarios:
+        failed = not _validate_one(path, args.overrides) or failed
+    return EXIT_INVALID if failed else EXIT_OK
+
+
+def _validate_one(path, overrides) -> bool:
+    """``validate`` of one scenario (or sweep spec): what ``run`` would refuse on this machine
+    (the memory of its arrays included) as one-line errors, else its notes and ``ok:``."""
     from ..model.scenario import SweepSpecGiven, load_scenario
 
-    scenarios, failed = [], False
-    for path in args.scenarios:
-        try:
-            scenarios.append(load_scenario(path, args.overrides))
-        except SweepSpecGiven:  # checked as `sweep` checks it before running anything
-            failed = not _validate_sweep(path, args.overrides) or failed
-        except FormationError as exc:
-            _error(str(exc))
-            failed = True
-    fits = []
-    for sc in scenarios:  # what `run` would refuse on this machine, validate reports too
-        try:
-            check_memory(sc)
-            fits.append(sc)
-        except FormationError as exc:
-            _error(str(exc))
-            failed = True
-    for sc in fits:
-        _agent_notes(sc)
-        print(f"ok: {sc.source} ({sc.name}: {sc.n} x {sc.agents.info.path.name}, {sc.controller})")
-    return EXIT_INVALID if failed else EXIT_OK
+    try:
+        sc = load_scenario(path, overrides)
+        check_memory(sc)
+    except SweepSpecGiven:  # checked as `sweep` checks it before running anything
+        return _validate_sweep(path, overrides)
+    except FormationError as exc:
+        _error(str(exc))
+        return False
+    _agent_notes(sc)
+    print(f"ok: {sc.source} ({sc.name}: {sc.n} x {sc.agents.info.path.name}, {sc.controller})")
+    return True
 
 
 def _validate_sweep(path, overrides) -> bool:
@@ -204,7 +204,8 @@ def _validate_sweep(path, overrides) -> bool:
         return False
     for note in spec.notes:  # (an override every run replaces: as `sweep` says it)
         print(note, file=sys.stderr)
-    print(f"ok: {path} (sweep spec {spec.name}: {len(job_list)} runs of {spec.base_path}, each valid)")
+    base = os.path.normpath(spec.base_path)  # (scenarios/sweeps/../x.toml reads as scenarios/x.toml)
+    print(f"ok: {path} (sweep spec {spec.name}: {len(job_list)} runs of {base}, each valid)")
     return True
 
 
