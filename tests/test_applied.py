@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import formation_mj
-from formation_mj.maths.actuation import MJ_MAXVAL, applied_forces, differing
+from formation_mj.maths.actuation import MJ_MAXVAL, applied_forces, differing, joint_force_limits, uniform_limit
 from formation_mj.model.builder import build
 from formation_mj.mujoco_warnings import captured
 from formation_mj.simulation import applied
@@ -198,6 +198,42 @@ def test_random_ctrl_at_the_limits_huge_and_nan_bit_for_bit(tmp_path):
     _assert_bits(mine, _forward(model, layout, q, qvel, u))
     bad = ~(np.abs(np.clip(u, -50, 50)) <= MJ_MAXVAL)
     assert bad.any(axis=(1, 2)).sum() > 10 and (mine[bad.any(axis=(1, 2))] == 0).all()
+
+
+def test_joint_force_limits_are_the_forces_the_largest_ctrl_gives(tmp_path):
+    """The reachable joint forces of FORCE_LIMITED (forcerange x gear; the joint's
+    actuatorfrcrange tighter than ctrlrange x gear; a negative gear turning [-12, 9] round) are
+    what applied_forces gives for ctrl of +-1e9 (inside mjMAXVAL, beyond every ctrlrange), and
+    random ctrl never leaves them."""
+    model, layout, _ = build(_force_limited(tmp_path), 2)
+    kw = applied.tables(model, layout)
+    limits = joint_force_limits(**kw)
+    np.testing.assert_array_equal(limits, [[[-75.0, 75.0], [-20.0, 20.0], [-27.0, 36.0]]] * 2)
+    ends = applied_forces(np.array([np.full((2, 3), 1e9), np.full((2, 3), -1e9)]), **kw)
+    np.testing.assert_array_equal(ends.min(axis=0), limits[..., 0])
+    np.testing.assert_array_equal(ends.max(axis=0), limits[..., 1])
+    forces = applied_forces(np.random.default_rng(3).normal(0, 80, (500, 2, 3)), **kw)
+    assert (forces >= limits[..., 0]).all() and (forces <= limits[..., 1]).all()
+    assert uniform_limit(limits) is None  # (three different ranges: no one pair of lines)
+    assert uniform_limit(limits[:, 1:2]) == (-20.0, 20.0)
+
+
+def test_joint_force_limits_by_hand_and_unlimited_or_undriven_dofs():
+    inf = np.inf
+    kw = dict(act_dof=np.array([[1, 0], [1, 0]]), gain=np.array([[2.0, 1.0], [2.0, 0.0]]),
+              gear=np.array([[1.0, -3.0], [1.0, -3.0]]),
+              ctrl_range=np.array([[[-1, 1], [-inf, inf]], [[-1, 1], [-inf, inf]]], dtype=float),
+              force_range=np.array([[[-inf, inf], [-5, 4]], [[-inf, inf], [-inf, inf]]], dtype=float),
+              joint_range=np.array([[[-inf, inf], [-inf, inf]], [[-10, 10], [-1.5, 1.5]]], dtype=float), m=2)
+    # agent 0: DOF 1 = 1 * 2 * [-1, 1]; DOF 0 = -3 * clip(1 * [-inf, inf], -5, 4) = [-12, 15]
+    # agent 1: DOF 1 = clip(2 * [-1, 1], -1.5, 1.5); DOF 0: a zero gain applies nothing (0, not 0 * inf)
+    np.testing.assert_array_equal(joint_force_limits(**kw), [[[-12, 15], [-2, 2]], [[0, 0], [-1.5, 1.5]]])
+    free = {**kw, "force_range": np.full((2, 2, 2), [-inf, inf]), "gain": np.ones((2, 2))}
+    free["joint_range"] = np.full((2, 2, 2), [-inf, inf])
+    assert np.isinf(joint_force_limits(**free)[:, 0]).all()  # an unlimited ctrl: an unlimited force
+    assert uniform_limit(joint_force_limits(**free)) is None
+    three = {**kw, "m": 3, "joint_range": np.full((2, 3, 2), [-inf, inf])}
+    assert (joint_force_limits(**three)[:, 2] == 0).all()  # a DOF no actuator drives
 
 
 # ----------------------------------------------------------------------------- the replay path

@@ -104,3 +104,41 @@ def differing(T: np.ndarray, T_applied: np.ndarray, *, rtol: float = ROUNDOFF) -
         rows = differs.reshape(N, -1).any(axis=1)
         finite = np.where(np.isfinite(diff), diff, 0.0)
     return {"rows": int(rows.sum()), "fraction": float(rows.mean()), "max_abs": float(finite.max(initial=0.0))}
+
+
+def joint_force_limits(*, act_dof: np.ndarray, gain: np.ndarray, gear: np.ndarray, ctrl_range: np.ndarray,
+                       force_range: np.ndarray, joint_range: np.ndarray, m: int) -> np.ndarray:
+    """The range of joint forces the actuators can apply, per agent and DOF: the image of every
+    ctrl under :func:`applied_forces`'s steps 1, 3-6 (a ctrl beyond mjMAXVAL is bad and gives 0,
+    not a larger force, so an unlimited ctrl range gives an unlimited force).
+
+    Args: as :func:`applied_forces` takes them (``act_dof``, ``gain``, ``gear`` (n, a),
+    ``ctrl_range``, ``force_range`` (n, a, 2), ``joint_range`` (n, m, 2), ``m``).
+
+    Returns:
+        (n, m, 2) (lowest, highest) joint force, -inf / inf where nothing limits it; (0, 0) on a
+        DOF no actuator drives or whose actuator has zero gain or gear.
+    """
+    n, a = np.shape(act_dof)
+    ends = []
+    for end in (0, 1):  # each end of the ctrl range through gain, forcerange and gear
+        with np.errstate(invalid="ignore"):  # (0 * inf: a zero gain applies no force)
+            force = np.where(gain == 0, 0.0, gain * np.asarray(ctrl_range, dtype=np.float64)[..., end])
+        force = mj_clip(force, force_range[..., 0], force_range[..., 1])
+        with np.errstate(invalid="ignore"):
+            ends.append(np.where(gear == 0, 0.0, gear * force))
+    lo, hi = np.minimum(*ends), np.maximum(*ends)  # (a negative gain or gear swaps the ends)
+    out = np.zeros((n, m, 2))
+    rows = np.arange(n)[:, None]
+    out[rows, act_dof, 0], out[rows, act_dof, 1] = lo, hi
+    return mj_clip(out, joint_range[..., 0:1], joint_range[..., 1:2])
+
+
+def uniform_limit(limits: np.ndarray) -> tuple[float, float] | None:
+    """(lo, hi) when every agent and DOF of ``limits`` (n, m, 2, :func:`joint_force_limits`)
+    has the same finite range, lo < hi; None otherwise (unlimited somewhere, or ranges that
+    differ between agents or DOFs: one pair of lines could not say whose they are)."""
+    flat = np.asarray(limits, dtype=np.float64).reshape(-1, 2)
+    if not len(flat) or not np.isfinite(flat).all() or not (flat == flat[0]).all() or not flat[0, 0] < flat[0, 1]:
+        return None
+    return float(flat[0, 0]), float(flat[0, 1])
