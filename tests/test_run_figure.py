@@ -367,3 +367,15 @@ def test_mixed_agents_axes_name_both_units(tmp_path_factory):
                                                     "T_i [N or N m]"]
     assert (axes[0].get_xlabel(), axes[0].get_ylabel()) == ("x [m]", "y [m]")  # the slides' own unit
     assert (axes[1].get_xlabel(), axes[1].get_ylabel()) == ("x - q_L [m] (snapshots shifted right)", "y - q_L [m]")
+
+
+def test_the_log_panel_draws_the_decades_grid_not_the_dense_minor_one(pendulum_figure):
+    """The pendulums' log axis spans about five decades: matplotlib puts minor ticks at 2..9 x
+    every decade there, and a grid on them is dense grey stripes; only the decades' lines are drawn."""
+    ax = pendulum_figure["fig"].axes[2]
+    lo, hi = ax.get_ylim()
+    minor = [tk for tk in ax.yaxis.get_minor_ticks() if lo <= tk.get_loc() <= hi]
+    major = [tk for tk in ax.yaxis.get_major_ticks() if lo <= tk.get_loc() <= hi]
+    assert len(minor) >= 16 and len(major) >= 4  # (the minor ticks are there: a grid on them could be drawn)
+    assert not [tk.get_loc() for tk in minor if tk.gridline.get_visible()]
+    assert all(tk.gridline.get_visible() for tk in major)

@@ -16,6 +16,9 @@ Panels:
 * the error components, linear (fig. 6.5 left); the inputs T_a (figs. 6.6-6.8); the sliding
   variable s (fig. 6.9) for sliding mode, else the agents' inputs T_i.
 
+The log panel draws the decades' grid only (its range is a few decades at least, where minor
+gridlines would be dense stripes).
+
 Agents with one DOF (a pendulum's hinge) have no second coordinate to draw: their first panel
 is q_i(t) against t, with the agents (dots) and their desired q_i^d (rings) at the snapshot
 times, and the second q_i - q_L against the agent's index, the snapshots side by side.
@@ -223,7 +226,10 @@ def _log_errors(ax, result, scenario, metrics, ylabel: str) -> None:
     ax.yaxis.set_major_formatter(SuperscriptLogFormatter())
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.3, which="both")
+    # The decades' grid only: on a range of a few decades (a decade either side of the curves)
+    # matplotlib puts minor ticks at 2..9 x each decade, whose lines would be dense grey stripes;
+    # over more than 10 decades it has no minor ticks at all.
+    ax.grid(True, alpha=0.3, which="major")
     thin_lines(ax)
     _title(ax, "fig. 6.5 over its whole range: |e|, log scale")
     place_legend(ax, curves, marks=marks, fontsize=7, framealpha=0.85)
