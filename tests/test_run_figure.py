@@ -379,3 +379,69 @@ def test_the_log_panel_draws_the_decades_grid_not_the_dense_minor_one(pendulum_f
     assert len(minor) >= 16 and len(major) >= 4  # (the minor ticks are there: a grid on them could be drawn)
     assert not [tk.get_loc() for tk in minor if tk.gridline.get_visible()]
     assert all(tk.gridline.get_visible() for tk in major)
+
+
+# -- the T_i panel where the actuators applied less than the law commanded ------------------------
+def test_saturated_inputs_panel_draws_the_applied_forces_the_commands_dashed_and_the_limit(pendulum_figure):
+    """dm_control's pendulum motor: ctrlrange +-1, gear 1, so the joints get at most 1 N m while
+    the law commands up to ~120 N m. The panel draws what the agents got (solid), the commands
+    (faint, dashed, same colour), the +-1 N m limit, a y range for the applied forces, and says
+    how far the commands went off it."""
+    fig, result = pendulum_figure["fig"], pendulum_figure["result"]
+    ax = fig.axes[5]
+    assert pendulum_figure["metrics"]["applied_forces"]["rows_differing"] > 0
+    assert ax.get_title() == "the agents' inputs T_i: applied (solid),\ncommanded by the law (dashed)"
+    n, m = result.T.shape[1:]
+    data = [line for line in ax.lines if line.get_transform() is ax.transData]
+    limits = [line for line in ax.lines if line.get_transform() is not ax.transData]
+    assert len(data) == 2 * n * m
+    applied, commanded = data[:n * m], data[n * m:]
+    for k, (a, c) in enumerate(zip(applied, commanded)):
+        i, d = divmod(k, m)
+        assert a.get_linestyle() == "-" and c.get_linestyle() == "--" and c.get_alpha() < 1
+        assert a.get_color() == c.get_color() == plots.series_color(k)
+        assert a.get_ydata().max() == result.T_applied[:, i, d].max()  # (thinned to the same extremes)
+        assert a.get_ydata().min() == result.T_applied[:, i, d].min()
+        assert c.get_ydata().max() == result.T[:, i, d].max() and c.get_ydata().min() == result.T[:, i, d].min()
+    assert sorted(line.get_ydata()[0] for line in limits) == [-1.0, 1.0]
+    assert all(line.get_linestyle() == ":" for line in limits)
+    lo, hi = ax.get_ylim()
+    assert -1.2 < lo < -1.0 and 1.0 < hi < 1.2  # the applied forces' range (and the limit's), readable
+    peak = result.T.reshape(-1)[np.argmax(np.abs(result.T))]
+    assert abs(peak) > 100  # the commands go far off the axis, and the legend says how far
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert texts == [f"agent{i}.hinge" for i in range(n)] + [
+        f"commanded by the law, up to {peak:.4g} N m: off the axis", "actuator limit \u00b11 N m"]
+
+
+def test_an_unsaturated_runs_inputs_panel_is_the_commanded_T_as_before(seed_figure):
+    """The seed saturates nothing (no limits): its T_i panel is what it was before the applied
+    forces were drawn: n * m solid lines of the commanded T, the title and legend unchanged, no
+    limit lines, the axis matplotlib's own for T; the applied-forces path is not taken at all,
+    whether the metrics are given or not."""
+    fig, result, plant, m = seed_figure["fig"], seed_figure["result"], seed_figure["plant"], seed_figure["metrics"]
+    assert m["applied_forces"]["rows_differing"] == 0
+    assert run_figure.applied_inputs(result, plant, m) == (None, None)
+    assert run_figure.applied_inputs(result, plant, None) == (None, None)
+    ax = fig.axes[5]
+    n, k = result.T.shape[1:]
+    assert ax.get_title() == "the agents' inputs T_i" and len(ax.lines) == n * k
+    assert all(line.get_linestyle() == "-" and line.get_transform() is ax.transData for line in ax.lines)
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == [
+        f"agent{i}.{c}" for i in range(n) for c in ("x", "y")]
+    lo, hi = ax.get_ylim()  # (the default 5 % margin round the commanded T)
+    span = result.T.max() - result.T.min()
+    assert lo == pytest.approx(result.T.min() - 0.05 * span) and hi == pytest.approx(result.T.max() + 0.05 * span)
+
+
+def test_applied_inputs_without_metrics_or_without_a_model(pendulum_figure):
+    """Without the metrics the difference is measured from T and T_applied; a plant without a
+    model gives no limit to draw (which limits are drawn: tests/test_applied.py's uniform_limit)."""
+    result, plant = pendulum_figure["result"], pendulum_figure["plant"]
+    applied, limit = run_figure.applied_inputs(result, plant, None)
+    assert applied is result.T_applied and limit == (-1.0, 1.0)
+
+    class NoModel:  # (a plant without a model: the limit cannot be read)
+        info = plant.info
+
+    assert run_figure.applied_inputs(result, NoModel(), None)[1] is None

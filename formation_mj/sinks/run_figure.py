@@ -14,7 +14,12 @@ Panels:
   the curves and the threshold (not below the 1e-16 floor), the legend sits where it covers no
   curve (:func:`formation_mj.sinks.plots.place_legend`);
 * the error components, linear (fig. 6.5 left); the inputs T_a (figs. 6.6-6.8); the sliding
-  variable s (fig. 6.9) for sliding mode, else the agents' inputs T_i.
+  variable s (fig. 6.9) for sliding mode, else the agents' inputs T_i: the law's commanded T,
+  or, where the actuators applied less (a ctrlrange, forcerange or actuatorfrcrange limited
+  them: ``Result.T_applied`` differs from T), the applied forces solid, the commanded ones
+  faint and dashed in the same colours, the limit as grey dotted lines (where it is one finite
+  joint-force range for every agent and DOF) and the y range the applied forces' (the legend
+  says how far the commands went off it) (:func:`applied_inputs`).
 
 The log panel draws the decades' grid only (its range is a few decades at least, where minor
 gridlines would be dense stripes).
@@ -37,6 +42,7 @@ import numpy as np
 
 from .. import units
 from ..maths import shape
+from ..maths.actuation import differing, joint_force_limits, uniform_limit
 from .plots import SuperscriptLogFormatter, new_canvas, place_legend, save, series_color, thin_lines
 
 MAX_LINES_AGENTS = 8  # up to this many agents, one line per decomposed coordinate
@@ -89,7 +95,11 @@ def write_run_figure(path, scenario, plant, result, metrics: dict | None = None)
         _components(fig.add_subplot(grid[1, 2]), t, result.s, "s", "fig. 6.9: sliding variable s",
                     f"s [{units.rate_unit(types)}]", names)
     else:
-        _agent_inputs(fig.add_subplot(grid[1, 2]), t, result.T, names, f"T_i [{force}]")
+        applied, limit = applied_inputs(result, plant, metrics)
+        if applied is None:
+            _agent_inputs(fig.add_subplot(grid[1, 2]), t, result.T, names, f"T_i [{force}]")
+        else:
+            _applied_inputs(fig.add_subplot(grid[1, 2]), t, result.T, applied, limit, names, force)
     save(fig, path, compress_level=1)  # (RGB at zlib level 1: half the encoding time of RGBA at 6, ~5% smaller)
 
 
@@ -271,3 +281,111 @@ def _agent_inputs(ax, t, T, names, ylabel: str) -> None:
     thin_lines(ax)
     _title(ax, "the agents' inputs T_i")
     ax.legend(fontsize=6, ncol=2 if n * m > 6 else 1, loc="best", framealpha=0.85)
+
+
+def applied_inputs(result, plant, metrics: dict | None) -> tuple[np.ndarray | None, tuple[float, float] | None]:
+    """(``result.T_applied`` (N, n, m), the actuators' joint-force limit (lo, hi) or None) where
+    the forces MuJoCo's actuators applied differ from the law's commanded T beyond round-off
+    (``metrics['applied_forces']['rows_differing']`` where the metrics have it, else
+    :func:`formation_mj.maths.actuation.differing`); (None, None) where they do not, or the run
+    has no T_applied: the panel is then the commanded T as ever.
+
+    The limit is drawn only where it is one finite range for every agent and DOF
+    (:func:`formation_mj.maths.actuation.uniform_limit`) of actuators whose forces numpy
+    computes exactly (:func:`formation_mj.simulation.applied.simple_gap` None: a bias or
+    activation dynamics make the reachable force state-dependent)."""
+    figures = (metrics or {}).get("applied_forces")
+    if figures is not None and not figures["rows_differing"]:
+        return None, None
+    applied = getattr(result, "T_applied", None)
+    if applied is None or (figures is None and not differing(result.T, applied)["rows"]):
+        return None, None
+    return applied, _limit(plant)
+
+
+def _limit(plant) -> tuple[float, float] | None:
+    """The uniform finite joint-force limit of the plant's agent actuators, or None (see
+    :func:`applied_inputs`)."""
+    from ..simulation import applied as applied_mod
+
+    model, layout = getattr(plant, "model", None), getattr(plant, "layout", None)
+    if model is None or layout is None or applied_mod.simple_gap(model, layout) is not None:
+        return None
+    return uniform_limit(joint_force_limits(**applied_mod.tables(model, layout)))
+
+
+#: How far the applied forces' y range is widened, as a fraction of its span, either side.
+_INPUT_MARGIN = 0.08
+
+
+def _applied_inputs(ax, t, T, applied, limit, names, force: str) -> None:
+    """The T_i panel of a run whose actuators applied less than the law commanded: the applied
+    forces solid (what the agents got), the commanded T thin, faint and dashed in the same colour
+    per agent and DOF, the limit (``limit``: (lo, hi) or None) as grey dotted lines. The y range
+    is the applied forces' and the limit's (:func:`_input_range`); where the commanded forces go
+    beyond it, the legend's entry for them says how far ("commanded by the law, up to X: off
+    the axis"; in the legend, which sits off the curves, rather than a note the curves or the
+    legend could hide)."""
+    from matplotlib.lines import Line2D
+
+    N, n, m = T.shape
+    if n <= MAX_LINES_AGENTS:
+        for i in range(n):
+            for c in range(m):
+                ax.plot(t, applied[:, i, c], lw=0.8, color=series_color(i * m + c), label=f"agent{i}.{names[c]}")
+        for i in range(n):
+            for c in range(m):
+                ax.plot(t, T[:, i, c], lw=0.6, ls="--", alpha=0.45, color=series_color(i * m + c))
+    else:
+        with np.errstate(over="ignore", invalid="ignore"):
+            ax.plot(t, np.abs(applied).max(axis=(1, 2)), lw=0.9, color=series_color(0), label="max |T_i|")
+            ax.plot(t, np.sqrt(np.mean(applied ** 2, axis=(1, 2))), lw=0.9, color=series_color(1), label="rms T_i")
+            ax.plot(t, np.abs(T).max(axis=(1, 2)), lw=0.6, ls="--", alpha=0.45, color=series_color(0))
+            ax.plot(t, np.sqrt(np.mean(T ** 2, axis=(1, 2))), lw=0.6, ls="--", alpha=0.45, color=series_color(1))
+    lines = list(ax.lines)
+    solid, dashed = lines[:len(lines) // 2], lines[len(lines) // 2:]
+    commanded = Line2D([], [], color="0.35", lw=0.6, ls="--", label="commanded by the law")
+    handles = solid + [commanded]
+    if limit is not None:
+        handles.append(ax.axhline(limit[0], color="0.45", lw=0.9, ls=":",
+                                  label=f"actuator limit {_limit_text(limit)} {force}"))
+        if limit[1] != limit[0]:
+            ax.axhline(limit[1], color="0.45", lw=0.9, ls=":")
+    span = _input_range([line.get_ydata() for line in solid], limit)
+    if span is not None:
+        ax.set_ylim(*span)
+        peak = _beyond(np.concatenate([np.ravel(line.get_ydata()) for line in dashed]), span)
+        if peak is not None:
+            commanded.set_label(f"commanded by the law, up to {peak:.4g} {force}: off the axis")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"T_i [{force}]")
+    ax.grid(True, alpha=0.3)
+    thin_lines(ax)
+    _title(ax, "the agents' inputs T_i: applied (solid),\ncommanded by the law (dashed)")
+    ax.legend(handles=handles, fontsize=6, ncol=2 if len(handles) > 7 else 1, loc="best", framealpha=0.85)
+
+
+def _beyond(values: np.ndarray, span: tuple[float, float]) -> float | None:
+    """The finite value of ``values`` farthest outside ``span`` (lo, hi) (its sign kept), None
+    when every finite one is inside."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v) & ((v < span[0]) | (v > span[1]))]
+    return float(v[np.argmax(np.abs(v))]) if len(v) else None
+
+
+def _limit_text(limit: tuple[float, float]) -> str:
+    lo, hi = limit
+    return f"\u00b1{hi:.4g}" if lo == -hi else f"{lo:.4g} .. {hi:.4g}"
+
+
+def _input_range(lines, limit) -> tuple[float, float] | None:
+    """The y range (lo, hi) of the applied forces ``lines`` (their finite values) and the limit,
+    widened by :data:`_INPUT_MARGIN` of its span either side; None when nothing is finite."""
+    values = [np.asarray(y, dtype=np.float64).ravel() for y in lines] + ([np.asarray(limit)] if limit else [])
+    values = np.concatenate(values) if values else np.empty(0)
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return None
+    lo, hi = float(values.min()), float(values.max())
+    pad = _INPUT_MARGIN * (hi - lo) if hi > lo else max(abs(hi), 1.0) * _INPUT_MARGIN
+    return lo - pad, hi + pad
