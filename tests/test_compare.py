@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from conftest import ROOT, cli as _cli
+import formation_mj
 from formation_mj.commands.cli import main
 
 COMPARE = ROOT / "scenarios" / "seed_ch6_compare.toml"
@@ -309,3 +310,65 @@ def test_compile_warnings_of_the_variants_files_are_runs_notes_once(tmp_path):
     assert len(lines) == 1 and lines[0].startswith(f"note: {est}: the agent file uses compiler attribute "
                                                    "'settotalmass'"), p.stderr
     assert "UserWarning" not in p.stderr, p.stderr
+
+
+# ----------------------------------------------------------------------------- actuator limits
+LIMITS = ROOT / "scenarios" / "actuator_limits.toml"
+LIMIT_LABELS = ["saturated (any agent)", "applied != commanded rows", "max abs(T_applied - T) [N]"]
+
+
+def _md_rows(path: Path) -> dict:
+    lines = [x for x in path.read_text().splitlines() if x.startswith("|")][2:]
+    return {x.split("|")[1].strip(): [c.strip() for c in x.split("|")[2:-1]] for x in lines}
+
+
+@pytest.fixture(scope="module")
+def limits_compared(tmp_path_factory):
+    out = tmp_path_factory.mktemp("limits")
+    p = _cli("compare", LIMITS, "--out", out, "--set", "duration=5")
+    assert p.returncode == 0, p.stderr
+    return out, p, json.loads((out / "actuator_limits.compare.json").read_text())
+
+
+def test_compare_reports_saturation_and_applied_forces_where_variants_have_limits(limits_compared):
+    """actuator_limits (150 N ctrlrange per DOF): every variant's saturation fraction is measured
+    (compare passes the ctrl ranges, as run does) and, with how far the applied forces differed
+    from the commanded ones, is a row of the console's and the Markdown's tables."""
+    out, p, doc = limits_compared
+    runs = {r["name"]: r["metrics"] for r in doc["runs"]}
+    for name, m in runs.items():
+        assert m["saturated_fraction_any"] is not None and len(m["saturated_fraction"]) == 4, name
+        assert m["applied_forces"]["rows_differing"] > 0, name
+    # the ct variant is the file's own [controller]: its figures are `run`'s for the same scenario
+    sc = formation_mj.load_scenario(LIMITS, overrides=["duration=5"])
+    plant = formation_mj.build_plant(sc)
+    mine = formation_mj.metrics_of(formation_mj.run(sc, plant=plant), sc, plant=plant)
+    assert runs["ct"]["saturated_fraction"] == mine["saturated_fraction"]
+    assert runs["ct"]["applied_forces"] == mine["applied_forces"]
+    # CT asks for thousands of N where the motors give 150: the table says the effort is the commands'
+    assert runs["ct"]["applied_forces"]["max_abs_difference"] > 1000
+    md = _md_rows(out / "actuator_limits.compare.md")
+    names = [r["name"] for r in doc["runs"]]
+    assert md["saturated (any agent)"] == [f"{runs[v]['saturated_fraction_any']:.1%}" for v in names]
+    assert md["applied != commanded rows"] == [f"{runs[v]['applied_forces']['rows_differing_fraction']:.1%}"
+                                               for v in names]
+    assert md["max abs(T_applied - T) [N]"] == [f"{runs[v]['applied_forces']['max_abs_difference']:.4g}"
+                                                for v in names]
+    console = {ln.strip().rsplit(None, len(names))[0]: ln.split()[-len(names):] for ln in p.stdout.splitlines()
+               if ln.strip().startswith(tuple(LIMIT_LABELS))}
+    assert [console[lab] for lab in LIMIT_LABELS] == [md[lab] for lab in LIMIT_LABELS]
+
+
+def test_compare_without_limits_keeps_its_table_and_blueprint(compared):
+    """The bundled seed comparison (point masses, no limits) gains no row: its Markdown table has
+    the rows of docs/reproduction.md's generated block (which embeds it, wall time left out),
+    no saturation figures in its JSON."""
+    out, p = compared
+    doc_text = (ROOT / "docs" / "reproduction.md").read_text()
+    block = doc_text.split("<!-- BEGIN generated: compare -->")[1].split("<!-- END generated: compare -->")[0]
+    documented = [x.split("|")[1].strip() for x in block.strip().splitlines()[2:]]
+    assert list(_md_rows(out / "seed_ch6.compare.md")) == documented[:documented.index("diverged") + 1] + [
+        "wall time [s]"] + documented[documented.index("diverged") + 1:]
+    assert not [ln for ln in p.stdout.splitlines() if ln.strip().startswith(tuple(LIMIT_LABELS))]
+    for r in json.loads((out / "seed_ch6.compare.json").read_text())["runs"]:
+        assert "saturated_fraction_any" not in r["metrics"] and r["metrics"]["applied_forces"]["rows_differing"] == 0

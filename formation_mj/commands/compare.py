@@ -35,8 +35,11 @@ as ``formation-mj run`` writes at the root) plus ``/compare/max_abs_e/VARIANT``,
 ``/compare/max_abs_e_q/VARIANT``, ``/compare/log10_max_abs_e_q/VARIANT`` (e_q = q - q^d, as
 ``run`` reports it); ``.json`` one entry per variant (its spec, the resolved scenario, its control
 path and the metrics of :mod:`formation_mj.sinks.metrics`); ``.md`` the metrics table in
-Markdown (the console's metric rows, e_q's among them); ``.png`` the error norms max |e(t)| and
-max |e_q(t)| of all runs, each on a log axis.
+Markdown (the console's metric rows, e_q's among them; where a variant's actuators have limits,
+also the saturation and applied-vs-commanded rows of :func:`limit_rows`); ``.png`` the error
+norms max |e(t)| and max |e_q(t)| of all runs, each on a log axis. The metrics are ``run``'s, the
+saturation fractions included (each variant's ctrl ranges are passed); effort and TV stay those
+of the law's commanded T, as in ``run``.
 """
 
 from __future__ import annotations
@@ -295,7 +298,8 @@ def run_variants(variants: list[Variant], *, log=None) -> list[Run]:
             log(f"compare: running {v.name} ({sc.controller}, {sc.duration:g} s)")
         plant = build_plant(sc)
         result = run(sc, plant=plant)
-        m = metrics_mod.compute(result, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration)
+        m = metrics_mod.compute(result, threshold=sc.metrics.threshold, after=sc.metrics.after, duration=sc.duration,
+                                ctrl_range=plant.ctrl_range())  # (the saturation fractions, as `run` has them)
         runs.append(Run(variant=v, plant=plant, result=result, metrics=m))
     _add_leader_follower(runs)
     settled = [r.metrics["settling_time"] for r in runs if r.metrics["settling_time"] is not None]
@@ -305,7 +309,7 @@ def run_variants(variants: list[Variant], *, log=None) -> list[Run]:
         if sc.metrics.after is None and common is not None:
             wall = r.metrics["wall_time_s"]
             r.metrics = metrics_mod.compute(r.result, threshold=sc.metrics.threshold, window=common,
-                                            duration=sc.duration)
+                                            duration=sc.duration, ctrl_range=r.plant.ctrl_range())
             r.metrics["wall_time_s"] = wall
     _add_leader_follower(runs)
     return runs
@@ -380,12 +384,46 @@ PHYSICAL_ROWS = [
 ]
 
 
+def limited(run: Run) -> bool:
+    """The run's agents have an actuator limit (a finite joint force bound from a ctrlrange,
+    forcerange or actuatorfrcrange: :func:`formation_mj.maths.actuation.joint_force_limits`), or
+    their applied forces differed from the commanded ones (``metrics['applied_forces']``)."""
+    from ..maths.actuation import joint_force_limits
+    from ..simulation import applied
+
+    if (run.metrics.get("applied_forces") or {}).get("rows_differing"):
+        return True
+    return bool(np.isfinite(joint_force_limits(**applied.tables(run.plant.model, run.plant.layout))).any())
+
+
+def limit_rows(runs: list[Run]) -> list[tuple[str, str, str]]:
+    """The rows of the actuators' limits, where a variant has one (:func:`limited`; none
+    otherwise, so the table of variants without limits is what it was): the fraction of the
+    steps some agent's ctrl sat at its ctrlrange (``saturated_fraction_any``, as `run` reports
+    it), and how the applied joint forces differed from the law's commanded T (the fraction of
+    rows, the largest difference, in the agents' force unit). Keys with a dot are nested
+    (``applied_forces.rows_differing_fraction``)."""
+    if not any(limited(r) for r in runs):
+        return []
+    force = units.force_unit(_kinds(runs))
+    return [("saturated (any agent)", "saturated_fraction_any", "{:.1%}"),
+            ("applied != commanded rows", "applied_forces.rows_differing_fraction", "{:.1%}"),
+            (f"max abs(T_applied - T) [{force}]", "applied_forces.max_abs_difference", "{:.4g}")]
+
+
+def _flat_metrics(metrics: dict) -> dict:
+    """The metrics with the applied forces' figures as dotted keys besides (for :func:`_cell`)."""
+    nested = metrics.get("applied_forces") or {}
+    return metrics | {f"applied_forces.{k}": v for k, v in nested.items()}
+
+
 def table_rows(runs: list[Run], table=TABLE_ROWS) -> list[list[str]]:
     rows = []
+    flat = [_flat_metrics(r.metrics) for r in runs]
     for label, key, fmt in table:
-        if all(key not in r.metrics for r in runs):
+        if all(key not in m for m in flat):
             continue
-        rows.append([label] + [_cell(r.metrics, key, fmt) for r in runs])
+        rows.append([label] + [_cell(m, key, fmt) for m in flat])
     return rows
 
 
@@ -393,7 +431,8 @@ def console_table(runs: list[Run], title: str) -> str:
     """The metrics side by side, after the variants' labels and what settling is measured against
     (thresholds may differ from a plain ``run`` of one of the variants' files)."""
     head = ["metric"] + [r.variant.name for r in runs]
-    rows = table_rows(runs, TABLE_ROWS + PHYSICAL_ROWS) + [["control path"] + [control_path(r.result)[0] for r in runs]]
+    rows = table_rows(runs, TABLE_ROWS + PHYSICAL_ROWS + limit_rows(runs)) + [
+        ["control path"] + [control_path(r.result)[0] for r in runs]]
     widths = [max(len(x[i]) for x in [head] + rows) for i in range(len(head))]
     fmt = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
     lines = [title, units_line(runs)] + [f"  {r.variant.name}: {r.variant.label}" for r in runs]
@@ -432,7 +471,7 @@ def _band_e_q_lines(runs: list[Run]) -> list[str]:
 def markdown_table(runs: list[Run]) -> str:
     head = ["metric"] + [f"{r.variant.label} (`{r.variant.name}`)" for r in runs]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(r) + " |" for r in table_rows(runs, TABLE_ROWS + PHYSICAL_ROWS)]
+    lines += ["| " + " | ".join(r) + " |" for r in table_rows(runs, TABLE_ROWS + PHYSICAL_ROWS + limit_rows(runs))]
     return "\n".join(lines)
 
 
