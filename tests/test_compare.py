@@ -317,6 +317,21 @@ LIMITS = ROOT / "scenarios" / "actuator_limits.toml"
 LIMIT_LABELS = ["saturated (any agent)", "applied != commanded rows", "max abs(T_applied - T) [N]"]
 
 
+def _blueprint_strings(rrd: Path) -> list:
+    """Every string value of the recording's blueprint store (view names, their contents' queries)."""
+    import rerun as rr
+
+    reader = rr.chunk.RrdReader(rrd)
+    out = []
+    for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        for name in ("ViewBlueprint:display_name", "ViewContents:query"):
+            if name in batch.schema.names:
+                for v in batch.column(name).to_pylist():
+                    out += v if isinstance(v, list) else [v]
+    return out
+
+
 def _md_rows(path: Path) -> dict:
     lines = [x for x in path.read_text().splitlines() if x.startswith("|")][2:]
     return {x.split("|")[1].strip(): [c.strip() for c in x.split("|")[2:-1]] for x in lines}
@@ -359,10 +374,18 @@ def test_compare_reports_saturation_and_applied_forces_where_variants_have_limit
     assert [console[lab] for lab in LIMIT_LABELS] == [md[lab] for lab in LIMIT_LABELS]
 
 
+def test_compare_recording_has_a_panel_of_the_applied_forces_where_they_differ(limits_compared):
+    out, _, doc = limits_compared
+    strings = _blueprint_strings(out / "actuator_limits.compare.rrd")
+    for r in doc["runs"]:
+        assert f"{r['label']}: inputs T_i applied by the actuators (after their limits)" in strings
+        assert f"+ /{r['name']}/inputs/T_applied" in strings
+
+
 def test_compare_without_limits_keeps_its_table_and_blueprint(compared):
     """The bundled seed comparison (point masses, no limits) gains no row: its Markdown table has
     the rows of docs/reproduction.md's generated block (which embeds it, wall time left out),
-    no saturation figures in its JSON."""
+    no saturation figures in its JSON and no applied-forces panel in its recording."""
     out, p = compared
     doc_text = (ROOT / "docs" / "reproduction.md").read_text()
     block = doc_text.split("<!-- BEGIN generated: compare -->")[1].split("<!-- END generated: compare -->")[0]
@@ -372,3 +395,4 @@ def test_compare_without_limits_keeps_its_table_and_blueprint(compared):
     assert not [ln for ln in p.stdout.splitlines() if ln.strip().startswith(tuple(LIMIT_LABELS))]
     for r in json.loads((out / "seed_ch6.compare.json").read_text())["runs"]:
         assert "saturated_fraction_any" not in r["metrics"] and r["metrics"]["applied_forces"]["rows_differing"] == 0
+    assert not [s for s in _blueprint_strings(out / "seed_ch6.compare.rrd") if "applied" in s.lower()]

@@ -33,8 +33,10 @@ Outputs (``DIR/NAME.compare.*``, one output set of :mod:`formation_mj.outputs`: 
 as ``formation-mj run`` writes at the root) plus ``/compare/max_abs_e/VARIANT``,
 ``/compare/log10_max_abs_e/VARIANT`` overlays and their physical-error twins
 ``/compare/max_abs_e_q/VARIANT``, ``/compare/log10_max_abs_e_q/VARIANT`` (e_q = q - q^d, as
-``run`` reports it); ``.json`` one entry per variant (its spec, the resolved scenario, its control
-path and the metrics of :mod:`formation_mj.sinks.metrics`); ``.md`` the metrics table in
+``run`` reports it), its blueprint a column of panels per variant (a panel of the applied
+forces ``/VARIANT/inputs/T_applied`` where they differ from the commanded ones); ``.json`` one
+entry per variant (its spec, the resolved scenario, its control path and the metrics of
+:mod:`formation_mj.sinks.metrics`); ``.md`` the metrics table in
 Markdown (the console's metric rows, e_q's among them; where a variant's actuators have limits,
 also the saturation and applied-vs-commanded rows of :func:`limit_rows`); ``.png`` the error
 norms max |e(t)| and max |e_q(t)| of all runs, each on a log axis. The metrics are ``run``'s, the
@@ -567,6 +569,10 @@ def _blueprint(runs: list[Run]):
         if r.result.s is not None:
             views.append(rrb.TimeSeriesView(origin=f"/{v}/sliding", name=f"{lab}: s"))
         views.append(rrb.TimeSeriesView(origin=f"/{v}/inputs/T_a", name=f"{lab}: inputs T_a"))
+        if (r.metrics.get("applied_forces") or {}).get("rows_differing"):  # (recorded only then: log_run)
+            views.append(rrb.TimeSeriesView(origin=f"/{v}/inputs", name=f"{lab}: inputs T_i applied by the actuators "
+                                            "(after their limits)",
+                                            contents=[f"+ /{v}/inputs/T_applied", f"+ /{v}/inputs/T_applied_summary"]))
         columns.append(rrb.Vertical(*views))
     return rrb.Blueprint(
         rrb.Vertical(
