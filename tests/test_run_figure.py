@@ -445,3 +445,32 @@ def test_applied_inputs_without_metrics_or_without_a_model(pendulum_figure):
         info = plant.info
 
     assert run_figure.applied_inputs(result, NoModel(), None)[1] is None
+
+
+@pytest.mark.parametrize("limit", [(-1.0, 1.0), None])
+def test_many_saturated_agents_draw_max_and_rms_of_the_applied_forces_and_of_the_commands(limit):
+    """Above MAX_LINES_AGENTS agents the panel draws max |.| and RMS of the applied forces
+    (solid) and of the commands (dashed); without a uniform limit no dotted line, the range the
+    applied forces' alone."""
+    rng = np.random.default_rng(5)
+    t = np.linspace(0.0, 1.0, 60)
+    T = rng.normal(0, 5, (60, run_figure.MAX_LINES_AGENTS + 2, 2))
+    applied = np.clip(T, -1.0, 1.0)
+    fig, ax = plots.new_figure(5, 4, layout=None)
+    run_figure._applied_inputs(ax, t, T, applied, limit, ("x", "y"), "N")
+    data = [line for line in ax.lines if line.get_transform() is ax.transData]
+    assert [line.get_linestyle() for line in data] == ["-", "-", "--", "--"]
+    np.testing.assert_array_equal(data[0].get_ydata(), np.abs(applied).max(axis=(1, 2)))
+    np.testing.assert_array_equal(data[2].get_ydata(), np.abs(T).max(axis=(1, 2)))
+    dotted = [line for line in ax.lines if line.get_transform() is not ax.transData]
+    texts = [x.get_text() for x in ax.get_legend().get_texts()]
+    assert texts[:2] == ["max |T_i|", "rms T_i"] and texts[2].startswith("commanded by the law, up to ")
+    lo, hi = ax.get_ylim()
+    assert hi < np.abs(T).max()  # (the commands' peak is off the axis, as the legend says)
+    if limit is None:
+        assert not dotted and len(texts) == 3
+        a, b = min(line.get_ydata().min() for line in data[:2]), max(line.get_ydata().max() for line in data[:2])
+        assert b == 1.0 and lo == pytest.approx(a - 0.08 * (b - a)) and hi == pytest.approx(b + 0.08 * (b - a))
+    else:
+        assert sorted(line.get_ydata()[0] for line in dotted) == [-1.0, 1.0] and texts[3] == "actuator limit \u00b11 N"
+        assert lo == pytest.approx(-1.16) and hi == pytest.approx(1.16)
