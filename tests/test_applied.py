@@ -299,11 +299,19 @@ def test_metrics_and_console_say_when_the_applied_forces_differed():
     assert lines == [f"  applied != commanded     in {rows.mean():.1%} of the rows, by up to "
                      f"{a['max_abs_difference']:.4g}: T, T_a, u, effort and TV are the law's commands; "
                      "T_applied (npz) is what the agents got"]
+    # the effort the agents got (trapezoid over the rows, as the commanded one at log_every 1),
+    # which the limits cap at (n m) 150^2 N^2 over the run
+    trapz = float(np.sum(0.5 * np.diff(r.t) * ((r.T_applied[1:] ** 2).sum(axis=(1, 2))
+                                                + (r.T_applied[:-1] ** 2).sum(axis=(1, 2)))))
+    assert a["control_effort_applied"] == pytest.approx(trapz, rel=1e-12)
+    n_m = r.T.shape[1] * r.T.shape[2]
+    assert a["control_effort_applied"] <= n_m * 150.0 ** 2 * sc.duration < m["control_effort"]
+    assert f"  effort applied           {a['control_effort_applied']:.4g}" in table(m, "x").splitlines()
     # an unlimited run: the figures say 0 and the console says nothing
     sc, plant, r = _run(seed(duration=1.0))
     m = formation_mj.metrics_of(r, sc, plant=plant)
     assert m["applied_forces"]["rows_differing"] == 0 and m["applied_forces"]["max_abs_difference"] == 0.0
-    assert "applied" not in table(m, "x")
+    assert "control_effort_applied" not in m["applied_forces"] and "applied" not in table(m, "x")
 
 
 def test_may_differ_is_false_only_without_any_limit():

@@ -403,14 +403,16 @@ def limit_rows(runs: list[Run]) -> list[tuple[str, str, str]]:
     otherwise, so the table of variants without limits is what it was): the fraction of the
     steps some agent's ctrl sat at its ctrlrange (``saturated_fraction_any``, as `run` reports
     it), and how the applied joint forces differed from the law's commanded T (the fraction of
-    rows, the largest difference, in the agents' force unit). Keys with a dot are nested
+    rows, the largest difference, in the agents' force unit, and the effort the agents got:
+    beside the commanded effort row, which reads the law's demand). Keys with a dot are nested
     (``applied_forces.rows_differing_fraction``)."""
     if not any(limited(r) for r in runs):
         return []
     force = units.force_unit(_kinds(runs))
     return [("saturated (any agent)", "saturated_fraction_any", "{:.1%}"),
             ("applied != commanded rows", "applied_forces.rows_differing_fraction", "{:.1%}"),
-            (f"max abs(T_applied - T) [{force}]", "applied_forces.max_abs_difference", "{:.4g}")]
+            (f"max abs(T_applied - T) [{force}]", "applied_forces.max_abs_difference", "{:.4g}"),
+            ("effort applied int T^2 dt", "applied_forces.control_effort_applied", "{:.4g}")]
 
 
 def _flat_metrics(metrics: dict) -> dict:

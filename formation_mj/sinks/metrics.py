@@ -126,7 +126,7 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     out.update(physical_error(result, threshold, w, after, distances=positions))
     applied = getattr(result, "T_applied", None)
     if applied is not None:  # what the actuators applied against what the law commanded
-        out["applied_forces"] = applied_forces_figures(result.T, applied)
+        out["applied_forces"] = applied_forces_figures(result.T, applied, t)
     if result.q_hat is not None:  # sensing: how good were the controller's estimates
         with _overflow_quiet():  # (a diverged run's estimates can be huge)
             out["estimation_rms_q"] = float(np.sqrt(np.mean((result.q_hat - result.q) ** 2)))
@@ -193,14 +193,21 @@ def _overflow_quiet():
     return np.errstate(over="ignore", invalid="ignore")
 
 
-def applied_forces_figures(T: np.ndarray, T_applied: np.ndarray) -> dict:
+def applied_forces_figures(T: np.ndarray, T_applied: np.ndarray, t: np.ndarray) -> dict:
     """How the joint forces the actuators applied differ from the law's commanded T, both
-    (N, n, m): ``rows_differing_fraction`` (rows where some |T_applied - T| > ``rtol`` |T|:
-    saturation, not round-off, :data:`formation_mj.maths.actuation.ROUNDOFF`),
-    ``rows_differing``, ``max_abs_difference`` (N or N m) and ``rtol``."""
+    (N, n, m) at the row times t (N,): ``rows_differing_fraction`` (rows where some
+    |T_applied - T| > ``rtol`` |T|: saturation, not round-off,
+    :data:`formation_mj.maths.actuation.ROUNDOFF`), ``rows_differing``, ``max_abs_difference``
+    (N or N m), ``rtol`` and, where they differed, ``control_effort_applied``: the effort
+    int sum |T_applied|^2 dt the agents received (trapezoid over the recorded rows), beside the
+    commanded ``control_effort``."""
     d = differing(T, T_applied)
-    return {"rows_differing_fraction": d["fraction"], "rows_differing": d["rows"],
-            "max_abs_difference": d["max_abs"], "rtol": ROUNDOFF}
+    out = {"rows_differing_fraction": d["fraction"], "rows_differing": d["rows"],
+           "max_abs_difference": d["max_abs"], "rtol": ROUNDOFF}
+    if d["rows"]:
+        with _overflow_quiet():
+            out["control_effort_applied"] = _trapz((np.asarray(T_applied) ** 2).sum(axis=(1, 2)), t)
+    return out
 
 
 def applied_forces_line(metrics: dict) -> str | None:
@@ -211,7 +218,7 @@ def applied_forces_line(metrics: dict) -> str | None:
         return None
     return (f"  {'applied != commanded':<24} in {a['rows_differing_fraction']:.1%} of the rows, by up to "
             f"{a['max_abs_difference']:.4g}: T, T_a, u, effort and TV are the law's commands; T_applied (npz) is "
-            "what the agents got")
+            f"what the agents got\n  {'effort applied':<24} {a['control_effort_applied']:.4g}")
 
 
 def _own_error(result: Result, scenario):
