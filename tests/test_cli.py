@@ -636,3 +636,20 @@ def test_an_unnamed_body_is_called_so_in_the_walk_s_problems(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "joint 'b' (on the unnamed body 1) is a ball joint" in err, err
     assert "''" not in err
+
+
+def test_the_wall_time_row_says_it_is_the_simulations():
+    """wall_time_s times the step loop only (a run of 7 s can read 0.01): the row says so, in
+    run's table and compare's, under the same JSON key; the reproduction's table drops it."""
+    import types
+
+    from formation_mj.commands import compare, reproduce
+    from formation_mj.sinks.metrics import table
+
+    text = table({"wall_time_s": 0.25, "real_time_factor": 8.0}, "x")
+    assert "  simulation wall [s]      0.25" in text.splitlines() and "wall time" not in text
+    run = types.SimpleNamespace(variant=types.SimpleNamespace(label="A", name="a"),
+                                metrics={"wall_time_s": 0.25, "max_abs_e_L": 1.0})
+    md = compare.markdown_table([run])
+    assert "| simulation wall [s] | 0.25 |" in md and "wall time" not in md
+    assert "simulation wall" not in reproduce.compare_table([run]) and "| max abs e_L | 1 |" in reproduce.compare_table([run])

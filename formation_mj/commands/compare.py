@@ -78,7 +78,7 @@ TABLE_ROWS = [
     ("effort int T^2 dt", "control_effort", "{:.4g}"),
     ("TV(T_a) per s", "total_variation_Ta_per_s", "{:.4g}"),
     ("diverged", "diverged", "{}"),
-    ("wall time [s]", "wall_time_s", "{:.2f}"),
+    ("simulation wall [s]", "wall_time_s", "{:.2f}"),  # the step loop only, not the command
 ]
 
 

@@ -582,9 +582,10 @@ def sweep_table(values: dict) -> str:
 
 def compare_table(runs) -> str:
     """The comparison's Markdown table without its wall-time row (timings are not reproducible)."""
-    from .compare import markdown_table
+    from .compare import TABLE_ROWS, markdown_table
 
-    return "\n".join(x for x in markdown_table(runs).splitlines() if not x.startswith("| wall time"))
+    wall = next(label for label, key, _ in TABLE_ROWS if key == "wall_time_s")
+    return "\n".join(x for x in markdown_table(runs).splitlines() if not x.startswith(f"| {wall} |"))
 
 
 # ----------------------------------------------------------------------------- figures

@@ -369,7 +369,7 @@ ROWS = [
     ("effort int |T|^2 dt", "control_effort", "{:.4g}"),
     ("TV(T) per s", "total_variation_T_per_s", "{:.4g}"),
     ("saturated (any agent)", "saturated_fraction_any", "{:.1%}"),
-    ("wall time [s]", "wall_time_s", "{:.2f}"),
+    ("simulation wall [s]", "wall_time_s", "{:.2f}"),  # the step loop only (not compile, build, outputs)
     ("real-time factor", "real_time_factor", "{:.1f}"),
 ]
 
