@@ -309,3 +309,28 @@ def test_compile_warnings_of_the_variants_files_are_runs_notes_once(tmp_path):
     assert len(lines) == 1 and lines[0].startswith(f"note: {est}: the agent file uses compiler attribute "
                                                    "'settotalmass'"), p.stderr
     assert "UserWarning" not in p.stderr, p.stderr
+
+
+def test_a_common_steady_window_of_one_row_is_warned(tmp_path):
+    """5 s: smc_sat settles at its last row (5.00 s), so compare's common window t >= 5 s holds
+    one row in every run; the console says so in one line naming the window and the fix, and the
+    JSON carries the flag. With [metrics] after = 4 (the last 20 %), no warning."""
+    p = _cli("compare", COMPARE, "--controllers", "ct,smc_sat", "--set", "duration=5", "--out", tmp_path,
+             "--no-rerun")
+    assert p.returncode == 0, p.stderr
+    warned = [ln for ln in p.stdout.splitlines() if "warning" in ln]
+    assert warned == ["  warning: the steady window t >= 5 s (compare's common one: the latest settling time, "
+                      "smc_sat's) holds 1 row of 501 in ct, smc_sat: the steady-state band and the 'after' rows "
+                      "are of that one sample; set [metrics] after (e.g. --set metrics.after=4, the last 20 %) or "
+                      "a longer duration"], p.stdout
+    doc = json.loads((tmp_path / "seed_ch6.compare.json").read_text())
+    assert doc["warnings"] == [warned[0].strip()]
+    for r in doc["runs"]:
+        assert r["metrics"]["steady_window_size"] | {"last_20_percent_from": 4} == {
+            "rows": 1, "of": 501, "short": True, "last_20_percent_from": 4}
+    assert warned[0].strip() in (tmp_path / "seed_ch6.compare.md").read_text()
+    p = _cli("compare", COMPARE, "--controllers", "ct,smc_sat", "--set", "duration=5", "--set", "metrics.after=4",
+             "--out", tmp_path / "after", "--no-rerun", "--quiet")
+    doc = json.loads((tmp_path / "after" / "seed_ch6.compare.json").read_text())
+    assert p.returncode == 0 and doc["warnings"] == [], p.stderr
+    assert [r["metrics"]["steady_window_size"]["rows"] for r in doc["runs"]] == [101, 101]

@@ -47,3 +47,29 @@ def test_the_tolerance_never_reaches_the_previous_row():
     assert not w[4] and w[5:].all()
     assert metrics.from_time(np.array([0.0, 1.0]), np.inf).tolist() == [False, False]
     assert metrics.from_time(np.array([0.0, 1.0]), -np.inf).tolist() == [True, True]
+
+
+def test_a_window_of_few_rows_is_short():
+    """Short: under 10 rows, or under 1 % of the run's rows, whichever is more (a max over fewer
+    is a few samples, or the run's last moments, not a steady level)."""
+    t = np.arange(201) * 0.01  # 2 s: 1 % is 2 rows, so 10 rows is the limit
+    assert metrics.window_size(t >= t[-9], t) | {"last_20_percent_from": 0} == {
+        "rows": 9, "of": 201, "short": True, "last_20_percent_from": 0}
+    assert not metrics.window_size(t >= t[-10], t)["short"]
+    t = np.arange(2001) * 0.01  # 20 s: 1 % is 20.01 rows
+    assert metrics.window_size(t >= t[-20], t)["short"] and not metrics.window_size(t >= t[-21], t)["short"]
+    assert metrics.window_size(t >= 16.0, t)["last_20_percent_from"] == pytest.approx(16.0)
+
+
+def test_a_window_of_one_row_is_warned_with_what_to_do(seed_run):
+    """[metrics] after at the last row: the band and 'after' rows are of that one sample; the
+    console table says so in one line, and the JSON's metrics carry the flag."""
+    m = metrics.compute(seed_run, threshold=1e-3, after=float(seed_run.t[-1]))
+    assert m["steady_window_size"]["rows"] == 1 and m["steady_window_size"]["short"]
+    warned = [ln for ln in metrics.table(m, "x").splitlines() if "warning" in ln]
+    assert len(warned) == 1, warned
+    assert warned[0].startswith("  warning: the steady window t >= 8 s ([metrics] after) holds 1 row of 801")
+    assert "of that one sample" in warned[0] and "--set metrics.after=6.4" in warned[0]
+    assert "an earlier [metrics] after" in warned[0]
+    m = metrics.compute(seed_run, threshold=1e-3, after=6.5)  # 151 rows of 801
+    assert not m["steady_window_size"]["short"] and "warning" not in metrics.table(m, "x")

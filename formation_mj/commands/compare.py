@@ -397,10 +397,31 @@ def console_table(runs: list[Run], title: str) -> str:
     widths = [max(len(x[i]) for x in [head] + rows) for i in range(len(head))]
     fmt = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
     lines = [title, units_line(runs)] + [f"  {r.variant.name}: {r.variant.label}" for r in runs]
-    lines += _threshold_lines(runs)
+    lines += _threshold_lines(runs) + [f"  {x}" for x in short_window_lines(runs)]
     why = [f"  control path of {r.variant.name}: {path} ({reason})" for r in runs
            for path, reason in [control_path(r.result)] if reason]
     return "\n".join(lines + ["  " + fmt(head)] + ["  " + fmt(r) for r in rows] + why)
+
+
+def short_window_lines(runs: list[Run]) -> list[str]:
+    """One warning line per steady window that holds very few rows
+    (:func:`formation_mj.sinks.metrics.short_window_text`): compare's common window once, naming
+    the runs it is short in and the variant whose settling time set it; a run's own window
+    (its [metrics] after, or its settling time or last 20 % when no run settles) per run."""
+    from ..sinks.metrics import short_window_text
+
+    short = [r for r in runs if (r.metrics.get("steady_window_size") or {}).get("short")]
+    common = [r for r in short if r.metrics["steady_window_rule"] == "common_settling_time"]
+    lines = []
+    if common:
+        start = common[0].metrics["steady_window_start"]
+        setters = [r.variant.name for r in runs if r.metrics["settling_time"] == start]
+        by = f", {' and '.join(setters)}'s" if setters else ""
+        window = f"t >= {start:.4g} s (compare's common one: the latest settling time{by})"
+        lines.append(short_window_text(common[0].metrics, window=window,
+                                       runs=", ".join(r.variant.name for r in common)))
+    lines += [short_window_text(r.metrics, runs=r.variant.name) for r in short if r not in common]
+    return lines
 
 
 def _threshold_lines(runs: list[Run]) -> list[str]:
@@ -447,6 +468,8 @@ def json_document(path, runs: list[Run]) -> dict:
                   "controller": r.variant.scenario.controller, "scenario": r.variant.scenario.resolved,
                   "control_path": control_path(r.result)[0], "control_path_reason": control_path(r.result)[1],
                   "metrics": _json_safe(r.metrics)} for r in runs],
+        # (each run's metrics.steady_window_size.short is the flag; these are the console's lines)
+        "warnings": short_window_lines(runs),
     }
 
 
@@ -556,7 +579,8 @@ def write_outputs(outs, source, runs: list[Run], *, rerun: bool = True) -> dict:
     stem = outs.stem
     title = f"{stem}: " + " vs ".join(r.variant.name for r in runs)
     outs.write(".compare.png", lambda p: plot_error_norms(p, runs, title))
-    notes = "\n\n".join(x.strip() for x in [units_line(runs)] + _band_e_q_lines(runs))  # (+ the e_q band's window)
+    notes = "\n\n".join(x.strip() for x in [units_line(runs)] + _band_e_q_lines(runs)  # (+ the e_q band's window)
+                          + short_window_lines(runs))
     outs.write(".compare.md", lambda p: p.write_text(f"# {title}\n\n{notes}\n\n{markdown_table(runs)}\n"))
     if rerun:
         outs.write(".compare.rrd", lambda p: write_recording(p, runs, f"{stem}.compare"))

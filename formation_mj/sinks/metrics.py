@@ -46,6 +46,42 @@ def from_time(t: np.ndarray, start: float) -> np.ndarray:
     return t >= start - tol
 
 
+#: A steady window is *short* below this many rows, or below :data:`SHORT_WINDOW_FRACTION` of
+#: the run's rows, whichever is more. Its band and 'after' rows are a maximum over those rows:
+#: under 10 they are a few samples (one, when the run settles at its last row), not a level
+#: (sliding mode's chattering alone spans a few steps); and under 1 % of the run (the default
+#: window, the last 20 %, is 20 times that) they are of the run's end, not of its steady state.
+SHORT_WINDOW_ROWS = 10
+SHORT_WINDOW_FRACTION = 0.01
+
+
+def window_size(w: np.ndarray, t: np.ndarray) -> dict:
+    """How many rows the steady window ``w`` ((N,) bool over the run's times ``t``, (N,)) holds:
+    ``{"rows", "of", "short", "last_20_percent_from"}``; ``short`` below :data:`SHORT_WINDOW_ROWS`
+    rows or :data:`SHORT_WINDOW_FRACTION` of the run's, ``last_20_percent_from`` the start of the
+    default window (the one to suggest instead)."""
+    rows, total = int(np.count_nonzero(w)), int(len(t))
+    return {"rows": rows, "of": total, "short": rows < max(SHORT_WINDOW_ROWS, SHORT_WINDOW_FRACTION * total),
+            "last_20_percent_from": float(t[0] + 0.8 * (t[-1] - t[0])) if total else 0.0}
+
+
+def short_window_text(metrics: dict, *, window: str | None = None, runs: str = "") -> str | None:
+    """One line warning that the steady window holds very few rows (:func:`window_size`), naming
+    it and what to do; None when it is not short. ``window``: how to name it (default: ``t >= START
+    s (RULE)``); ``runs``: whose (compare: the variants' names)."""
+    size = metrics.get("steady_window_size")
+    if not size or not size["short"]:
+        return None
+    start, rule = metrics["steady_window_start"], metrics.get("steady_window_rule")
+    what = window or f"t >= {start:.4g} s ({_WINDOW_RULES.get(rule, rule)})"
+    held = "no row" if not size["rows"] else "1 row" if size["rows"] == 1 else f"{size['rows']} rows"
+    of = ("that one sample" if size["rows"] == 1 else "no sample" if not size["rows"] else "those rows only")
+    move = "an earlier [metrics] after" if rule == "metrics.after" else "[metrics] after"
+    return (f"warning: the steady window {what} holds {held} of {size['of']}{' in ' + runs if runs else ''}: the "
+            f"steady-state band and the 'after' rows are of {of}; set {move} (e.g. --set metrics.after="
+            f"{size['last_20_percent_from']:.3g}, the last 20 %) or a longer duration")
+
+
 def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
     """The first time after which max |err| stays below ``threshold`` (None: never)."""
     above = np.flatnonzero(err >= threshold)
@@ -103,6 +139,8 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         "settling_time": ts,
         "steady_window_start": float(start),
         "steady_window_rule": rule,
+        # (a table, not a scalar: a sweep's columns are the scalar figures)
+        "steady_window_size": window_size(w, t),
         "max_abs_e_L_after": float(eL[w].max()) if w.any() else None,
         "max_abs_e_E_after": float(eE[w].max()) if w.any() else None,
         "steady_state_band": float(per_row[w].max()) if w.any() else None,
@@ -474,6 +512,9 @@ def table(metrics: dict, title: str, *, joint_types=None) -> str:
     hidden = set() if follows else (REFERENCE_KEYS if own else REFERENCE_KEYS | SETTLING_KEYS)
     if "settling_threshold" in metrics and "settling_time" not in hidden:
         lines += window_text(metrics, e_q=tracks)
+        short = short_window_text(metrics)
+        if short:
+            lines.append(f"  {short}")
     # (above the first row it explains, not above the e_q rows, which are q - q^d whatever the law)
     err_line = f"  (settling time, steady band and RMS e of the law's own error: {err})" \
         if err and "settling_time" not in hidden else None
