@@ -159,3 +159,44 @@ def test_an_agent_file_that_sets_its_total_mass_is_identified_all_the_same(tmp_p
     sc, exp = identify.load(path, duration=1.0)
     res = identify.estimate(sc, identify.run_experiment(sc, exp))
     np.testing.assert_allclose([r["mass"] for r in res], TRUE, rtol=1e-6)
+
+
+def test_a_fit_that_started_at_the_truth_says_so(tmp_path, capsys):
+    """Without agents.masses the plant is the agent file (1 kg each), whose mass is also the fit's
+    first guess: error 0 after 0 iterations tests nothing, and identify says so (stderr, the JSON,
+    the estimate file). With masses the fit does not start from (2 kg), no note."""
+    import copy
+
+    from conftest import SEED
+    from test_validation import dumps
+
+    data = copy.deepcopy(SEED)
+    del data["agents"]["masses"]
+    data["agents"].update(count=2, initial_positions=[[0, 0], [-2, -1]])
+    data["formation"] = {"initial": [[0, 10]]}
+    path = tmp_path / "nomass.toml"
+    path.write_text(dumps(data))
+    assert main(["identify", str(path), "--out", str(tmp_path / "a"), "--duration", "1"]) == 0
+    err = capsys.readouterr().err
+    doc = json.loads((tmp_path / "a" / "seed_test.identify.json").read_text())
+    assert doc["true"]["masses"] == [1.0, 1.0] and [a["optimizer"]["iterations"] for a in doc["agents"]] == [0, 0]
+    assert doc["started_at_truth"] is True and all(a["started_at_truth"] for a in doc["agents"])
+    assert doc["note"].startswith("note: the fit started at the true mass of every agent (0 iterations)")
+    assert "--set agents.masses=[2,2]" in doc["note"]
+    assert err.splitlines().count(doc["note"]) == 1, err
+    assert f"# {doc['note']}" in (tmp_path / "a" / "seed_test.estimate.toml").read_text()
+    assert main(["identify", str(path), "--out", str(tmp_path / "b"), "--duration", "1", "--set",
+                 "agents.masses=[2,2]"]) == 0
+    assert "started at the true mass" not in capsys.readouterr().err
+    doc = json.loads((tmp_path / "b" / "seed_test.identify.json").read_text())
+    assert doc["started_at_truth"] is False and doc["note"] is None
+    assert all(a["optimizer"]["iterations"] > 0 for a in doc["agents"])
+
+
+def test_started_at_truth_is_a_relative_round_off_test():
+    assert identify.started_at_truth(42.0 * (1 + 1e-12), 42.0) and not identify.started_at_truth(42.0 * 1.001, 42.0)
+    assert not identify.started_at_truth(None, 42.0)
+    rows = [{"agent": k, "true_mass": 1.0, "started_at_truth": k == 1, "optimizer": {"iterations": 0}}
+            for k in range(3)]
+    assert identify.truth_note(rows).startswith("note: the fit started at the true mass of agent 1 (0 iterations)")
+    assert identify.truth_note([r | {"started_at_truth": False} for r in rows]) is None

@@ -359,11 +359,13 @@ def _estimate(scenario, rec, log, notes):
         mass = float(opt_params["mass"].value[0])
         r = np.concatenate([np.ravel(x) for x in residuals])
         at_bound = not (guess * MASS_RANGE[0] * 1.001 < mass < guess * MASS_RANGE[1] * 0.999)
+        true_mass = float(rec["true_masses"][i])
         row = {"agent": i, "mass": mass,
-               "true_mass": float(rec["true_masses"][i]),
-               "rel_error": mass / float(rec["true_masses"][i]) - 1.0,
+               "true_mass": true_mass,
+               "rel_error": mass / true_mass - 1.0,
                "mass_ci95": intervals[0] if intervals else None,
                "at_bound": at_bound,
+               "started_at_truth": started_at_truth(start, true_mass),
                "optimizer": {"name": "mujoco", "initial_mass": start, "horizons_s": [float(k * h) for k in horizons], "cost": float(0.5 * r @ r),
                              "residuals": int(r.size), "iterations": n_iter}}
         if hinges:
@@ -385,6 +387,35 @@ def _estimate(scenario, rec, log, notes):
             log(f"agent {i}: mass {mass:.6g} kg (true {row['true_mass']:.6g})")
         results.append(row)
     return results
+
+
+#: Relative distance of the fit's start from the true mass under which the fit "started at the
+#: truth": 1e-9 (the masses as compiled, summed over the agent's bodies, are exact to round-off).
+AT_TRUTH_RTOL = 1e-9
+
+
+def started_at_truth(start, true_mass: float) -> bool:
+    """Whether the fit's chosen start (``optimizer.initial_mass``) was the true mass: the plant is
+    the agent file as it is (no ``agents.masses``), whose mass is the fit's first guess, so the
+    fit found what it was given and its zero error tests nothing."""
+    return start is not None and abs(start - true_mass) <= AT_TRUTH_RTOL * abs(true_mass)
+
+
+def truth_note(results) -> str | None:
+    """One line when the fit started at the true mass of some agent (:func:`started_at_truth`),
+    naming them, its iterations and how to make it a test; None otherwise. The estimator never
+    looks at the truth (a start chosen away from it would be that), so this is said, not avoided."""
+    hit = [r for r in results if r.get("started_at_truth")]
+    if not hit:
+        return None
+    who = "every agent" if len(hit) == len(results) else "agent" + ("s " if len(hit) > 1 else " ") + ", ".join(
+        str(r["agent"]) for r in hit)
+    iters = sorted({r["optimizer"]["iterations"] for r in hit})
+    other = "[" + ",".join(f"{2 * r['true_mass']:g}" for r in results) + "]" if len(results) <= 4 else "[...]"
+    return (f"note: the fit started at the true mass of {who} ({', '.join(map(str, iters))} iterations): the "
+            "plant's masses are the agent file's (no agents.masses, or the same), the fit's first guess, so its "
+            f"zero error tests nothing; set other masses (e.g. --set agents.masses={other}) to identify masses it "
+            "does not start from")
 
 
 @contextlib.contextmanager
@@ -421,6 +452,9 @@ def estimate_toml(name, source, exp, results) -> str:
         for jn, v in r.get("hinge_inertia", {}).items():
             lines.append(f"# agent {r['agent']} {jn} inertia at q0: true {v['true']:.6g}, identified "
                          f"{v['identified']:.6g} kg m^2")
+    note = truth_note(results)
+    if note:
+        lines.append(f"# {note}")
     lines += ["# use: --set estimate.masses=[...] or paste this table into a scenario", "[estimate]",
               "masses = [" + ", ".join(repr(float(r["mass"])) for r in results) + "]", ""]
     return "\n".join(lines)
@@ -476,7 +510,8 @@ def cmd(args) -> int:
                "integrator": scenario.sim.integrator, "gravity": list(scenario.sim.gravity),
                "agents": results,
                "estimate": {"masses": [r["mass"] for r in results]},
-               "true": {"masses": [r["true_mass"] for r in results]}}
+               "true": {"masses": [r["true_mass"] for r in results]},
+               "started_at_truth": any(r["started_at_truth"] for r in results), "note": truth_note(results)}
         outs.write(".estimate.toml", lambda p: p.write_text(estimate_toml(name, args.scenario, exp, results)))
         outs.write(".identify.json", lambda p: p.write_text(json.dumps(json_safe(doc), indent=2, allow_nan=False,
                                                                        default=float)))
@@ -486,5 +521,8 @@ def cmd(args) -> int:
         print(f"{name}: identified {scenario.n} x {scenario.agents.info.path.stem} from a {exp.duration:g} s multisine "
               f"(seed {exp.seed}) -> {out}/{name}.estimate.toml, .identify.json")
         print(table(results))
+    note = truth_note(results)
+    if note and not args.quiet:
+        print(note, file=sys.stderr)
     return EXIT_OK
 
