@@ -119,7 +119,11 @@ def test_unknown_key_in_a_transition(tmp_path, capsys):
 @pytest.mark.parametrize("section,key,value,fragment", [
     (None, "duration", "fifty", "expected a number, got a string"),
     ("sim", "integrator", 4, "expected a string, got an integer"),
-    ("agents", "count", 4.5, "expected an integer, got a number"),
+    ("agents", "count", 4.5, "expected an integer, got 4.5"),  # (the value, not only its kind)
+    ("agents", "count", 4.0, "expected an integer, got 4.0 (write 4, without the decimal point)"),
+    ("agents", "count", "4", "expected an integer, got '4' (a string)"),
+    ("agents", "initial_positions", [[0, 0], [1, "a"], [2, 2], [3, 3]], "([1][1] is a string)"),  # (which element)
+    ("agents", "initial_positions", [[0, 0], "a", [2, 2], [3, 3]], "([1] is a string)"),
     ("agents", "masses", "heavy", "expected a list of numbers"),
     ("controller", "kp", [True, 1], "expected a number"),
     ("sim", "contacts", "yes", "expected true or false"),

@@ -383,7 +383,7 @@ class Checker:
             return default
         v = table[name]
         if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(name, f"expected an integer, got {_typename(v)}")
+            self.fail(name, f"expected an integer, got {_given(v)}")
         if minimum is not None and v < minimum:
             self.fail(name, f"{v} must be at least {minimum}")
         if maximum is not None and v > maximum:
@@ -496,6 +496,19 @@ def _first_non_number(v, at: str = "") -> str | None:
     for i, x in enumerate(v):
         found = _first_non_number(x, f"{at}[{i}]")
         if found:
+def _given(v) -> str:
+    """What was given instead of an integer, for a one-line error: a number as written (``4.5``;
+    ``4.0`` with how to write it), a string or boolean as written and what it is; a list or a
+    table by its kind."""
+    if isinstance(v, bool):
+        return f"{str(v).lower()} (a boolean)"
+    if isinstance(v, float):
+        return f"{v!r} (write {int(v)}, without the decimal point)" if v.is_integer() else f"{v!r}"
+    if isinstance(v, str):
+        return f"{_short(v)} (a string)"
+    return _typename(v)
+
+
             return found
     return None
 
