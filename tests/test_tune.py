@@ -179,3 +179,27 @@ def test_tune_prints_the_agent_files_compile_notes_as_run_does(tmp_path):
     assert "UserWarning" not in p.stderr, p.stderr
     q = _cli(*args, "--out", tmp_path / "b", "--quiet")
     assert q.returncode == 0 and "settotalmass" not in q.stderr, q.stderr
+
+
+@pytest.mark.parametrize("extra, said", [
+    (["--budget", "0"], "--budget 0: out of range: must be from 2 to 100000 simulations"),
+    (["--budget", "100001"], "--budget 100001: out of range: must be from 2 to 100000"),
+    (["--workers", "0"], "--workers 0: out of range: must be at least 1"),
+    (["--seed", "-1"], "--seed -1: out of range: must be 0 or more"),
+    (["--sigma0", "1.5"], "--sigma0 1.5: out of range: must be above 0 and at most 1"),
+    (["--max-force", "0"], "--max-force 0.0: out of range: must be a positive finite force"),
+    (["--set", "controller.kq=1"], "seed_ch6_ct.toml: --set controller.kq=1: controller.kq: unknown key"),
+    (["--set", "agents.count=4.5"], "--set agents.count=4.5: agents.count: expected an integer, got 4.5"),
+])
+def test_cli_errors_say_the_range_and_the_set_as_run_does(tmp_path, capsys, extra, said):
+    """A flag out of range says its range; a --set a scenario check rejects is named as `run`
+    names it (`--set KEY=VALUE: KEY: problem`)."""
+    from formation_mj.commands.cli import main
+
+    code = main(["tune", str(CT), "--params", "controller.kp", "--objective", "ise", "--out", str(tmp_path),
+                 *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and said in err, err
+    if extra[0] == "--set":  # the same line as run's
+        assert main(["run", str(CT), "--out", str(tmp_path), *extra]) == 2
+        assert capsys.readouterr().err == err

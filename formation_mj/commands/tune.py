@@ -246,11 +246,20 @@ def check_base(data: dict, plist: list[Param], path: Path):
 
 def prepare(scenario_path, params: str, objective: str, *, bounds=(), overrides=()):
     """Every check of a tuning job, nothing run: (path, terms, data, params, base Scenario)."""
+    from ..model.scenario import attributed
+
     path = Path(scenario_path)
     terms = parse_objective(objective)
-    data = apply_overrides(read_scenario_toml(path), overrides, source=path)
+    original = read_scenario_toml(path)
+    data = apply_overrides(original, overrides, source=path)
     plist = parse_params(params, bounds, data, path)
-    return path, terms, data, plist, check_base(data, plist, path)
+    try:
+        return path, terms, data, plist, check_base(data, plist, path)
+    except ScenarioError as exc:  # (named after the --set that caused it, as run names it)
+        said = attributed(exc, overrides, original)
+        if said is exc:
+            raise
+        raise said from None
 
 
 def tune(scenario_path, params: str, objective: str, *, budget: int = 60, seed: int = 0, max_force=None,
@@ -533,14 +542,18 @@ def cmd(args) -> int:
     from ..outputs import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, OutputSet, error as _error
     from ..simulation.memory import check_memory
 
-    for flag, v, ok in (("--budget", args.budget, 2 <= args.budget <= 100000),
-                        ("--workers", args.workers, args.workers >= 1),
-                        ("--seed", args.seed, args.seed >= 0),
-                        ("--sigma0", args.sigma0, 0 < args.sigma0 <= 1 and math.isfinite(args.sigma0)),
-                        ("--max-force", args.max_force, args.max_force is None or
-                         (args.max_force > 0 and math.isfinite(args.max_force)))):
+    for flag, v, ok, rng in (
+            ("--budget", args.budget, 2 <= args.budget <= 100000,
+             "must be from 2 to 100000 simulations (the starting gains and at least one more)"),
+            ("--workers", args.workers, args.workers >= 1, "must be at least 1"),
+            ("--seed", args.seed, args.seed >= 0, "must be 0 or more"),
+            ("--sigma0", args.sigma0, 0 < args.sigma0 <= 1 and math.isfinite(args.sigma0),
+             "must be above 0 and at most 1 (a fraction of the log-space search interval)"),
+            ("--max-force", args.max_force, args.max_force is None or (args.max_force > 0
+                                                                      and math.isfinite(args.max_force)),
+             "must be a positive finite force (N or N m)")):
         if not ok:
-            _error(f"{args.scenario}: {flag} {v}: out of range")
+            _error(f"{args.scenario}: {flag} {v}: out of range: {rng}")
             return EXIT_INVALID
     try:
         parse_objective(args.objective)  # fail before any run

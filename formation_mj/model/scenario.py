@@ -167,19 +167,30 @@ def load_scenario(path, overrides=None) -> Scenario:
     try:
         return dataclasses.replace(scenario_from_dict(data, source=path, base_dir=path.parent),
                                    overrides=tuple(overrides))
-    except StepsError as exc:  # duration / sim.timestep: named after the key an override set
+    except ScenarioError as exc:
+        said = attributed(exc, overrides, original)
+        if said is exc:
+            raise
+        raise said from None
+
+
+def attributed(exc: ScenarioError, overrides, original: dict) -> ScenarioError:
+    """A validation error of a document made from ``original`` (the file's) and ``overrides``
+    (``KEY=VALUE``), as ``run`` says it: ``--set KEY=VALUE: KEY: problem`` when an override set
+    the key (:func:`override_of`), else naming the overrides given; ``exc`` itself when it is
+    of a subclass (a missing agent file, ...). Every command that takes ``--set`` says it so."""
+    if isinstance(exc, StepsError):  # duration / sim.timestep: named after the key an override set
         setter = {k: override_of(k, overrides, original) for k in exc.keys}
         key = next((k for k in exc.keys if setter[k] is not None), None)
         if key is None:
-            raise _with_overrides(exc, overrides) from None
-        raise ScenarioError(exc.source, f"--set {setter[key]}: {key}", exc.problems[key]) from None
-    except ScenarioError as exc:
-        item = override_of(exc.key, overrides, original)
-        if type(exc) is not ScenarioError:
-            raise
-        if item is None:
-            raise _with_overrides(exc, overrides) from None
-        raise ScenarioError(exc.source, f"--set {item}: {exc.key}", exc.problem) from None
+            return _with_overrides(exc, overrides)
+        return ScenarioError(exc.source, f"--set {setter[key]}: {key}", exc.problems[key])
+    if type(exc) is not ScenarioError:
+        return exc
+    item = override_of(exc.key, overrides, original)
+    if item is None:
+        return _with_overrides(exc, overrides)
+    return ScenarioError(exc.source, f"--set {item}: {exc.key}", exc.problem)
 
 
 def _with_overrides(exc: ScenarioError, overrides) -> ScenarioError:
@@ -485,17 +496,6 @@ def _typename(v) -> str:
             dict: "a table"}.get(type(v), type(v).__name__)
 
 
-def _first_non_number(v, at: str = "") -> str | None:
-    """Where in a nested list ``v`` its first entry that is no number is, and what it is
-    (``"[1][0] is a boolean"``); None when every leaf is a number."""
-    if not isinstance(v, list):
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            kind = {bool: "a boolean", str: "a string", dict: "a table"}.get(type(v), type(v).__name__)
-            return f"{at} is {kind}" if at else None
-        return None
-    for i, x in enumerate(v):
-        found = _first_non_number(x, f"{at}[{i}]")
-        if found:
 def _given(v) -> str:
     """What was given instead of an integer, for a one-line error: a number as written (``4.5``;
     ``4.0`` with how to write it), a string or boolean as written and what it is; a list or a
@@ -509,6 +509,17 @@ def _given(v) -> str:
     return _typename(v)
 
 
+def _first_non_number(v, at: str = "") -> str | None:
+    """Where in a nested list ``v`` its first entry that is no number is, and what it is
+    (``"[1][0] is a boolean"``); None when every leaf is a number."""
+    if not isinstance(v, list):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            kind = {bool: "a boolean", str: "a string", dict: "a table"}.get(type(v), type(v).__name__)
+            return f"{at} is {kind}" if at else None
+        return None
+    for i, x in enumerate(v):
+        found = _first_non_number(x, f"{at}[{i}]")
+        if found:
             return found
     return None
 
