@@ -203,3 +203,34 @@ def test_cli_errors_say_the_range_and_the_set_as_run_does(tmp_path, capsys, extr
     if extra[0] == "--set":  # the same line as run's
         assert main(["run", str(CT), "--out", str(tmp_path), *extra]) == 2
         assert capsys.readouterr().err == err
+
+
+def _history(start_ok: bool):
+    objs = [40.0, 30.0, None, 10.0, 20.0]  # eval 2 (the console's 3) penalised
+    h = [{"eval": k, "objective": J, "feasible": J is not None} for k, J in enumerate(objs)]
+    if not start_ok:
+        h[0].update(objective=None, feasible=False)
+    return {"history": h, "objective": "ise", "name": "x", "params": [{"key": "controller.kp"}]}
+
+
+@pytest.mark.parametrize("start_ok", [True, False])
+def test_the_figure_counts_evaluations_from_1_and_draws_every_legend_entry(start_ok):
+    """The console says 'eval 4/5' for history[3] (the best here): the figure's x is that 4, and
+    every legend entry, the starting gains' included, is something drawn at a finite point."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig = tune.convergence_figure(_history(start_ok))
+    (ax,) = fig.axes
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    for label in labels:
+        x, y = (np.asarray(v, float) for v in lines[label].get_data())
+        assert (np.isfinite(x) & np.isfinite(y)).any(), label  # (best so far starts at the first feasible)
+    start = "starting gains (eval 1)" if start_ok else "starting gains (eval 1, penalised)"
+    assert start in labels and list(lines[start].get_xdata()) == [1]
+    x, y = lines["evaluations"].get_data()
+    assert list(x) == ([1, 2, 4, 5] if start_ok else [2, 4, 5]) and y[list(x).index(4)] == 10.0
+    assert list(lines["penalised (invalid / diverged / force)"].get_xdata()) == [3]
+    assert ax.get_xlabel() == "evaluation (1 = the starting gains)"
+    plt.close(fig)

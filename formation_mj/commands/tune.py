@@ -445,6 +445,18 @@ def tuned_document(res: dict, out_dir: Path) -> tuple[dict, str]:
 
 
 def plot_convergence(path, res: dict) -> None:
+    """NAME.tune.png: :func:`convergence_figure`, saved."""
+    import matplotlib.pyplot as plt
+
+    fig = convergence_figure(res)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def convergence_figure(res: dict):
+    """The objective per evaluation, the best so far and the starting gains (a star at evaluation
+    1, with a dotted line at its J; a red star at the penalised row when they were infeasible),
+    evaluations counted from 1 as the console counts them (``eval`` + 1 of the JSON's history)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -452,8 +464,9 @@ def plot_convergence(path, res: dict) -> None:
 
     h = res["history"]
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    ok = [(e["eval"], e["objective"]) for e in h if e["feasible"]]
-    bad = [e["eval"] for e in h if not e["feasible"]]
+    ok = [(e["eval"] + 1, e["objective"]) for e in h if e["feasible"]]
+    bad = [e["eval"] + 1 for e in h[1:] if not e["feasible"]]
+    ymax = max(v for _, v in ok) if ok else 1.0
     if ok:
         ax.plot(*zip(*ok), "o", ms=3.5, alpha=0.6, label="evaluations")
         run, best = [], math.inf
@@ -461,24 +474,28 @@ def plot_convergence(path, res: dict) -> None:
             if e["feasible"]:
                 best = min(best, e["objective"])
             run.append(best)
-        xs = [e["eval"] for e in h]
+        xs = [e["eval"] + 1 for e in h]
         ax.step(xs, [b if math.isfinite(b) else np.nan for b in run], where="post", lw=1.6, label="best so far")
-        ax.axhline(h[0]["objective"] if h[0]["feasible"] else np.nan, color="gray", ls=":", lw=1,
-                   label="starting gains")
-        positive = all(v > 0 for _, v in ok)
-        if positive:
+        if all(v > 0 for _, v in ok):
             ax.set_yscale("log")
     if bad:
-        ymax = max(v for _, v in ok) if ok else 1.0
         ax.plot(bad, [ymax] * len(bad), "x", color="red", label="penalised (invalid / diverged / force)")
-    ax.set_xlabel("evaluation")
+    if h:
+        s = h[0]
+        if s["feasible"]:
+            ax.axhline(s["objective"], color="gray", ls=":", lw=1)
+            ax.plot([s["eval"] + 1], [s["objective"]], "*", ms=11, color="gray", zorder=4,
+                    label=f"starting gains (eval {s['eval'] + 1})")
+        else:
+            ax.plot([s["eval"] + 1], [ymax], "*", ms=11, color="red", zorder=4,
+                    label=f"starting gains (eval {s['eval'] + 1}, penalised)")
+    ax.set_xlabel("evaluation (1 = the starting gains)")
     ax.set_ylabel(f"J = {res['objective']}")
     ax.set_title(f"{res['name']}: tuning {', '.join(p['key'] for p in res['params'])}", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 #: The members of a tune output set (after the stem NAME).
