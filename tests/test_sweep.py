@@ -444,3 +444,38 @@ def test_a_sweep_without_keep_runs_says_it_removed_the_earlier_runs_folder(tmp_p
     capsys.readouterr()
     assert main(args + ["--quiet"]) == 0
     assert capsys.readouterr().err == "" and not (out / "k.runs").exists()
+
+
+def test_the_summary_gives_units_and_counts_the_runs_that_never_settled(tmp_path, capsys):
+    """0.5 s of sliding mode settles in neither e nor e_q: each run's band is then of the last
+    20 % of the run (11 rows: not short), and the summary says so in one line with the count; its figures carry the
+    agents' units (point masses: m, m^2 s, N^2 s; arms: rad, rad^2 s, (N m)^2 s)."""
+    from formation_mj.commands.cli import main
+
+    spec = _spec(tmp_path, 'name = "k"\nset = ["duration=0.5"]\n[[axes]]\nkey = "controller.gamma"\n'
+                           'values = [150.0, 250.0]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    doc = json.loads((tmp_path / "o" / "k.sweep.json").read_text())
+    assert doc["units"] == {"steady_band_e_q": "m", "max_abs_e_q": "m", "steady_state_band": "m", "ise": "m^2 s",
+                            "control_effort": "N^2 s"}
+    assert doc["steady_windows"] == {"runs": 2, "never_settled": 2, "last_20_percent": 2,
+                                                     "e_q_never_settled": 2, "e_q_last_20_percent": 2, "short": 0}
+    every = next(ln for ln in out if ln.startswith("  all runs (n=2"))
+    band = doc["percentiles"][0]["metrics"]["steady_state_band"]["p50"]
+    assert f"steady_state_band p50 {band:.3g} m [p5 " in every and " ise p50 " in every and " m^2 s [p5" in every
+    notes = [ln for ln in out if ln.startswith("  note:")]
+    assert notes == ["  note: 2 of 2 runs never settled (settling_time never): their steady_state_band is max |e| "
+                     "over the last 20 % of the run, not a settled band; 2 of 2 never settled in e_q "
+                     "(steady_band_e_q: of the last 20 % too); run longer or set [metrics] after"], out
+    settled = dict(doc, steady_windows={"runs": 2, "never_settled": 0, "last_20_percent": 0, "e_q_never_settled": 0,
+                                        "e_q_last_20_percent": 0, "short": 0})
+    assert "note:" not in sweep.summary_text(settled)
+    after = dict(settled["steady_windows"], never_settled=1, short=1)
+    assert sweep.steady_window_note(after) == ("  note: 1 of 2 runs never settled (settling_time never) (their "
+                                               "bands are from [metrics] after); 1 of 2 had a steady window of "
+                                               "very few rows; run longer or set [metrics] after")
+    arms = _spec(tmp_path, '[[axes]]\nkey = "duration"\nvalues = [1.0]\n', "arms.toml")
+    arms.write_text(arms.read_text().replace(str(BASE), str(ROOT / "scenarios" / "arms_sync.toml")))
+    units = sweep.summary_units(sweep.jobs(sweep.load_spec(arms)))
+    assert (units["steady_state_band"], units["ise"], units["control_effort"]) == ("rad", "rad^2 s", "(N m)^2 s")

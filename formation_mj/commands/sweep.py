@@ -1333,6 +1333,59 @@ def error_unit(job_list: list[Job]) -> str:
     return position_unit(kinds)
 
 
+#: The figures the console summary gives per grid point (:func:`summary_text`).
+SUMMARY_METRICS = ("steady_band_e_q", "max_abs_e_q", "steady_state_band", "ise", "control_effort")
+
+
+def summary_units(job_list: list[Job]) -> dict:
+    """{metric: unit} of :data:`SUMMARY_METRICS`, for the runs' joints (:func:`error_unit`; the
+    effort's from the force unit): "m", "m^2 s", "N^2 s" for point masses, the hinge forms for
+    arms, both joined by "or" for agents with both."""
+    from ..units import force_unit
+
+    unit = error_unit(job_list)
+    kinds = set()
+    for j in job_list:
+        kinds.update(j.validated[1].agents.info.joint_types if j.validated is not None else ("slide", "hinge"))
+    squared = lambda u: " or ".join(f"({x})^2" if " " in x else f"{x}^2" for x in u.split(" or "))
+    return {"steady_band_e_q": unit, "max_abs_e_q": unit, "steady_state_band": unit,
+            "ise": f"{squared(unit)} s", "control_effort": f"{squared(force_unit(kinds))} s"}
+
+
+def steady_window_counts(results: list[dict]) -> dict:
+    """How many of the runs (``results``, failed ones left out) never settled and so took the
+    last 20 % of the run as their steady window: ``runs``; ``never_settled`` (settling_time
+    None), ``last_20_percent`` (the steady_state_band's window then); the same two for e_q
+    (``steady_band_e_q``'s own window); ``short`` (windows of very few rows,
+    :func:`formation_mj.sinks.metrics.window_size`)."""
+    ms = [r["metrics"] for r in results if r is not None and "metrics" in r]
+    rule_q = lambda m: (m.get("steady_band_e_q_window") or {}).get("rule")
+    return {"runs": len(ms), "never_settled": sum(m.get("settling_time") is None for m in ms),
+            "last_20_percent": sum(m.get("steady_window_rule") == "last_20_percent" for m in ms),
+            "e_q_never_settled": sum("settling_time_e_q" in m and m["settling_time_e_q"] is None for m in ms),
+            "e_q_last_20_percent": sum(rule_q(m) == "last_20_percent" for m in ms),
+            "short": sum(bool((m.get("steady_window_size") or {}).get("short")) for m in ms)}
+
+
+def steady_window_note(counts: dict) -> str | None:
+    """One line saying how many runs never settled (their bands then of the last 20 % of the run,
+    not of a steady state) or had a short steady window; None when all settled in time."""
+    n = counts.get("runs", 0)
+    parts = []
+    if counts.get("never_settled"):
+        tail = (": their steady_state_band is max |e| over the last 20 % of the run, not a settled band"
+                if counts["last_20_percent"] else " (their bands are from [metrics] after)")
+        parts.append(f"{counts['never_settled']} of {n} runs never settled (settling_time never){tail}")
+    if counts.get("e_q_never_settled"):
+        parts.append(f"{counts['e_q_never_settled']} of {n} never settled in e_q"
+                     + (" (steady_band_e_q: of the last 20 % too)" if counts["e_q_last_20_percent"] else ""))
+    if counts.get("short"):
+        parts.append(f"{counts['short']} of {n} had a steady window of very few rows")
+    if not parts:
+        return None
+    return "  note: " + "; ".join(parts) + "; run longer or set [metrics] after"
+
+
 def plot_summary(path, spec: Spec, band: dict, rows: list[dict], grid_keys, *, unit: str = "m or rad") -> None:
     """Error-norm percentile bands per grid point and the spread of the steady-state band (or,
     with a [summary] table, its metrics against its x)."""
@@ -1501,6 +1554,8 @@ def _run_sweep(spec, outs, *, workers, ray_address, keep_runs, log, max_runs, ra
         doc["summary"] = {"x": spec.summary["x"], "metrics": {
             k: [{a: b for a, b in e.items() if a != "values"} for e in summary_points(rows, spec.summary["x"], k)]
             for k in spec.summary["metrics"]}}
+    doc["units"] = summary_units(job_list)  # (of the summary's figures: the console's, and a reader's)
+    doc["steady_windows"] = steady_window_counts(results)
     if ray_address:
         doc["ray"] = {"retries": stats.get("retries", 0), "nodes": len(stats.get("nodes", ())),
                       "ship": ray_ship}
@@ -1617,11 +1672,16 @@ def summary_text(doc: dict) -> str:
             f"{k}={_short(v)}" for k, v in entry.get("values", {}).items())
         st = entry["metrics"]
         parts = []
-        for k in ("steady_band_e_q", "max_abs_e_q", "steady_state_band", "ise", "control_effort"):
+        units = doc.get("units", {})
+        for k in SUMMARY_METRICS:
             if k in st:
-                parts.append(f"{k} p50 {st[k]['p50']:.3g} [p5 {st[k]['p5']:.3g}, p95 {st[k]['p95']:.3g}]")
+                unit = f" {units[k]}" if k in units else ""
+                parts.append(f"{k} p50 {st[k]['p50']:.3g}{unit} [p5 {st[k]['p5']:.3g}, p95 {st[k]['p95']:.3g}]")
         failed = f", failed {entry['failed']}" if entry.get("failed") else ""
         lines.append(f"  {head} (n={entry['runs']}, diverged {entry['diverged']}{failed}): " + "; ".join(parts))
+    note = steady_window_note(doc.get("steady_windows", {}))
+    if note:
+        lines.append(note)
     for metric, pts in doc.get("summary", {}).get("metrics", {}).items():
         lines.append(f"  {metric} against {doc['summary']['x']}: " + "; ".join(
             f"{_short(p['x'])}: {p['mean']:.4g} +- {p['std']:.3g} (n={p['n']}{', missing ' + str(p['missing']) if p['missing'] else ''})"
