@@ -369,6 +369,10 @@ def test_compare_reports_saturation_and_applied_forces_where_variants_have_limit
                                                for v in names]
     assert md["max abs(T_applied - T) [N]"] == [f"{runs[v]['applied_forces']['max_abs_difference']:.4g}"
                                                 for v in names]
+    # the effort the agents got, beside the commanded one (which reads the law's demand)
+    assert md["effort applied int T^2 dt"] == [f"{runs[v]['applied_forces']['control_effort_applied']:.4g}"
+                                               for v in names]
+    assert all(runs[v]["applied_forces"]["control_effort_applied"] < runs[v]["control_effort"] for v in names)
     console = {ln.strip().rsplit(None, len(names))[0]: ln.split()[-len(names):] for ln in p.stdout.splitlines()
                if ln.strip().startswith(tuple(LIMIT_LABELS))}
     assert [console[lab] for lab in LIMIT_LABELS] == [md[lab] for lab in LIMIT_LABELS]
