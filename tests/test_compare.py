@@ -394,8 +394,11 @@ def test_compare_without_limits_keeps_its_table_and_blueprint(compared):
     doc_text = (ROOT / "docs" / "reproduction.md").read_text()
     block = doc_text.split("<!-- BEGIN generated: compare -->")[1].split("<!-- END generated: compare -->")[0]
     documented = [x.split("|")[1].strip() for x in block.strip().splitlines()[2:]]
+    from formation_mj.commands.compare import TABLE_ROWS
+
+    wall = next(label for label, key, _ in TABLE_ROWS if key == "wall_time_s")
     assert list(_md_rows(out / "seed_ch6.compare.md")) == documented[:documented.index("diverged") + 1] + [
-        "wall time [s]"] + documented[documented.index("diverged") + 1:]
+        wall] + documented[documented.index("diverged") + 1:]
     assert not [ln for ln in p.stdout.splitlines() if ln.strip().startswith(tuple(LIMIT_LABELS))]
     for r in json.loads((out / "seed_ch6.compare.json").read_text())["runs"]:
         assert "saturated_fraction_any" not in r["metrics"] and r["metrics"]["applied_forces"]["rows_differing"] == 0

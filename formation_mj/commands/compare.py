@@ -395,7 +395,10 @@ def limited(run: Run) -> bool:
 
     if (run.metrics.get("applied_forces") or {}).get("rows_differing"):
         return True
-    return bool(np.isfinite(joint_force_limits(**applied.tables(run.plant.model, run.plant.layout))).any())
+    plant = getattr(run, "plant", None)  # (a Run made by hand, without its plant: its metrics say)
+    if plant is None:
+        return False
+    return bool(np.isfinite(joint_force_limits(**applied.tables(plant.model, plant.layout))).any())
 
 
 def limit_rows(runs: list[Run]) -> list[tuple[str, str, str]]:
