@@ -339,6 +339,50 @@ def test_a_bare_name_finds_the_local_toml_before_the_bundled_one(tmp_path, monke
     assert capsys.readouterr().out.startswith(f"ok: {ROOT / 'scenarios' / 'seed_ch6_smc_sat.toml'} (")
 
 
+def test_a_folder_of_a_bundled_name_does_not_hide_the_bundled_scenario(tmp_path, monkeypatch, capsys):
+    """`run seed_ch6_ct --out seed_ch6_ct` makes a folder of that name: the same command again
+    still runs the bundled scenario (a folder is not "a file of that name in the current
+    folder"); so does `seed_ch6_ct.toml` with a folder of that name. A path with a folder in it
+    that is a directory, or a bare name that is a directory and no bundled scenario, stays a
+    one-line error naming it."""
+    monkeypatch.chdir(tmp_path)
+    bundled = ROOT / "scenarios" / "seed_ch6_ct.toml"
+    args = ["run", "seed_ch6_ct", "--set", "duration=0.05", "--out", "seed_ch6_ct", "--no-rerun", "--no-plot",
+            "--quiet"]
+    assert main(args) == 0
+    assert (tmp_path / "seed_ch6_ct").is_dir() and (tmp_path / "seed_ch6_ct" / "seed_ch6_ct.npz").is_file()
+    capsys.readouterr()
+    assert main(args) == 0, capsys.readouterr().err
+    (tmp_path / "seed_ch6_ct.toml").mkdir()
+    for name in ("seed_ch6_ct", "seed_ch6_ct.toml"):
+        assert main(["validate", name]) == 0
+        assert capsys.readouterr().out.startswith(f"ok: {bundled} (")
+    (tmp_path / "mine.toml").mkdir()
+    for arg in ("./seed_ch6_ct", "mine.toml", str(tmp_path / "seed_ch6_ct")):
+        assert main(["validate", arg]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "is a directory, not a regular file" in err and arg.lstrip("./") in err, err
+
+
+def test_a_folder_of_a_bundled_agent_s_file_name_does_not_hide_the_bundled_agent(tmp_path, monkeypatch, capsys):
+    """`agents.model = "point_mass.xml"` with a folder point_mass.xml next to the scenario, and
+    `info point_mass.xml` with one in the current folder: the bundled agent; a folder of a name
+    that is no bundled agent is still a one-line error."""
+    (tmp_path / "point_mass.xml").mkdir()
+    scen = tmp_path / "s.toml"
+    scen.write_text(dumps(seed(name="s", agents={"model": "point_mass.xml"})))
+    assert main(["validate", str(scen)]) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    monkeypatch.chdir(tmp_path)
+    assert main(["info", "point_mass.xml"]) == 0
+    assert capsys.readouterr().out.startswith(f"agent: {ROOT / 'assets' / 'point_mass.xml'}")
+    (tmp_path / "mine.xml").mkdir()
+    scen.write_text(dumps(seed(name="s", agents={"model": "mine.xml"})))
+    assert main(["validate", str(scen)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is a directory, not a regular file" in err, err
+
+
 def test_info_takes_a_bundled_agent_s_file_name(tmp_path, monkeypatch, capsys):
     """`info point_mass.xml` as the README's agent table spells it; a local file of that name wins."""
     monkeypatch.chdir(tmp_path)

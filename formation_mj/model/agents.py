@@ -286,7 +286,7 @@ def largest_stable_kp(timestep: float, integrator: str = "RK4") -> float:
 def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
     """Finds an agent file: a bare name in ``assets/`` (``point_mass``), a path (relative to
     ``base_dir``), or a bare file name of ``assets/`` (``point_mass.xml``) when ``base_dir`` has
-    no file of that name."""
+    no file of that name (a folder of that name is no such file: the bundled one is used)."""
     candidate = Path(model).expanduser()
     bare = "/" not in model and "\\" not in model
     if candidate.suffix == "" and bare:
@@ -295,7 +295,8 @@ def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
             return bundled
     if not candidate.is_absolute() and base_dir is not None:
         candidate = Path(base_dir) / candidate
-    if bare and candidate.suffix == ".xml" and not candidate.exists() and (ASSETS_DIR / model).is_file():
+    if bare and candidate.suffix == ".xml" and (candidate.is_dir() or not candidate.exists()) \
+            and (ASSETS_DIR / model).is_file():
         return ASSETS_DIR / model
     return candidate
 

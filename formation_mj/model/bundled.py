@@ -19,12 +19,16 @@ def bundled_names() -> list[str]:
 
 
 def scenario_path(text) -> Path:
-    """A SCENARIO argument as a file: the path itself when it exists; else, for a bare name
-    (no folder), ``NAME.toml`` in the current folder, then the bundled scenario of that name
-    (``seed_ch6_ct`` or ``seed_ch6_ct.toml``); else the path unchanged, for the loader to
-    report as missing."""
+    """A SCENARIO argument as a file: the path itself when it exists and is no directory (or has
+    a folder in it); else, for a bare name, ``NAME.toml`` in the current folder, then the bundled
+    scenario of that name (``seed_ch6_ct`` or ``seed_ch6_ct.toml``); else the path unchanged, for
+    the loader to report as missing or as a directory.
+
+    A directory of the bare name (``--out seed_ch6_ct`` makes one) is not "a file of that name
+    in the current folder": the bundled scenario is still found through it."""
     path = Path(text)
-    if path.exists() or len(path.parts) != 1:
+    explicit = len(path.parts) != 1 or "/" in str(text)  # ("./seed_ch6_ct" has one part)
+    if explicit or (path.exists() and not path.is_dir()):
         return path
     local = Path(f"{path.name}.toml")
     if path.suffix != ".toml" and local.is_file():

@@ -153,14 +153,17 @@ def load_scenario(path, overrides=None) -> Scenario:
     """Reads and validates a TOML scenario file.
 
     Args:
-        path: the file.
+        path: the file; a str is looked up as a SCENARIO argument is (a bare name: ``NAME``,
+            ``NAME.toml`` in the current folder, else the bundled scenario), a ``pathlib.Path``
+            is taken as it is (the command line passes the file its lookup found: ``./NAME``
+            given there stays that file).
         overrides: optional ``KEY=VALUE`` strings (dotted key paths, TOML values) applied
             before validation, as ``formation-mj run --set`` does.
 
     Raises:
         ScenarioError: with file, key path and problem.
     """
-    path = scenario_path(path)  # (a bundled name, as on the command line: "seed_ch6_ct")
+    path = scenario_path(path) if isinstance(path, str) else Path(path)  # ("seed_ch6_ct": bundled)
     overrides = list(overrides or ())
     original = read_scenario_toml(path)
     data = apply_overrides(original, overrides, source=path)
