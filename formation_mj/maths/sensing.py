@@ -37,6 +37,9 @@ import numpy as np
 
 KEYS = {"rate", "position_noise", "quantization", "delay", "velocity", "cutoff", "process_noise"}
 ESTIMATORS = ("differentiation", "kalman", "exact")
+#: The keys that do not apply to each velocity estimator (an error when given).
+UNUSED = {"kalman": ("cutoff",), "differentiation": ("process_noise",),
+          "exact": ("cutoff", "process_noise", "position_noise", "quantization", "delay")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,9 +55,12 @@ class SensingConfig:
     process_noise: float
 
     def resolved(self) -> dict:
-        return {"rate": 1.0 / self.period, "position_noise": self.noise.tolist(),
-                "quantization": self.resolution.tolist(), "delay": self.delay_samples * self.period,
-                "velocity": self.velocity, "cutoff": self.cutoff, "process_noise": self.process_noise}
+        """The ``[sensing]`` keys of this configuration: those its velocity estimator uses (the
+        others are errors in a scenario: the run's JSON must load back)."""
+        out = {"rate": 1.0 / self.period, "position_noise": self.noise.tolist(),
+               "quantization": self.resolution.tolist(), "delay": self.delay_samples * self.period,
+               "velocity": self.velocity, "cutoff": self.cutoff, "process_noise": self.process_noise}
+        return {k: v for k, v in out.items() if k not in UNUSED[self.velocity]}
 
 
 def parse(data: dict, checker, m: int, timestep: float, duration: float = math.inf) -> SensingConfig | None:
@@ -85,9 +91,7 @@ def parse(data: dict, checker, m: int, timestep: float, duration: float = math.i
     if cutoff >= 0.5 * rate:
         c.fail("cutoff", f"{cutoff:g} Hz must be below half the sensor rate ({0.5 * rate:g} Hz)")
     process_noise = c.positive(t, "process_noise", default=1.0)
-    unused = {"kalman": ("cutoff",), "differentiation": ("process_noise",),
-              "exact": ("cutoff", "process_noise", "position_noise", "quantization", "delay")}[velocity]
-    for k in unused:
+    for k in UNUSED[velocity]:
         if k in t:
             c.fail(k, f"does not apply to velocity = \"{velocity}\"")
     return SensingConfig(period=period, noise=noise, resolution=resolution, delay_samples=int(round(d_ratio)),

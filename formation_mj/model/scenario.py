@@ -660,6 +660,8 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     if n < 2:
         ca.fail("count", "a formation needs at least 2 agents")
     masses = ca.array(at, "masses", (n,), what="one per agent", positive=True)
+    if masses is not None and np.all(masses == info.total_mass):
+        masses = None  # (the file's own: nothing to scale; the run's JSON writes unset masses so)
     q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}")
     _check_in_ranges(ca, q0, info)
     v0 = ca.array(at, "initial_velocities", (n, m), default=np.zeros((n, m)),
@@ -820,6 +822,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         resolved["agents"]["base_positions"] = base_positions.tolist()
     if adaptation.edits:
         resolved["agents"].update(adaptation.resolved())
+    resolved = _without_none(resolved)
     return Scenario(name=name, description=description, duration=duration, seed=seed, sim=sim, agents=agents,
                     reference=reference, controller=ckind, controller_params=params, estimate=estimate,
                     output=output, metrics=metrics, source=Path(source) if source is not None else None,
@@ -972,6 +975,25 @@ def _check_ct_pairs(cc: Checker, params, h, integrator, control, period) -> None
                           f"(amplification {rho:.3g} >= 1); lower the gains or the timestep")
 
 
+def _without_none(v):
+    """``v`` with every None-valued table key left out (recursively): a resolved scenario says
+    "unset" (``metrics.after``, an endless disturbance's ``end``) by the key's absence, as a TOML
+    file does (TOML has no null), so the run's JSON "scenario" loads back with
+    :func:`scenario_from_dict` and converts to TOML as it is."""
+    if isinstance(v, dict):
+        return {k: _without_none(x) for k, x in v.items() if x is not None}
+    if isinstance(v, list):
+        return [_without_none(x) for x in v]
+    return v
+
+
+def _absolute(path) -> str:
+    """A model file's path as the run's JSON keeps it: absolute (a relative one, resolved against
+    the folder the scenario was loaded from, would name another file once the JSON is read
+    elsewhere; an absolute one is kept as it is, so that it loads back to the same Path)."""
+    return str(Path(path).absolute())
+
+
 def _plain(v):
     if isinstance(v, np.ndarray):
         return v.tolist()
@@ -1017,7 +1039,7 @@ def _resolved(data, name, description, duration, seed, sim, agents, reference, c
         "name": name, "description": description, "duration": duration, "seed": seed,
         "sim": {k: _plain(v) for k, v in dataclasses.asdict(sim).items()
                 if not (k.startswith("fluid_") and v == 0.0) and not (k == "memory" and v is None)},  # (only when used)
-        "agents": {"model": str(agents.model), "count": agents.count,
+        "agents": {"model": _absolute(agents.model), "count": agents.count,
                    "masses": _plain(agents.masses) if agents.masses is not None
                    else [agents.info.total_mass] * agents.count,
                    "initial_positions": _plain(agents.initial_positions),
@@ -1034,6 +1056,6 @@ def _resolved(data, name, description, duration, seed, sim, agents, reference, c
     if estimate.masses is not None:
         est["masses"] = _plain(estimate.masses)
     if estimate.model is not None:
-        est["model"] = str(estimate.model)
+        est["model"] = _absolute(estimate.model)
     out["estimate"] = est
     return out
