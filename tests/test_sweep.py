@@ -219,6 +219,20 @@ def test_cli_invalid_spec_exits_2_before_running(tmp_path):
     assert not (tmp_path / "o" / "s.sweep.json").exists()
 
 
+@pytest.mark.parametrize("out", [None, "o/deep"])
+def test_a_spec_whose_runs_are_invalid_makes_no_output_folder(tmp_path, monkeypatch, capsys, out):
+    """An axis key typo is one line naming run 0 and the key, and, as for run, compare, tune and
+    identify, nothing is created: not ./runs/ (the default), not --out (nor its parents)."""
+    from formation_mj.commands.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    path = _spec(tmp_path, 'set = ["duration=1"]\n[[axes]]\nkey = "controller.kpp"\nvalues = [1.0, 2.0]\n')
+    assert main(["sweep", str(path), *(["--out", out] if out else []), "--keep-runs"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "run 0 (controller.kpp=1): controller.kpp: unknown key" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
+
+
 def test_toml_values_round_trip_through_overrides():
     import tomllib
 

@@ -1428,9 +1428,12 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
     ``"interrupted"`` (with the planned and finished counts). A run that raised is a row with
     its ``error`` (``"failed_runs"`` counts them)."""
     check_size(spec, max_runs)
+    job_list = jobs(spec, max_runs=max_runs)  # all validated before anything runs or --out is made
+    workers = workers or os.cpu_count() or 1
+    check_memory(job_list, 1 if ray_address else workers)
     with output_set(spec, out, max_runs) as outs:  # checked and locked before the first run
-        doc = _run_sweep(spec, outs, workers=workers, ray_address=ray_address, keep_runs=keep_runs, log=log,
-                         max_runs=max_runs, ray_timeout=ray_timeout, ray_ship=ray_ship, ray_retries=ray_retries)
+        doc = _run_sweep(spec, outs, job_list, workers=workers, ray_address=ray_address, keep_runs=keep_runs,
+                         log=log, ray_timeout=ray_timeout, ray_ship=ray_ship, ray_retries=ray_retries)
         gone = outs.superseded()
     if gone and log:  # (committed: an earlier sweep's NAME.runs/ went, as `run` says of its members)
         log(superseded_note(spec.name, out, gone, keep_runs))
@@ -1447,16 +1450,15 @@ def superseded_note(name: str, out: Path, gone, keep_runs: bool) -> str:
             f"{'it' if len(gone) == 1 else 'them'} (the files in {out} are always from one sweep{why})")
 
 
-def _run_sweep(spec, outs, *, workers, ray_address, keep_runs, log, max_runs, ray_timeout, ray_ship,
+def _run_sweep(spec, outs, job_list, *, workers, ray_address, keep_runs, log, ray_timeout, ray_ship,
                ray_retries) -> dict:
     from .. import __version__
     from ..outputs import json_safe
 
     keep_dir = outs.add_dir(".runs") if keep_runs else None
-    job_list = jobs(spec, keep_dir=keep_dir, max_runs=max_runs)  # all validated before anything runs
+    if keep_dir is not None:  # (the jobs were validated before the output set had a staging folder)
+        job_list = [dataclasses.replace(j, keep_dir=str(keep_dir)) for j in job_list]
     grid_keys = [a.key for a in spec.grid_axes]
-    workers = workers or os.cpu_count() or 1
-    check_memory(job_list, 1 if ray_address else workers)
     if log:
         where = f"Ray ({ray_address})" if ray_address else f"{min(workers, len(job_list))} worker processes"
         log(f"{spec.name}: {len(job_list)} runs on {where}")
