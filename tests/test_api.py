@@ -102,3 +102,54 @@ def test_masses_equal_to_the_file_s_own_are_unset(tmp_path):
     other = formation_mj.scenario_from_dict(doc)
     assert other.agents.masses[0] == 1.5 * sc.agents.info.total_mass
     assert _mjb(build_plant(same).model) == _mjb(build_plant(sc).model) != _mjb(build_plant(other).model)
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ("duration=2", "overrides: expected a list of \"KEY=VALUE\" strings, got a str 'duration=2'; give a list: "
+                   "overrides=['duration=2']"),
+    (5, "overrides: expected a list of \"KEY=VALUE\" strings, got int"),
+    ([("duration", 2)], "overrides[0]: expected a \"KEY=VALUE\" string, got tuple ('duration', 2)"),
+    (["duration=2", None], "overrides[1]: expected a \"KEY=VALUE\" string, got NoneType None"),
+])
+def test_load_scenario_refuses_overrides_that_are_no_list_of_strings(overrides, message):
+    """One str is refused (it was read character by character: `--set d: expected KEY=VALUE`),
+    and so is anything but an iterable of strings; a list or a tuple of them is taken."""
+    with pytest.raises(TypeError) as info:
+        formation_mj.load_scenario("seed_ch6_ct", overrides=overrides)
+    assert str(info.value) == message
+    assert formation_mj.load_scenario("seed_ch6_ct", overrides=("duration=2",)).duration == 2.0
+    assert formation_mj.load_scenario("seed_ch6_ct", overrides=None).overrides == ()
+
+
+def test_load_scenario_refuses_a_dict_for_a_path():
+    with pytest.raises(TypeError, match=r"^path: expected a scenario file \(a str or a Path\), got a dict; "
+                                        r"formation_mj\.scenario_from_dict\(data\)"):
+        formation_mj.load_scenario({"name": "x"})
+
+
+@pytest.mark.parametrize("given, message", [
+    ("seed_ch6_ct", "scenario: expected a Scenario, got str 'seed_ch6_ct'; load it first: "
+                    "formation_mj.run(formation_mj.load_scenario('seed_ch6_ct'))"),
+    (Path("scenarios/x.toml"), "scenario: expected a Scenario, got PosixPath 'scenarios/x.toml'; load it first: "
+                               "formation_mj.run(formation_mj.load_scenario('scenarios/x.toml'))"),
+    ({"name": "x"}, "scenario: expected a Scenario, got dict; validate it first: "
+                    "formation_mj.run(formation_mj.scenario_from_dict(data))"),
+    (None, "scenario: expected a Scenario, got NoneType; make one with formation_mj.load_scenario(path) or "
+           "formation_mj.scenario_from_dict(data)"),
+])
+def test_run_and_build_plant_say_to_load_a_scenario_first(given, message):
+    """`run("seed_ch6_ct")` was AttributeError: 'str' object has no attribute 'agents'."""
+    for call in (formation_mj.run, formation_mj.build_plant):
+        with pytest.raises(TypeError) as info:
+            call(given)
+        assert str(info.value) == message
+
+
+def test_run_refuses_a_plant_of_another_kind_and_keeps_its_options_keyword_only():
+    sc = formation_mj.load_scenario("seed_ch6_ct", overrides=["duration=0.05"])
+    with pytest.raises(TypeError, match=r"^plant: expected a Plant \(formation_mj\.build_plant\(scenario\)\) or None, "
+                                        r"got str$"):
+        formation_mj.run(sc, plant="plant")
+    with pytest.raises(TypeError, match="positional argument"):
+        formation_mj.run(sc, formation_mj.build_plant(sc))
+    assert formation_mj.run(sc, plant=formation_mj.build_plant(sc)).t.shape == (6,)

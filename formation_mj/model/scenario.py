@@ -162,9 +162,12 @@ def load_scenario(path, overrides=None) -> Scenario:
 
     Raises:
         ScenarioError: with file, key path and problem.
+        TypeError: ``path`` is no str or path, or ``overrides`` is no list of strings (a single
+            str is refused, not split into characters: ``overrides=["duration=2"]``).
     """
+    _check_path(path)
     path = scenario_path(path) if isinstance(path, str) else Path(path)  # ("seed_ch6_ct": bundled)
-    overrides = list(overrides or ())
+    overrides = _check_overrides(overrides)
     original = read_scenario_toml(path)
     data = apply_overrides(original, overrides, source=path)
     try:
@@ -183,6 +186,36 @@ def load_scenario(path, overrides=None) -> Scenario:
         if item is None:
             raise _with_overrides(exc, overrides) from None
         raise ScenarioError(exc.source, f"--set {item}: {exc.key}", exc.problem) from None
+
+
+def _check_path(path) -> None:
+    """``load_scenario``'s ``path``: a str or an os.PathLike (a dict is scenario_from_dict's)."""
+    import os
+
+    if isinstance(path, dict):
+        raise TypeError("path: expected a scenario file (a str or a Path), got a dict; "
+                        "formation_mj.scenario_from_dict(data) validates a scenario given as a dict")
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path: expected a scenario file (a str or a Path), got {type(path).__name__}")
+
+
+def _check_overrides(overrides) -> list[str]:
+    """``load_scenario``'s ``overrides`` as a list: None, or an iterable of ``KEY=VALUE`` strings.
+    One str is a TypeError (iterating it would give its characters as overrides)."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, str):
+        raise TypeError(f"overrides: expected a list of \"KEY=VALUE\" strings, got a str {_short(overrides)}; "
+                        f"give a list: overrides=[{_short(overrides)}]")
+    try:
+        items = list(overrides)
+    except TypeError:
+        raise TypeError(f"overrides: expected a list of \"KEY=VALUE\" strings, got {type(overrides).__name__}") \
+            from None
+    for i, x in enumerate(items):
+        if not isinstance(x, str):
+            raise TypeError(f"overrides[{i}]: expected a \"KEY=VALUE\" string, got {type(x).__name__} {_short(x)}")
+    return items
 
 
 def _with_overrides(exc: ScenarioError, overrides) -> ScenarioError:

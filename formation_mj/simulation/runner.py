@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 import re
 
 import mujoco
@@ -58,8 +59,24 @@ def _underactuated(scenario: Scenario) -> bool:
     return bool(getattr(controllers.get(scenario.controller), "UNDERACTUATED", False))
 
 
+def _check_scenario(scenario) -> None:
+    """``scenario`` must be a validated :class:`Scenario`: a name, a path or a dict is not one
+    (TypeError saying which loader makes one)."""
+    if isinstance(scenario, Scenario):
+        return
+    got = f"expected a Scenario, got {type(scenario).__name__}"
+    if isinstance(scenario, dict):
+        raise TypeError(f"scenario: {got}; validate it first: formation_mj.run(formation_mj.scenario_from_dict(data))")
+    if isinstance(scenario, (str, os.PathLike)):
+        raise TypeError(f"scenario: {got} {str(scenario)!r}; load it first: "
+                        f"formation_mj.run(formation_mj.load_scenario({str(scenario)!r}))")
+    raise TypeError(f"scenario: {got}; make one with formation_mj.load_scenario(path) or "
+                    f"formation_mj.scenario_from_dict(data)")
+
+
 def build_plant(scenario: Scenario) -> Plant:
     """Composes the scenario's agents into the plant model."""
+    _check_scenario(scenario)
     a = scenario.agents
     model, layout, info = build(a.model, a.count, masses=a.masses, world=world_of(scenario),
                                 underactuated=_underactuated(scenario), force_limits=a.force_limits,
@@ -96,6 +113,10 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_
         progress: optional callable(step, nsteps).
         catch_interrupt: return the completed part of the run on Ctrl-C (the CLI does).
     """
+    _check_scenario(scenario)
+    if plant is not None and not isinstance(plant, Plant):
+        raise TypeError(f"plant: expected a Plant (formation_mj.build_plant(scenario)) or None, "
+                        f"got {type(plant).__name__}")
     plant = plant or build_plant(scenario)
     try:
         return _simulate(scenario, plant, progress=progress, catch_interrupt=catch_interrupt)
