@@ -383,6 +383,24 @@ def test_a_folder_of_a_bundled_agent_s_file_name_does_not_hide_the_bundled_agent
     assert err.count("\n") == 1 and "is a directory, not a regular file" in err, err
 
 
+@pytest.mark.parametrize("command", ["run", "validate", "sweep", "compare"])
+def test_an_agent_file_given_for_a_scenario_is_named_so_in_one_line(tmp_path, monkeypatch, capsys, command):
+    """`run assets/point_mass.xml` was "TOML syntax error: Invalid statement (at line 1, column
+    1)": it says the file is an agent's MJCF, which `info` describes and agents.model names;
+    other XML (a URDF) is named by its root; nothing is written."""
+    monkeypatch.chdir(tmp_path)
+    agent = ROOT / "assets" / "point_mass.xml"
+    urdf = tmp_path / "arm.xml"
+    urdf.write_text('<?xml version="1.0"?>\n<!-- an arm -->\n<robot name="arm"><link name="a"/></robot>\n')
+    for path, problem in ((agent, f"an MJCF agent file (XML), not TOML: `formation-mj info {agent}` describes the "
+                                  f"agent; a scenario uses it as agents.model"),
+                          (urdf, "an XML file (its root element is <robot>), not TOML")):
+        assert main([command, str(path), *(["--out", "o"] if command != "validate" else [])]) == 2
+        out, err = capsys.readouterr()
+        assert err == f"error: {path}: {problem}\n" and out == "", err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arm.xml"]
+
+
 def test_info_takes_a_bundled_agent_s_file_name(tmp_path, monkeypatch, capsys):
     """`info point_mass.xml` as the README's agent table spells it; a local file of that name wins."""
     monkeypatch.chdir(tmp_path)

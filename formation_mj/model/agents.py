@@ -356,18 +356,24 @@ _PROLOG = re.compile(r"\A(?:\s+|<\?.*?\?>|<!--.*?-->|<!DOCTYPE[^>]*>)*", re.S)
 _ROOT = re.compile(r"<\s*([A-Za-z_][\w.:-]*)")
 
 
+def xml_root(text: str) -> str | None:
+    """The root element's name of ``text`` when it reads as XML (after a BOM, the declaration,
+    comments and a DOCTYPE), else None."""
+    text = text.lstrip("\ufeff")
+    root = _ROOT.match(text[_PROLOG.match(text).end():])
+    return root.group(1) if root else None
+
+
 def not_mjcf_reason(text: str) -> str:
     """Why ``text`` (with no ``<mujoco``) is not an agent file, as a user would want to hear it:
     empty, not XML, or XML of another root element (a URDF's <robot>, say)."""
-    text = text.lstrip("\ufeff")
-    if not text.strip():
+    if not text.lstrip("\ufeff").strip():
         return "the file is empty (an agent file is MJCF XML: <mujoco>...</mujoco>)"
-    body = text[_PROLOG.match(text).end():]
-    root = _ROOT.match(body)
+    root = xml_root(text)
     if root is None:
         return "not XML (an agent file is MJCF XML: <mujoco>...</mujoco>)"
-    urdf = " (a URDF file: formation_mj reads MJCF)" if root.group(1) == "robot" else ""
-    return f"its root element is <{root.group(1)}>, not <mujoco>{urdf}"
+    urdf = " (a URDF file: formation_mj reads MJCF)" if root == "robot" else ""
+    return f"its root element is <{root}>, not <mujoco>{urdf}"
 
 
 def _spec_of_text(path: Path, text: str, warnings: list):

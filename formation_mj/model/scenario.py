@@ -294,11 +294,26 @@ def read_toml(path: Path) -> dict:
     except NotRegular as exc:
         raise ScenarioError(path, None, str(exc)) from None
     try:
-        return tomllib.loads(raw.decode("utf-8"))
+        text = raw.decode("utf-8")
+        return tomllib.loads(text)
     except UnicodeDecodeError:
         raise ScenarioError(path, None, "not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(path, None, f"TOML syntax error: {exc}") from None
+        raise ScenarioError(path, None, _xml_given(path, text) or f"TOML syntax error: {exc}") from None
+
+
+def _xml_given(path: Path, text: str) -> str | None:
+    """What to say of an XML file given for TOML (an agent's MJCF, most likely; a TOML document
+    cannot start with '<'), or None."""
+    from .agents import xml_root
+
+    root = xml_root(text)
+    if root is None:
+        return None
+    if root != "mujoco":
+        return f"an XML file (its root element is <{root}>), not TOML"
+    return (f"an MJCF agent file (XML), not TOML: `formation-mj info {path}` describes the agent; "
+            f"a scenario uses it as agents.model")
 
 
 _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
