@@ -531,6 +531,14 @@ class OutputSet:
         return [self.out / f"{self.stem}{s}" for s in self.suffixes
                 if s not in self._written and os.path.lexists(self.out / f"{self.stem}{s}")]
 
+    def superseded_partial(self) -> list[Path]:
+        """The ``STEM.partial + suffix`` members (of an earlier interrupted run) that the commit
+        of this complete set will remove; none when this set is itself partial."""
+        if self.partial:
+            return []
+        return [self.out / f"{self.stem}{PARTIAL}{s}" for s in self.suffixes
+                if os.path.lexists(self.out / f"{self.stem}{PARTIAL}{s}")]
+
     def _commit(self) -> None:
         files = [f"{self.target}{s}" for s in self._written]
         remove = [f"{self.target}{s}" for s in self.suffixes if s not in self._written]
@@ -552,6 +560,32 @@ class OutputSet:
         if self._lock is not None:
             self._lock.release()
             self._lock = None
+
+
+def partial_removed_note(name: str, out: Path, gone, what: str = "run") -> str:
+    """The note of an earlier ``NAME.partial.*`` set (``gone``: its paths, measured before the
+    commit removed them) that a complete ``what`` (run, sweep, tune) of ``name`` replaced."""
+    size = sum(_disk_size(p) for p in gone)
+    names = ", ".join(p.name + ("/" if p.is_dir() and not p.is_symlink() else "") for p in gone)
+    return (f"note: removed {names} ({_size_text(size)}) of an earlier interrupted {name} {what} from {out}: "
+            f"this complete {what} replaces {'it' if len(gone) == 1 else 'them'}")
+
+
+def _disk_size(path: Path) -> int:
+    """Bytes of a file, or of the files under a directory (a symlink's own size)."""
+    try:
+        if path.is_dir() and not path.is_symlink():
+            return sum(p.lstat().st_size for p in path.rglob("*") if not p.is_dir() or p.is_symlink())
+        return path.lstat().st_size
+    except OSError:
+        return 0
+
+
+def _size_text(nbytes: int) -> str:
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if nbytes >= scale:
+            return f"{nbytes / scale:.3g} {unit}"
+    return f"{nbytes} bytes"
 
 
 def _describe(err: OSError) -> str:

@@ -571,6 +571,54 @@ def test_10_an_interrupted_run_writes_a_partial_set_beside_the_earlier_one(tmp_p
     assert _tree(out) == {"five.npz": b"new"}
 
 
+def _partial_set(out, stem, suffixes, sizes: dict) -> None:
+    """An interrupted command's NAME.partial.* set, as OutputSet writes one (sizes in bytes; a
+    directory member holds one file of its size)."""
+    with outputs.OutputSet(out, stem, suffixes) as outs:
+        outs.divert_to_partial()
+        for s, size in sizes.items():
+            if s == ".runs":
+                (outs.add_dir(s) / "x_0.npz").write_bytes(b"\0" * size)
+            else:
+                outs.write(s, lambda p, size=size: p.write_bytes(b"\0" * size))
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "tune"])
+def test_10_a_complete_set_that_removes_a_partial_one_says_so(command, tmp_path, capsys):
+    """A complete run (sweep, tune) removes an earlier interrupted one's NAME.partial.* (45 MB
+    in a walkthrough, silently): one note names the files and their size, as the removal of a
+    stale .rrd is noted; --quiet prints none."""
+    from formation_mj.commands import sweep, tune
+    from formation_mj.commands.cli import RUN_SUFFIXES
+
+    out = tmp_path / "o"
+    if command == "run":
+        stem, suffixes, sizes, what = "seed_ch6_ct", RUN_SUFFIXES, {".npz": 1_500_000, ".json": 500_000}, "run"
+        args = ["run", str(SEED_FILE), "--out", str(out), "--set", "duration=0.1", "--no-rerun", "--no-plot"]
+    elif command == "sweep":
+        spec = tmp_path / "pt.toml"
+        spec.write_text(f'base = "{SEED_FILE}"\nset = ["duration=0.1"]\n[[axes]]\nkey = "controller.kp"\n'
+                        'values = [10.0]\n')
+        stem, suffixes, what = "pt", sweep.SUFFIXES, "sweep"
+        sizes = {".sweep.json": 1_000_000, ".runs": 1_000_000}
+        args = ["sweep", str(spec), "--out", str(out), "--workers", "1"]
+    else:
+        stem, suffixes, sizes, what = "seed_ch6_ct", tune.SUFFIXES, {".tune.json": 2_000_000}, "tune"
+        args = ["tune", str(SEED_FILE), "--params", "controller.kp", "--objective", "ise", "--budget", "2",
+                "--set", "duration=0.1", "--out", str(out)]
+    names = [f"{stem}.partial{s}" + ("/" if s == ".runs" else "") for s in suffixes if s in sizes]
+    _partial_set(out, stem, suffixes, sizes)
+    capsys.readouterr()
+    assert main(args) == 0
+    notes = [ln for ln in capsys.readouterr().err.splitlines() if ".partial" in ln]
+    assert notes == [f"note: removed {', '.join(names)} (2 MB) of an earlier interrupted {stem} {what} from {out}: "
+                     f"this complete {what} replaces {'it' if len(names) == 1 else 'them'}"], notes
+    assert not [p for p in os.listdir(out) if ".partial" in p]
+    _partial_set(out, stem, suffixes, sizes)
+    assert main([*args, "--quiet"]) == 0
+    assert ".partial" not in capsys.readouterr().err and not [p for p in os.listdir(out) if ".partial" in p]
+
+
 @pytest.mark.parametrize("name, fragment", [
     (".", "starts with '.'"), ("..", "starts with '.'"), ("-rf", "starts with '-'"), (".hidden", "starts with '.'"),
     ("a/b", "contains '/'"), ("run.partial", "ends with '.partial'"), ("", "is empty")])

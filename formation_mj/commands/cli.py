@@ -19,7 +19,7 @@ import numpy as np
 from .. import __version__, compile_notice
 from ..errors import FormationError
 from ..outputs import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, EXIT_WRITE_FAILED  # noqa: F401
-from ..outputs import OutputSet, error as _error, json_safe as _json_safe  # noqa: F401
+from ..outputs import OutputSet, error as _error, json_safe as _json_safe, partial_removed_note  # noqa: F401
 from ..model.bundled import SCENARIOS_DIR, scenario_path
 
 #: The members of a `run` output set.
@@ -265,10 +265,14 @@ def _run_one(sc, out: Path, *, video: bool, rerun: bool, quiet: bool, plot: bool
     with OutputSet(out, sc.name, RUN_SUFFIXES) as outs:
         code = _run_into(sc, outs, video=video, rerun=rerun, quiet=quiet, plot=plot)
         gone = outs.superseded()
+        partial = outs.superseded_partial()
+        partial_note = partial_removed_note(sc.name, out, partial) if partial else None  # (sized before they go)
     if gone and not quiet:  # (committed: the set in --out is one run's, an earlier run's extra members went)
         names = ", ".join(p.name for p in gone)
         print(f"note: removed {names} of the earlier {sc.name} run from {out}: this run did not write "
               f"{'it' if len(gone) == 1 else 'them'} (the files in {out} are always from one run)", file=sys.stderr)
+    if partial_note and not quiet:
+        print(partial_note, file=sys.stderr)
     return code
 
 

@@ -1427,6 +1427,8 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
     On Ctrl-C the finished runs are kept: the table holds their rows, the document says
     ``"interrupted"`` (with the planned and finished counts). A run that raised is a row with
     its ``error`` (``"failed_runs"`` counts them)."""
+    from ..outputs import partial_removed_note
+
     check_size(spec, max_runs)
     job_list = jobs(spec, max_runs=max_runs)  # all validated before anything runs or --out is made
     workers = workers or os.cpu_count() or 1
@@ -1435,8 +1437,12 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
         doc = _run_sweep(spec, outs, job_list, workers=workers, ray_address=ray_address, keep_runs=keep_runs,
                          log=log, ray_timeout=ray_timeout, ray_ship=ray_ship, ray_retries=ray_retries)
         gone = outs.superseded()
+        partial = outs.superseded_partial()
+        partial_note = partial_removed_note(spec.name, out, partial, "sweep") if partial else None
     if gone and log:  # (committed: an earlier sweep's NAME.runs/ went, as `run` says of its members)
         log(superseded_note(spec.name, out, gone, keep_runs))
+    if partial_note and log:  # (an earlier interrupted sweep's NAME.partial.sweep.*, as `run` says of its own)
+        log(partial_note)
     return doc
 
 

@@ -531,6 +531,7 @@ def add_arguments(p) -> None:
 
 def cmd(args) -> int:
     from ..outputs import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, OutputSet, error as _error
+    from ..outputs import partial_removed_note
     from ..simulation.memory import check_memory
 
     for flag, v, ok in (("--budget", args.budget, 2 <= args.budget <= 100000),
@@ -561,6 +562,10 @@ def cmd(args) -> int:
         if res["interrupted"]:  # NAME.partial.tune.*: the earlier complete set stays as it was
             outs.divert_to_partial()
         files = write_outputs(res, outs)
+        partial = outs.superseded_partial()  # (an earlier interrupted tune's, sized before the commit)
+        partial_note = partial_removed_note(base.name, args.out, partial, "tune") if partial else None
+    if partial_note and log:
+        log(partial_note)
     if res["interrupted"]:
         best = res["best"]
         _error(f"{args.scenario}: interrupted after {len(res['history'])} evaluations; they are in {files['json']} "
