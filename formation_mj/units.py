@@ -9,6 +9,7 @@ from __future__ import annotations
 _POSITION = {"slide": "m", "hinge": "rad"}
 _FORCE = {"slide": "N", "hinge": "N m"}
 _RATE = {"slide": "m/s", "hinge": "rad/s"}
+_INERTIA = {"slide": "kg", "hinge": "kg m^2"}
 
 
 def _pick(joint_types, table: dict) -> str:
@@ -32,6 +33,12 @@ def force_unit(joint_types) -> str:
 def rate_unit(joint_types) -> str:
     """The unit of q̇ and of the sliding variable s = ė + λe: "m/s", "rad/s" or both."""
     return _pick(joint_types, _RATE)
+
+
+def inertia_unit(joint_types) -> str:
+    """The unit of the joint-space inertia M (its entries, eigenvalues): "kg", "kg m^2" or
+    "kg or kg m^2" (agents with both: M mixes them)."""
+    return _pick(joint_types, _INERTIA)
 
 
 def dof_position_units(joint_types) -> tuple[str, ...]:

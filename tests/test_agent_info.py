@@ -101,3 +101,33 @@ def test_the_description_makes_one_mjdata_for_the_inertia(monkeypatch):
         np.testing.assert_array_equal(info.inertia_diag, diag)
         assert info.inertia_min == low and f"smallest eigenvalue {low:.4g}" in text
         assert ("though M(q) was the same" in text) == (name == "planar_body")
+
+
+def test_the_inertia_unit_is_the_joints_own():
+    """The smallest eigenvalue of M is in kg for slide joints only, kg m^2 for hinges only, and
+    both for mixed agents (formation_mj.units: slide kg, hinge kg m^2): it said "(kg m^2 or kg)"
+    for every agent."""
+    for name, unit in (("point_mass", "(kg)"), ("arm_2link", "(kg m^2)"), ("planar_body", "(kg or kg m^2)")):
+        line = next(ln for ln in inspect_agent(ROOT / "assets" / f"{name}.xml").describe().splitlines()
+                    if "smallest eigenvalue" in ln)
+        assert line.endswith(unit), (name, line)
+
+
+def test_an_agent_short_of_actuators_is_told_which_joints_have_none(tmp_path):
+    """"2 DOFs but 1 actuators" had the plural wrong and named no joint: the joints without an
+    actuator are named (an actuator with a problem of its own still counts as on its joint);
+    an under-actuated description counts in the singular too."""
+    path = tmp_path / "agent.xml"
+    path.write_text('<mujoco><worldbody><body><joint name="a" type="slide"/><joint name="b" type="hinge"/>'
+                    '<joint name="c" type="slide" axis="0 1 0"/><geom size=".1" mass="1"/></body></worldbody>'
+                    '<actuator><motor joint="a"/><position joint="c" kp="1"/></actuator></mujoco>')
+    from formation_mj.model.agents import examine_agent  # (inspect_agent raises on a problem: examine lists them)
+
+    problems = examine_agent(path).problems
+    assert "not fully actuated: 3 DOFs but 2 actuators (need one per DOF; no actuator on joint 'b')" in problems
+    path.write_text(path.read_text().replace('<position joint="c" kp="1"/>', ""))
+    problems = examine_agent(path).problems
+    assert problems == ("not fully actuated: 3 DOFs but 1 actuator (need one per DOF; no actuator on joints 'b', "
+                        "'c')",), problems
+    under = inspect_agent(path, underactuated=True).describe()
+    assert "usable: under-actuated (1 actuator, 3 DOFs)" in under, under

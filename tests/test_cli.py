@@ -258,7 +258,8 @@ def test_info_rejects_unusable_agent(tmp_path, capsys):
                  '<geom size=".1" mass="1"/></body></worldbody><actuator><motor joint="x"/></actuator></mujoco>')
     assert main(["info", str(p)]) == 2
     err = capsys.readouterr().err
-    assert err.strip() == f"error: {p}: not fully actuated: 2 DOFs but 1 actuators (need one per DOF)"
+    assert err.strip() == (f"error: {p}: not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator "
+                           "on joint 'y')")
 
 
 def test_python_dash_m_and_console_script_agree():

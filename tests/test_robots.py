@@ -247,9 +247,9 @@ def test_dm_control_models_are_told_apart(capsys):
     reacher = inspect_agent(suite / "reacher.xml")
     assert reacher.dof == 2 and reacher.fully_actuated
     assert any("joint limits on wrist" in w for w in reacher.warnings)
-    for name in ("acrobot", "cartpole"):
+    for name, bare in (("acrobot", "shoulder"), ("cartpole", "hinge_1")):  # (the joint with no motor named)
         assert examine_agent(suite / f"{name}.xml").problems == (
-            "not fully actuated: 2 DOFs but 1 actuators (need one per DOF)",)
+            f"not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator on joint '{bare}')",)
     finger = examine_agent(suite / "finger.xml").problems
     assert finger[0] == "an agent file needs exactly one root body under <worldbody>, found 2"
     assert "not fully actuated: 3 DOFs but 2 actuators" in finger[1]

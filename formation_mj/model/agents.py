@@ -27,6 +27,7 @@ import numpy as np
 from ..errors import ModelError
 from ..mujoco_warnings import captured
 from .robots import AS_PUBLISHED, Adaptation, adapt, is_force_motor, transmission_name
+from ..units import inertia_unit
 
 ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
 
@@ -176,8 +177,8 @@ class AgentInfo:
         elif self.fully_actuated:
             lines.append("  usable: yes (fully actuated, one actuator per DOF)")
         else:
-            lines.append(f"  usable: under-actuated ({self.n_act} actuators, {self.dof} DOFs): only with controllers "
-                         "that handle it (lawton)")
+            lines.append(f"  usable: under-actuated ({_count(self.n_act, 'actuator')}, {_count(self.dof, 'DOF')}): "
+                         "only with controllers that handle it (lawton)")
         return "\n".join(lines)
 
     def _inertia_text(self) -> str:
@@ -232,7 +233,8 @@ class AgentInfo:
     def _gain_lines(self, timestep: float, integrator: str) -> list:
         if not np.isfinite(self.inertia_min):
             return []
-        lines = [f"  joint-space inertia at qpos0: smallest eigenvalue {self.inertia_min:.4g} (kg m^2 or kg)"]
+        lines = [f"  joint-space inertia at qpos0: smallest eigenvalue {self.inertia_min:.4g} "
+                 f"({inertia_unit(self.joint_types)})"]
         kp = largest_stable_kp(timestep, integrator)
         if np.isinf(kp):
             lines.append(f"  largest stable gains at timestep {timestep:g} s ({integrator}): no bound "
@@ -659,7 +661,10 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
                         "and unconstrained (lock the coupled joints with agents.lock_joints)")
     act_dof, ctrl_gain, good = _check_actuators(model, problems)
     if model.njnt and model.nu != m and not (underactuated and 1 <= model.nu < m):
-        problems.append(f"not fully actuated: {m} DOFs but {model.nu} actuators (need one per DOF)")
+        bare = _joints_without_actuator(model)
+        which = f"; no actuator on joint{'s' if len(bare) > 1 else ''} {', '.join(bare)}" if bare else ""
+        problems.append(f"not fully actuated: {_count(m, 'DOF')} but {_count(model.nu, 'actuator')} "
+                        f"(need one per DOF{which})")
     wrench = [p for p in problems if p.startswith("this robot is driven by site or body wrenches")]
     if wrench:  # the plain statement first: the other problems follow from it
         problems.remove(wrench[0])
@@ -711,6 +716,20 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
 
 
 _JOINT, _ACTUATOR, _BODY = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY
+
+
+def _count(n: int, noun: str) -> str:
+    """"1 actuator", "2 actuators"."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def _joints_without_actuator(model: mujoco.MjModel) -> list[str]:
+    """The slide and hinge joints no actuator's transmission names (quoted, in file order; an
+    unnamed one by its index): the ones an under-actuated agent lacks."""
+    driven = {int(model.actuator_trnid[a, 0]) for a in range(model.nu)
+              if int(model.actuator_trntype[a]) in _JOINT_TRN}
+    return [f"'{_name(model, _JOINT, j)}'" if _name(model, _JOINT, j) else f"#{j} (unnamed)"
+            for j in range(model.njnt) if _JOINT_KINDS[int(model.jnt_type[j])].scalar and j not in driven]
 
 
 def _name(model: mujoco.MjModel, kind, i) -> str:
