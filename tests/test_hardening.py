@@ -605,7 +605,7 @@ def test_10_a_complete_set_that_removes_a_partial_one_says_so(command, tmp_path,
     else:
         stem, suffixes, sizes, what = "seed_ch6_ct", tune.SUFFIXES, {".tune.json": 2_000_000}, "tune"
         args = ["tune", str(SEED_FILE), "--params", "controller.kp", "--objective", "ise", "--budget", "2",
-                "--set", "duration=0.1", "--out", str(out)]
+                "--set", "duration=0.2", "--out", str(out)]  # (at 0.1 s the .tune.png's layout warns: left alone)
     names = [f"{stem}.partial{s}" + ("/" if s == ".runs" else "") for s in suffixes if s in sizes]
     _partial_set(out, stem, suffixes, sizes)
     capsys.readouterr()
