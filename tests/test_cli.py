@@ -263,7 +263,8 @@ def test_info_rejects_unusable_agent(tmp_path, capsys):
                  '<geom size=".1" mass="1"/></body></worldbody><actuator><motor joint="x"/></actuator></mujoco>')
     assert main(["info", str(p)]) == 2
     err = capsys.readouterr().err
-    assert err.strip() == f"error: {p}: not fully actuated: 2 DOFs but 1 actuators (need one per DOF)"
+    assert err.strip() == (f"error: {p}: not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator "
+                           "on joint 'y')")
 
 
 def test_python_dash_m_and_console_script_agree():
@@ -342,6 +343,68 @@ def test_a_bare_name_finds_the_local_toml_before_the_bundled_one(tmp_path, monke
     assert capsys.readouterr().out.startswith("ok: seed_ch6_ct (local_bare:")
     assert main(["validate", "seed_ch6_smc_sat"]) == 0  # no local file: the bundled one
     assert capsys.readouterr().out.startswith(f"ok: {ROOT / 'scenarios' / 'seed_ch6_smc_sat.toml'} (")
+
+
+def test_a_folder_of_a_bundled_name_does_not_hide_the_bundled_scenario(tmp_path, monkeypatch, capsys):
+    """`run seed_ch6_ct --out seed_ch6_ct` makes a folder of that name: the same command again
+    still runs the bundled scenario (a folder is not "a file of that name in the current
+    folder"); so does `seed_ch6_ct.toml` with a folder of that name. A path with a folder in it
+    that is a directory, or a bare name that is a directory and no bundled scenario, stays a
+    one-line error naming it."""
+    monkeypatch.chdir(tmp_path)
+    bundled = ROOT / "scenarios" / "seed_ch6_ct.toml"
+    args = ["run", "seed_ch6_ct", "--set", "duration=0.05", "--out", "seed_ch6_ct", "--no-rerun", "--no-plot",
+            "--quiet"]
+    assert main(args) == 0
+    assert (tmp_path / "seed_ch6_ct").is_dir() and (tmp_path / "seed_ch6_ct" / "seed_ch6_ct.npz").is_file()
+    capsys.readouterr()
+    assert main(args) == 0, capsys.readouterr().err
+    (tmp_path / "seed_ch6_ct.toml").mkdir()
+    for name in ("seed_ch6_ct", "seed_ch6_ct.toml"):
+        assert main(["validate", name]) == 0
+        assert capsys.readouterr().out.startswith(f"ok: {bundled} (")
+    (tmp_path / "mine.toml").mkdir()
+    for arg in ("./seed_ch6_ct", "mine.toml", str(tmp_path / "seed_ch6_ct")):
+        assert main(["validate", arg]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "is a directory, not a regular file" in err and arg.lstrip("./") in err, err
+
+
+def test_a_folder_of_a_bundled_agent_s_file_name_does_not_hide_the_bundled_agent(tmp_path, monkeypatch, capsys):
+    """`agents.model = "point_mass.xml"` with a folder point_mass.xml next to the scenario, and
+    `info point_mass.xml` with one in the current folder: the bundled agent; a folder of a name
+    that is no bundled agent is still a one-line error."""
+    (tmp_path / "point_mass.xml").mkdir()
+    scen = tmp_path / "s.toml"
+    scen.write_text(dumps(seed(name="s", agents={"model": "point_mass.xml"})))
+    assert main(["validate", str(scen)]) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    monkeypatch.chdir(tmp_path)
+    assert main(["info", "point_mass.xml"]) == 0
+    assert capsys.readouterr().out.startswith(f"agent: {ROOT / 'assets' / 'point_mass.xml'}")
+    (tmp_path / "mine.xml").mkdir()
+    scen.write_text(dumps(seed(name="s", agents={"model": "mine.xml"})))
+    assert main(["validate", str(scen)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is a directory, not a regular file" in err, err
+
+
+@pytest.mark.parametrize("command", ["run", "validate", "sweep", "compare"])
+def test_an_agent_file_given_for_a_scenario_is_named_so_in_one_line(tmp_path, monkeypatch, capsys, command):
+    """`run assets/point_mass.xml` was "TOML syntax error: Invalid statement (at line 1, column
+    1)": it says the file is an agent's MJCF, which `info` describes and agents.model names;
+    other XML (a URDF) is named by its root; nothing is written."""
+    monkeypatch.chdir(tmp_path)
+    agent = ROOT / "assets" / "point_mass.xml"
+    urdf = tmp_path / "arm.xml"
+    urdf.write_text('<?xml version="1.0"?>\n<!-- an arm -->\n<robot name="arm"><link name="a"/></robot>\n')
+    for path, problem in ((agent, f"an MJCF agent file (XML), not TOML: `formation-mj info {agent}` describes the "
+                                  f"agent; a scenario uses it as agents.model"),
+                          (urdf, "an XML file (its root element is <robot>), not TOML")):
+        assert main([command, str(path), *(["--out", "o"] if command != "validate" else [])]) == 2
+        out, err = capsys.readouterr()
+        assert err == f"error: {path}: {problem}\n" and out == "", err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arm.xml"]
 
 
 def test_info_takes_a_bundled_agent_s_file_name(tmp_path, monkeypatch, capsys):

@@ -27,6 +27,7 @@ import numpy as np
 from ..errors import ModelError
 from ..mujoco_warnings import captured
 from .robots import AS_PUBLISHED, Adaptation, adapt, is_force_motor, transmission_name
+from ..units import inertia_unit
 
 ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
 
@@ -176,8 +177,8 @@ class AgentInfo:
         elif self.fully_actuated:
             lines.append("  usable: yes (fully actuated, one actuator per DOF)")
         else:
-            lines.append(f"  usable: under-actuated ({self.n_act} actuators, {self.dof} DOFs): only with controllers "
-                         "that handle it (lawton)")
+            lines.append(f"  usable: under-actuated ({_count(self.n_act, 'actuator')}, {_count(self.dof, 'DOF')}): "
+                         "only with controllers that handle it (lawton)")
         return "\n".join(lines)
 
     def _inertia_text(self) -> str:
@@ -232,7 +233,8 @@ class AgentInfo:
     def _gain_lines(self, timestep: float, integrator: str) -> list:
         if not np.isfinite(self.inertia_min):
             return []
-        lines = [f"  joint-space inertia at qpos0: smallest eigenvalue {self.inertia_min:.4g} (kg m^2 or kg)"]
+        lines = [f"  joint-space inertia at qpos0: smallest eigenvalue {self.inertia_min:.4g} "
+                 f"({inertia_unit(self.joint_types)})"]
         kp = largest_stable_kp(timestep, integrator)
         if np.isinf(kp):
             lines.append(f"  largest stable gains at timestep {timestep:g} s ({integrator}): no bound "
@@ -286,7 +288,7 @@ def largest_stable_kp(timestep: float, integrator: str = "RK4") -> float:
 def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
     """Finds an agent file: a bare name in ``assets/`` (``point_mass``), a path (relative to
     ``base_dir``), or a bare file name of ``assets/`` (``point_mass.xml``) when ``base_dir`` has
-    no file of that name."""
+    no file of that name (a folder of that name is no such file: the bundled one is used)."""
     candidate = Path(model).expanduser()
     bare = "/" not in model and "\\" not in model
     if candidate.suffix == "" and bare:
@@ -295,7 +297,8 @@ def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
             return bundled
     if not candidate.is_absolute() and base_dir is not None:
         candidate = Path(base_dir) / candidate
-    if bare and candidate.suffix == ".xml" and not candidate.exists() and (ASSETS_DIR / model).is_file():
+    if bare and candidate.suffix == ".xml" and (candidate.is_dir() or not candidate.exists()) \
+            and (ASSETS_DIR / model).is_file():
         return ASSETS_DIR / model
     return candidate
 
@@ -355,18 +358,24 @@ _PROLOG = re.compile(r"\A(?:\s+|<\?.*?\?>|<!--.*?-->|<!DOCTYPE[^>]*>)*", re.S)
 _ROOT = re.compile(r"<\s*([A-Za-z_][\w.:-]*)")
 
 
+def xml_root(text: str) -> str | None:
+    """The root element's name of ``text`` when it reads as XML (after a BOM, the declaration,
+    comments and a DOCTYPE), else None."""
+    text = text.lstrip("\ufeff")
+    root = _ROOT.match(text[_PROLOG.match(text).end():])
+    return root.group(1) if root else None
+
+
 def not_mjcf_reason(text: str) -> str:
     """Why ``text`` (with no ``<mujoco``) is not an agent file, as a user would want to hear it:
     empty, not XML, or XML of another root element (a URDF's <robot>, say)."""
-    text = text.lstrip("\ufeff")
-    if not text.strip():
+    if not text.lstrip("\ufeff").strip():
         return "the file is empty (an agent file is MJCF XML: <mujoco>...</mujoco>)"
-    body = text[_PROLOG.match(text).end():]
-    root = _ROOT.match(body)
+    root = xml_root(text)
     if root is None:
         return "not XML (an agent file is MJCF XML: <mujoco>...</mujoco>)"
-    urdf = " (a URDF file: formation_mj reads MJCF)" if root.group(1) == "robot" else ""
-    return f"its root element is <{root.group(1)}>, not <mujoco>{urdf}"
+    urdf = " (a URDF file: formation_mj reads MJCF)" if root == "robot" else ""
+    return f"its root element is <{root}>, not <mujoco>{urdf}"
 
 
 def _spec_of_text(path: Path, text: str, warnings: list):
@@ -652,7 +661,10 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
                         "and unconstrained (lock the coupled joints with agents.lock_joints)")
     act_dof, ctrl_gain, good = _check_actuators(model, problems)
     if model.njnt and model.nu != m and not (underactuated and 1 <= model.nu < m):
-        problems.append(f"not fully actuated: {m} DOFs but {model.nu} actuators (need one per DOF)")
+        bare = _joints_without_actuator(model)
+        which = f"; no actuator on joint{'s' if len(bare) > 1 else ''} {', '.join(bare)}" if bare else ""
+        problems.append(f"not fully actuated: {_count(m, 'DOF')} but {_count(model.nu, 'actuator')} "
+                        f"(need one per DOF{which})")
     wrench = [p for p in problems if p.startswith("this robot is driven by site or body wrenches")]
     if wrench:  # the plain statement first: the other problems follow from it
         problems.remove(wrench[0])
@@ -704,6 +716,20 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
 
 
 _JOINT, _ACTUATOR, _BODY = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY
+
+
+def _count(n: int, noun: str) -> str:
+    """"1 actuator", "2 actuators"."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def _joints_without_actuator(model: mujoco.MjModel) -> list[str]:
+    """The slide and hinge joints no actuator's transmission names (quoted, in file order; an
+    unnamed one by its index): the ones an under-actuated agent lacks."""
+    driven = {int(model.actuator_trnid[a, 0]) for a in range(model.nu)
+              if int(model.actuator_trntype[a]) in _JOINT_TRN}
+    return [f"'{_name(model, _JOINT, j)}'" if _name(model, _JOINT, j) else f"#{j} (unnamed)"
+            for j in range(model.njnt) if _JOINT_KINDS[int(model.jnt_type[j])].scalar and j not in driven]
 
 
 def _name(model: mujoco.MjModel, kind, i) -> str:

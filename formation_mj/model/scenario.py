@@ -153,15 +153,21 @@ def load_scenario(path, overrides=None) -> Scenario:
     """Reads and validates a TOML scenario file.
 
     Args:
-        path: the file.
+        path: the file; a str is looked up as a SCENARIO argument is (a bare name: ``NAME``,
+            ``NAME.toml`` in the current folder, else the bundled scenario), a ``pathlib.Path``
+            is taken as it is (the command line passes the file its lookup found: ``./NAME``
+            given there stays that file).
         overrides: optional ``KEY=VALUE`` strings (dotted key paths, TOML values) applied
             before validation, as ``formation-mj run --set`` does.
 
     Raises:
         ScenarioError: with file, key path and problem.
+        TypeError: ``path`` is no str or path, or ``overrides`` is no list of strings (a single
+            str is refused, not split into characters: ``overrides=["duration=2"]``).
     """
-    path = scenario_path(path)  # (a bundled name, as on the command line: "seed_ch6_ct")
-    overrides = list(overrides or ())
+    _check_path(path)
+    path = scenario_path(path) if isinstance(path, str) else Path(path)  # ("seed_ch6_ct": bundled)
+    overrides = _check_overrides(overrides)
     original = read_scenario_toml(path)
     data = apply_overrides(original, overrides, source=path)
     try:
@@ -191,6 +197,36 @@ def attributed(exc: ScenarioError, overrides, original: dict) -> ScenarioError:
     if item is None:
         return _with_overrides(exc, overrides)
     return ScenarioError(exc.source, f"--set {item}: {exc.key}", exc.problem)
+
+
+def _check_path(path) -> None:
+    """``load_scenario``'s ``path``: a str or an os.PathLike (a dict is scenario_from_dict's)."""
+    import os
+
+    if isinstance(path, dict):
+        raise TypeError("path: expected a scenario file (a str or a Path), got a dict; "
+                        "formation_mj.scenario_from_dict(data) validates a scenario given as a dict")
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path: expected a scenario file (a str or a Path), got {type(path).__name__}")
+
+
+def _check_overrides(overrides) -> list[str]:
+    """``load_scenario``'s ``overrides`` as a list: None, or an iterable of ``KEY=VALUE`` strings.
+    One str is a TypeError (iterating it would give its characters as overrides)."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, str):
+        raise TypeError(f"overrides: expected a list of \"KEY=VALUE\" strings, got a str {_short(overrides)}; "
+                        f"give a list: overrides=[{_short(overrides)}]")
+    try:
+        items = list(overrides)
+    except TypeError:
+        raise TypeError(f"overrides: expected a list of \"KEY=VALUE\" strings, got {type(overrides).__name__}") \
+            from None
+    for i, x in enumerate(items):
+        if not isinstance(x, str):
+            raise TypeError(f"overrides[{i}]: expected a \"KEY=VALUE\" string, got {type(x).__name__} {_short(x)}")
+    return items
 
 
 def _with_overrides(exc: ScenarioError, overrides) -> ScenarioError:
@@ -269,11 +305,26 @@ def read_toml(path: Path) -> dict:
     except NotRegular as exc:
         raise ScenarioError(path, None, str(exc)) from None
     try:
-        return tomllib.loads(raw.decode("utf-8"))
+        text = raw.decode("utf-8")
+        return tomllib.loads(text)
     except UnicodeDecodeError:
         raise ScenarioError(path, None, "not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(path, None, f"TOML syntax error: {exc}") from None
+        raise ScenarioError(path, None, _xml_given(path, text) or f"TOML syntax error: {exc}") from None
+
+
+def _xml_given(path: Path, text: str) -> str | None:
+    """What to say of an XML file given for TOML (an agent's MJCF, most likely; a TOML document
+    cannot start with '<'), or None."""
+    from .agents import xml_root
+
+    root = xml_root(text)
+    if root is None:
+        return None
+    if root != "mujoco":
+        return f"an XML file (its root element is <{root}>), not TOML"
+    return (f"an MJCF agent file (XML), not TOML: `formation-mj info {path}` describes the agent; "
+            f"a scenario uses it as agents.model")
 
 
 _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
@@ -681,6 +732,8 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     if n < 2:
         ca.fail("count", "a formation needs at least 2 agents")
     masses = ca.array(at, "masses", (n,), what="one per agent", positive=True)
+    if masses is not None and np.all(masses == info.total_mass):
+        masses = None  # (the file's own: nothing to scale; the run's JSON writes unset masses so)
     q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}")
     _check_in_ranges(ca, q0, info)
     v0 = ca.array(at, "initial_velocities", (n, m), default=np.zeros((n, m)),
@@ -841,6 +894,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         resolved["agents"]["base_positions"] = base_positions.tolist()
     if adaptation.edits:
         resolved["agents"].update(adaptation.resolved())
+    resolved = _without_none(resolved)
     return Scenario(name=name, description=description, duration=duration, seed=seed, sim=sim, agents=agents,
                     reference=reference, controller=ckind, controller_params=params, estimate=estimate,
                     output=output, metrics=metrics, source=Path(source) if source is not None else None,
@@ -993,6 +1047,25 @@ def _check_ct_pairs(cc: Checker, params, h, integrator, control, period) -> None
                           f"(amplification {rho:.3g} >= 1); lower the gains or the timestep")
 
 
+def _without_none(v):
+    """``v`` with every None-valued table key left out (recursively): a resolved scenario says
+    "unset" (``metrics.after``, an endless disturbance's ``end``) by the key's absence, as a TOML
+    file does (TOML has no null), so the run's JSON "scenario" loads back with
+    :func:`scenario_from_dict` and converts to TOML as it is."""
+    if isinstance(v, dict):
+        return {k: _without_none(x) for k, x in v.items() if x is not None}
+    if isinstance(v, list):
+        return [_without_none(x) for x in v]
+    return v
+
+
+def _absolute(path) -> str:
+    """A model file's path as the run's JSON keeps it: absolute (a relative one, resolved against
+    the folder the scenario was loaded from, would name another file once the JSON is read
+    elsewhere; an absolute one is kept as it is, so that it loads back to the same Path)."""
+    return str(Path(path).absolute())
+
+
 def _plain(v):
     if isinstance(v, np.ndarray):
         return v.tolist()
@@ -1038,7 +1111,7 @@ def _resolved(data, name, description, duration, seed, sim, agents, reference, c
         "name": name, "description": description, "duration": duration, "seed": seed,
         "sim": {k: _plain(v) for k, v in dataclasses.asdict(sim).items()
                 if not (k.startswith("fluid_") and v == 0.0) and not (k == "memory" and v is None)},  # (only when used)
-        "agents": {"model": str(agents.model), "count": agents.count,
+        "agents": {"model": _absolute(agents.model), "count": agents.count,
                    "masses": _plain(agents.masses) if agents.masses is not None
                    else [agents.info.total_mass] * agents.count,
                    "initial_positions": _plain(agents.initial_positions),
@@ -1055,6 +1128,6 @@ def _resolved(data, name, description, duration, seed, sim, agents, reference, c
     if estimate.masses is not None:
         est["masses"] = _plain(estimate.masses)
     if estimate.model is not None:
-        est["model"] = str(estimate.model)
+        est["model"] = _absolute(estimate.model)
     out["estimate"] = est
     return out
