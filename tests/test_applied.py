@@ -338,3 +338,22 @@ def test_may_differ_sees_each_kind_of_limit_alone(tmp_path, limit):
                      f'<actuator>{limit}<motor joint="y"/></actuator></mujoco>')
     plant = formation_mj.build_plant(formation_mj.scenario_from_dict(seed(agents={"model": str(agent)})))
     assert may_differ(plant.model, plant.layout)
+
+
+def test_a_forcerange_limit_alone_counts_as_saturation(tmp_path):
+    """A motor with a forcerange and no ctrlrange: its ctrl is never 'at its limit', yet the force
+    is clipped. The saturation fractions count the rows whose applied forces differed (before,
+    such a run had no saturation figure at all); the unclipped agent file gives none."""
+    agent = tmp_path / "force_only.xml"
+    agent.write_text('<mujoco><worldbody><body><joint name="x" type="slide" axis="1 0 0"/>'
+                     '<joint name="y" type="slide" axis="0 1 0"/><geom size=".2" mass="1"/></body></worldbody>'
+                     '<actuator><motor joint="x" forcerange="-40 40"/><motor joint="y"/></actuator></mujoco>')
+    sc, plant, r = _run(seed(duration=3.0, agents={"model": str(agent)}))
+    assert not np.isfinite(plant.ctrl_range()).any()  # (no ctrl limit: ctrl alone would say nothing)
+    m = formation_mj.metrics_of(r, sc, plant=plant)
+    clipped = (np.abs(r.T_applied - r.T) > 1e-12 * np.abs(r.T)).any(axis=2)  # (N, n)
+    assert clipped.any() and np.abs(r.T_applied[..., 0]).max() == 40.0
+    assert m["saturated_fraction"] == [float(x) for x in clipped.mean(axis=0)]
+    assert m["saturated_fraction_any"] == float(clipped.any(axis=1).mean()) > 0
+    sc, plant, r = _run(seed(duration=1.0))
+    assert "saturated_fraction" not in formation_mj.metrics_of(r, sc, plant=plant)

@@ -182,11 +182,7 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
     disturbances = getattr(scenario, "disturbances", None)
     if disturbances:
         out["disturbance"] = disturbance_rejection(result, disturbances, threshold)
-    if ctrl_range is not None and np.isfinite(ctrl_range).any():
-        u = result.u
-        sat = (u <= ctrl_range[None, :, :, 0]) | (u >= ctrl_range[None, :, :, 1])
-        out["saturated_fraction"] = [float(x) for x in sat.any(axis=2).mean(axis=0)]
-        out["saturated_fraction_any"] = float(sat.any(axis=(1, 2)).mean())
+    out.update(_saturation(result, ctrl_range, applied))
     if result.s is not None:
         s = row_max(np.abs(result.s))
         out["max_abs_s"] = float(s.max())
@@ -229,6 +225,28 @@ def _overflow_quiet():
     their squares, sums and differences are inf or NaN, which the figures then are; a Python
     RuntimeWarning on the console would say nothing more, and hides the run's own report."""
     return np.errstate(over="ignore", invalid="ignore")
+
+
+def _saturation(result: Result, ctrl_range, T_applied) -> dict:
+    """``saturated_fraction`` (per agent) and ``saturated_fraction_any``: the fraction of the
+    rows where an agent's ctrl sat at its ctrlrange (``ctrl_range`` (n, a, 2), inf where
+    unlimited), or where its applied joint forces ``T_applied`` (N, n, m) differed from the
+    commanded T beyond round-off (a forcerange or a joint's actuatorfrcrange, limits the ctrl
+    does not show); {} when no ctrl is limited and no applied force differed."""
+    sat = None
+    if ctrl_range is not None and np.isfinite(ctrl_range).any():
+        u = result.u
+        sat = ((u <= ctrl_range[None, :, :, 0]) | (u >= ctrl_range[None, :, :, 1])).any(axis=2)
+    if T_applied is not None:
+        T = result.T
+        with np.errstate(over="ignore", invalid="ignore"):
+            clipped = (~(np.abs(T_applied - T) <= ROUNDOFF * np.abs(T))).any(axis=2)  # (NaN: clipped)
+        if clipped.any():
+            sat = clipped if sat is None else sat | clipped
+    if sat is None:
+        return {}
+    return {"saturated_fraction": [float(x) for x in sat.mean(axis=0)],
+            "saturated_fraction_any": float(sat.any(axis=1).mean())}
 
 
 def applied_forces_figures(T: np.ndarray, T_applied: np.ndarray, t: np.ndarray) -> dict:
