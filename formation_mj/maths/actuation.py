@@ -90,6 +90,14 @@ def applied_forces(u: np.ndarray, *, act_dof: np.ndarray, gain: np.ndarray, gear
 ROUNDOFF = 1e-12
 
 
+def differs(T: np.ndarray, T_applied: np.ndarray, *, rtol: float = ROUNDOFF) -> np.ndarray:
+    """(N, n, m) True where |T_applied - T| > rtol |T| (a NaN difference, a diverged row, too):
+    a limit acted there, not round-off."""
+    T, Ta = np.asarray(T, dtype=np.float64), np.asarray(T_applied, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        return ~(np.abs(Ta - T) <= rtol * np.abs(T))
+
+
 def differing(T: np.ndarray, T_applied: np.ndarray, *, rtol: float = ROUNDOFF) -> dict:
     """How the applied joint forces differ from the commanded ones, both (N, n, m): ``rows``
     and ``fraction`` of the rows where some |T_applied - T| > rtol |T| (a NaN difference, a
@@ -98,10 +106,9 @@ def differing(T: np.ndarray, T_applied: np.ndarray, *, rtol: float = ROUNDOFF) -
     N = len(T)
     if N == 0:
         return {"rows": 0, "fraction": 0.0, "max_abs": 0.0}
+    rows = differs(T, Ta, rtol=rtol).reshape(N, -1).any(axis=1)
     with np.errstate(over="ignore", invalid="ignore"):
         diff = np.abs(Ta - T)
-        differs = ~(diff <= rtol * np.abs(T))  # (NaN: differs)
-        rows = differs.reshape(N, -1).any(axis=1)
         finite = np.where(np.isfinite(diff), diff, 0.0)
     return {"rows": int(rows.sum()), "fraction": float(rows.mean()), "max_abs": float(finite.max(initial=0.0))}
 

@@ -22,7 +22,7 @@ import numpy as np
 from ..simulation.sim import Result
 from ..maths.synchrony import leader_follower  # noqa: F401  (below the controllers: master_slave reports it too)
 from ..maths.shape import row_max  # (N, ...) -> (N,) max over the trailing axes, fast for short ones
-from ..maths.actuation import ROUNDOFF, differing
+from ..maths.actuation import ROUNDOFF, differing, differs
 
 
 def _trapz(y: np.ndarray, t: np.ndarray) -> float:
@@ -238,9 +238,7 @@ def _saturation(result: Result, ctrl_range, T_applied) -> dict:
         u = result.u
         sat = ((u <= ctrl_range[None, :, :, 0]) | (u >= ctrl_range[None, :, :, 1])).any(axis=2)
     if T_applied is not None:
-        T = result.T
-        with np.errstate(over="ignore", invalid="ignore"):
-            clipped = (~(np.abs(T_applied - T) <= ROUNDOFF * np.abs(T))).any(axis=2)  # (NaN: clipped)
+        clipped = differs(result.T, T_applied).any(axis=2)
         if clipped.any():
             sat = clipped if sat is None else sat | clipped
     if sat is None:
