@@ -77,10 +77,12 @@ class OutputBusy(FormationError):
 
 
 def error(message: str) -> None:
-    """Prints ``error: MESSAGE`` on stderr (the CLI's one-line error format)."""
+    """Prints ``error: MESSAGE`` on stderr (the CLI's one-line error format); a message of several
+    lines (:class:`~formation_mj.errors.ScenarioErrors`: one problem a line) as one such line each."""
     import sys
 
-    print(f"error: {message}", file=sys.stderr)
+    for line in message.splitlines() or [""]:
+        print(f"error: {line}", file=sys.stderr)
 
 
 def compile_note_lines(scenario) -> list[str]:
