@@ -317,8 +317,9 @@ def test_overrides_are_validated_too(tmp_path, capsys):
 
 def test_an_error_an_override_caused_elsewhere_names_the_overrides(tmp_path, capsys):
     """An override can break a key it did not set (count = 7 makes the file's four masses the
-    wrong shape; a 3-DOF agent makes its 2-column positions wrong): the line names the overrides
-    given, before the key in error, so the user sees what the file alone would not explain."""
+    wrong shape; a 3-DOF agent makes its 2-column positions wrong): each line names the overrides
+    given, before the key in error, so the user sees what the file alone would not explain (one
+    line per field the override broke: tests/test_model_swap.py; the first is checked here)."""
     d = seed(agents={"masses": [1.0, 1.0, 1.0, 1.0]})
     path = _write(tmp_path, d)
     for sets, key, problem in [
@@ -327,14 +328,18 @@ def test_an_error_an_override_caused_elsewhere_names_the_overrides(tmp_path, cap
             (["controller.kp=7", "agents.count=5"], "agents.masses", "expected shape 5 (one per agent), got 4")]:
         code, err = _validate(capsys, path, *[a for s_ in sets for a in ("--set", s_)])
         given = " ".join(f"--set {s_}" for s_ in sets)
-        assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
-        assert err.startswith(f"error: {path} (with {given}): {key}: {problem}"), err
+        lines = err.splitlines()
+        assert code == 2 and len(lines) > 1 and "Traceback" not in err, err
+        assert all(line.startswith(f"error: {path} (with {given}): ") for line in lines), err
+        assert lines[0].startswith(f"error: {path} (with {given}): {key}: {problem}"), err
         with pytest.raises(ScenarioError) as info:  # the API says the same
             formation_mj.load_scenario(path, overrides=sets)
-        assert str(info.value) == err.strip().removeprefix("error: ")
+        assert str(info.value) == "\n".join(line.removeprefix("error: ") for line in lines)
     # without overrides the same file is valid; an error without overrides has no "(with ...)"
     assert _validate(capsys, path) == (0, "")
     d["agents"]["count"] = 5
+    d["agents"]["initial_positions"] += [[5.0, 5.0]]
+    d["formation"] = {"initial": [[0, 10]] * 4}
     _expect(capsys, _write(tmp_path, d, "five.toml"), "agents.masses", "expected shape 5")
 
 
@@ -464,9 +469,10 @@ def test_mutated_scenarios_give_only_clean_validation_errors(mutations):
     try:
         sc = formation_mj.scenario_from_dict(d, source="mutated.toml")
     except ScenarioError as exc:
-        text = str(exc)
-        assert text.startswith("mutated.toml")
-        assert "\n" not in text
+        # one line per problem: several when values sized by the agents misfit (ScenarioErrors)
+        lines = str(exc).split("\n")
+        assert len(lines) == len(getattr(exc, "errors", (exc,)))
+        assert all(line.startswith("mutated.toml: ") for line in lines), lines
     else:
         assert sc.n >= 2
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
+import functools
 import math
 import re
 import tomllib
@@ -23,7 +24,7 @@ from .. import controllers
 from .agents import AgentInfo, inspect_agent, not_found_hint, resolve_agent_path
 from .builder import INTEGRATORS
 from .bundled import bundled_hint, scenario_path
-from ..errors import ModelError, ScenarioError
+from ..errors import ModelError, ScenarioError, ScenarioErrors, scenario_errors
 from ..maths.obstacles import DEFAULT_RGBA, SIZE_LEN, SIZE_MEANING, Obstacle
 from ..maths.obstacles import TYPES as OBSTACLE_TYPES
 from ..maths.references import Formation, Polynomial, Reference, Sinusoids, Transition
@@ -184,7 +185,10 @@ def attributed(exc: ScenarioError, overrides, original: dict) -> ScenarioError:
     """A validation error of a document made from ``original`` (the file's) and ``overrides``
     (``KEY=VALUE``), as ``run`` says it: ``--set KEY=VALUE: KEY: problem`` when an override set
     the key (:func:`override_of`), else naming the overrides given; ``exc`` itself when it is
-    of a subclass (a missing agent file, ...). Every command that takes ``--set`` says it so."""
+    of a subclass (a missing agent file, ...); each of several (:class:`ScenarioErrors`) so.
+    Every command that takes ``--set`` says it so."""
+    if isinstance(exc, ScenarioErrors):
+        return ScenarioErrors([attributed(e, overrides, original) for e in exc.errors])
     if isinstance(exc, StepsError):  # duration / sim.timestep: named after the key an override set
         setter = {k: override_of(k, overrides, original) for k in exc.keys}
         key = next((k for k in exc.keys if setter[k] is not None), None)
@@ -383,20 +387,42 @@ def parse_override_value(text: str, source, key: str):
 
 # ----------------------------------------------------------------------------- checks
 class Checker:
-    """Typed, path-aware reads from a scenario table; every failure names the key path."""
+    """Typed, path-aware reads from a scenario table; every failure names the key path.
 
-    def __init__(self, source, prefix: str = ""):
+    ``misfits``: a list shared with the checker's :meth:`sub` checkers, or None. With a list, a
+    value whose shape follows the agents (their DOF count or number: ``by_agents=True``, every
+    :meth:`gain`) and does not fit them is appended to it as a ScenarioError (:meth:`misfit`)
+    and validation goes on with a stand-in of the wanted shape, so that one run names every
+    field a swapped agent model no longer fits (:func:`scenario_from_dict` raises them all);
+    without, it is raised as every other failure is."""
+
+    def __init__(self, source, prefix: str = "", *, misfits: list | None = None):
         self.source = source
         self.prefix = prefix
+        self.misfits = misfits
 
     def sub(self, name: str) -> "Checker":
-        return Checker(self.source, self.key(name))
+        return Checker(self.source, self.key(name), misfits=self.misfits)
 
     def key(self, name: str) -> str:
         return f"{self.prefix}.{name}" if self.prefix else name
 
     def fail(self, name, problem: str):
         raise ScenarioError(self.source, self.key(name) if name is not None else (self.prefix or None), problem)
+
+    def misfit(self, name: str, problem: str, stand_in):
+        """A value at ``name`` that does not fit the agents: collected with ``stand_in`` (a value
+        the checks after it can use) returned when this checker collects misfits, else raised."""
+        if self.misfits is None:
+            self.fail(name, problem)
+        self.misfits.append(ScenarioError(self.source, self.key(name), problem))
+        return stand_in
+
+    def misfitted(self, name: str | None = None) -> bool:
+        """Whether a misfit was collected at ``name`` (None: anywhere under this checker's prefix)."""
+        key = self.key(name) if name is not None else self.prefix
+        return any(e.key == key or e.key.startswith(key + ".") or e.key.startswith(key + "[")
+                   for e in self.misfits or ())
 
     def unknown(self, table: dict, allowed) -> None:
         for k in table:
@@ -480,15 +506,18 @@ class Checker:
         return v
 
     def array(self, table, name, shape, *, required=False, default=None, what=None,
-              positive=False, nonneg=False) -> np.ndarray | None:
-        """A numeric array of exactly ``shape`` (None entries in shape match any length)."""
+              positive=False, nonneg=False, by_agents=False) -> np.ndarray | None:
+        """A numeric array of exactly ``shape`` (None entries in shape match any length).
+        ``by_agents``: the shape follows the agents' DOF count or number (a misfit is
+        collected, see :meth:`misfit`)."""
         if name not in table:
             if required:
                 self.fail(name, "missing")
             return default
-        return self.array_value(table[name], name, shape, what=what, positive=positive, nonneg=nonneg)
+        return self.array_value(table[name], name, shape, what=what, positive=positive, nonneg=nonneg,
+                                by_agents=by_agents)
 
-    def array_value(self, v, name, shape, *, what=None, positive=False, nonneg=False):
+    def array_value(self, v, name, shape, *, what=None, positive=False, nonneg=False, by_agents=False):
         arr = _numeric_array(v)
         lengths = _ragged_rows(v)
         if arr is None and lengths is not None:
@@ -501,7 +530,10 @@ class Checker:
         if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
             want = " x ".join("any" if s is None else str(s) for s in shape)
             got = " x ".join(str(s) for s in arr.shape) if arr.ndim else "a scalar"
-            self.fail(name, f"expected shape {want}{f' ({what})' if what else ''}, got {got}")
+            problem = f"expected shape {want}{f' ({what})' if what else ''}, got {got}"
+            if by_agents:
+                return self.misfit(name, problem, _stand_in(arr, shape, positive=positive))
+            self.fail(name, problem)
         if not np.all(np.isfinite(arr)):
             at = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0]) if arr.ndim else ()
             where = "".join(f"[{i}]" for i in at)
@@ -522,7 +554,10 @@ class Checker:
         arr = _numeric_array(v)
         if arr is None or not (arr.ndim == 0 or arr.shape == (m,) or (n > 1 and arr.shape == (n, m))):
             full = f" or {n} x {m} (one row per decomposed coordinate)" if n > 1 else ""
-            self.fail(name, f"expected a number, a list of {m} (one per DOF){full}, got {_short(v)}")
+            problem = f"expected a number, a list of {m} (one per DOF){full}, got {_short(v)}"
+            if arr is None:
+                self.fail(name, problem)
+            return self.misfit(name, problem, np.asarray(1.0))  # (numbers, of a shape the agents do not have)
         if not np.all(np.isfinite(arr)):
             self.fail(name, "all values must be finite")
         bad = arr < 0 if allow_zero else arr <= 0
@@ -530,6 +565,14 @@ class Checker:
             rule = "must not be negative" if allow_zero else "must be positive for the law to be stable"
             self.fail(name, f"{_fmt(np.atleast_1d(arr)[np.atleast_1d(bad)][0])} {rule}")
         return arr
+
+
+def _stand_in(arr: np.ndarray, shape, *, positive: bool) -> np.ndarray:
+    """An array of ``shape`` for a misfit ``arr`` (a None entry: ``arr``'s length there when it
+    has as many axes, else 1): ones when the values must be positive, else zeros."""
+    dims = tuple(s if s is not None else (arr.shape[i] if arr.ndim == len(shape) else 1)
+                 for i, s in enumerate(shape))
+    return np.ones(dims) if positive else np.zeros(dims)
 
 
 def _ragged_rows(v):
@@ -634,9 +677,16 @@ def build_variant(base: dict, table: dict, *, source, base_dir, where: str, over
         data = _variant_data(base, table, source, where, overrides)
         return scenario_from_dict(data, source=source, base_dir=base_dir)
     except ScenarioError as exc:
-        if str(exc.source).endswith(where):  # from the variant's own set list: already named
-            raise
-        raise ScenarioError(source, where, f"{exc.key + ': ' if exc.key else ''}{exc.problem}") from None
+        raise _in_variant(exc, source, where) from None
+
+
+def _in_variant(exc: ScenarioError, source, where: str) -> ScenarioError:
+    """A variant's error named as ``SOURCE: compare.NAME: KEY: problem`` (each of several so)."""
+    if isinstance(exc, ScenarioErrors):
+        return ScenarioErrors([_in_variant(e, source, where) for e in exc.errors])
+    if str(exc.source).endswith(where):  # from the variant's own set list: already named
+        return exc
+    return ScenarioError(source, where, f"{exc.key + ': ' if exc.key else ''}{exc.problem}")
 
 
 def check_variants(data: dict, *, source, base_dir) -> None:
@@ -652,11 +702,32 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     """Validates a scenario given as plain data (the TOML document as a dict).
 
     Relative model paths resolve against ``base_dir`` (default: the current directory).
+
+    Raises:
+        ScenarioError: the first problem found; or :class:`~formation_mj.errors.ScenarioErrors`
+            when values sized by the agents (DOF count, number) do not fit them (a swapped
+            ``agents.model``): every such field, then the first other problem found after
+            them, if any (one line each). Problems that leave the later checks meaningless (an
+            unusable model file, a missing key) end validation at once.
     """
+    misfits = []
+    try:
+        scenario = _validated(data, source=source, base_dir=base_dir, misfits=misfits)
+    except ScenarioError as exc:
+        if not misfits:
+            raise
+        raise scenario_errors([*misfits, exc]) from None
+    if misfits:
+        raise scenario_errors(misfits)
+    return scenario
+
+
+def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
+    """:func:`scenario_from_dict`'s checks, the agent-sized misfits appended to ``misfits``."""
     if not isinstance(data, dict):
         raise ScenarioError(source, None, "a scenario must be a table")
     base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
-    c = Checker(source)
+    c = Checker(source, misfits=misfits)
     c.unknown(data, SCHEMA)
     for section, keys in SCHEMA.items():
         if keys is not None and section in data:
@@ -731,23 +802,17 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     m = info.dof
     if n < 2:
         ca.fail("count", "a formation needs at least 2 agents")
-    masses = ca.array(at, "masses", (n,), what="one per agent", positive=True)
+    masses = ca.array(at, "masses", (n,), what="one per agent", positive=True, by_agents=True)
     if masses is not None and np.all(masses == info.total_mass):
         masses = None  # (the file's own: nothing to scale; the run's JSON writes unset masses so)
-    q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}")
-    _check_in_ranges(ca, q0, info)
+    q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}",
+                  by_agents=True)
+    if not ca.misfitted("initial_positions"):  # (not of a stand-in)
+        _check_in_ranges(ca, q0, info)
     v0 = ca.array(at, "initial_velocities", (n, m), default=np.zeros((n, m)),
-                  what=f"count rows x {m} DOFs of {model_path.name}")
-    base_positions = ca.array(at, "base_positions", (n, 3), what="one world x, y, z per agent")
-    force_limits = None
-    if "force_limits" in at:
-        lim = _numeric_array(at["force_limits"])
-        if lim is None or not (lim.ndim == 0 or lim.shape in ((m,), (n, m))):
-            ca.fail("force_limits", f"expected a number, a list of {m} (one per DOF) or {n} x {m}, "
-                                    f"got {_short(at['force_limits'])}")
-        if not np.all(np.isfinite(lim)) or np.any(lim <= 0):
-            ca.fail("force_limits", "limits must be positive and finite")
-        force_limits = np.broadcast_to(lim, (n, m)).astype(float).copy()
+                  what=f"count rows x {m} DOFs of {model_path.name}", by_agents=True)
+    base_positions = ca.array(at, "base_positions", (n, 3), what="one world x, y, z per agent", by_agents=True)
+    force_limits = _force_limits(at, ca, n, m)
 
     # [average]
     avt = c.table(data, "average", required=True)
@@ -757,16 +822,18 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         for k in ("offset", "amplitude", "omega", "phase"):
             if k in avt:
                 cav.fail(k, "only applies to kind = \"sinusoids\"")
-        coeffs = cav.array(avt, "coefficients", (m, None), required=True, what=f"one row per DOF ({m})")
+        coeffs = cav.array(avt, "coefficients", (m, None), required=True, what=f"one row per DOF ({m})",
+                           by_agents=True)
         average = Polynomial(coeffs)
     else:
         if "coefficients" in avt:
             cav.fail("coefficients", "only applies to kind = \"polynomial\"")
-        amp = cav.array(avt, "amplitude", (m, None), required=True, what=f"one row per DOF ({m})")
+        amp = cav.array(avt, "amplitude", (m, None), required=True, what=f"one row per DOF ({m})", by_agents=True)
         K = amp.shape[1]
-        omega = cav.array(avt, "omega", (m, K), required=True, what="same shape as amplitude")
-        phase = cav.array(avt, "phase", (m, K), default=np.zeros((m, K)), what="same shape as amplitude")
-        offset = cav.array(avt, "offset", (m,), default=np.zeros(m))
+        omega = cav.array(avt, "omega", (m, K), required=True, what="same shape as amplitude", by_agents=True)
+        phase = cav.array(avt, "phase", (m, K), default=np.zeros((m, K)), what="same shape as amplitude",
+                          by_agents=True)
+        offset = cav.array(avt, "offset", (m,), default=np.zeros(m), by_agents=True)
         average = Sinusoids(offset=offset, amplitude=amp, omega=omega, phase=phase)
 
     # [formation] (optional for a law without one: its module says FORMATION = False)
@@ -774,7 +841,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     ft = c.table(data, "formation", required=has_formation)
     cf = c.sub("formation")
     initial = cf.array(ft, "initial", (n - 1, m), required=has_formation, default=np.zeros((n - 1, m)),
-                       what=f"count-1 rows q_i - q_(i+1) x {m} DOFs")
+                       what=f"count-1 rows q_i - q_(i+1) x {m} DOFs", by_agents=True)
     transitions = []
     raw_tr = ft.get("transitions", [])
     if not isinstance(raw_tr, list):
@@ -787,7 +854,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         if not isinstance(tr, dict):
             cf.fail(f"transitions[{i}]", f"expected a table (start, end, to), got {_short(tr)}")
     for i, tr in enumerate(raw_tr):
-        ct = Checker(source, f"formation.transitions[{i}]")
+        ct = Checker(source, f"formation.transitions[{i}]", misfits=misfits)
         ct.unknown(tr, TRANSITION_KEYS)
         start = ct.number(tr, "start", required=True, nonneg=True)
         end = ct.number(tr, "end", required=True)
@@ -796,7 +863,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         if prev_end is not None and start < prev_end:
             ct.fail("start", f"{_fmt(start)} is before the end of transitions[{i - 1}] ({_fmt(prev_end)}): the "
                              "transitions must be in time order, one after another")
-        to = ct.array(tr, "to", (n - 1, m), required=True, what=f"count-1 rows x {m} DOFs")
+        to = ct.array(tr, "to", (n - 1, m), required=True, what=f"count-1 rows x {m} DOFs", by_agents=True)
         transitions.append(Transition(start=start, end=end, to=to))
         prev_end = end
     reference = Reference(average=average, formation=Formation(initial=initial, transitions=tuple(transitions)))
@@ -813,9 +880,9 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
                               extra={"obstacles": obstacles, "integrator": integrator, "control": control,
                                      "control_period": control_period, "contacts": contacts, "floor": floor,
                                      "gravity": tuple(float(g) for g in gravity), "seed": seed,
-                                     "initial_positions": q0, "initial_velocities": v0})
+                                     **_fitting(ca, initial_positions=q0, initial_velocities=v0)})
     params = module.parse_params(ct_table, n, m, cc, ctx)
-    if ckind == "computed_torque":
+    if ckind == "computed_torque" and not cc.misfitted():  # (not of stand-in gains)
         _check_ct_discrete_stability(cc, params, timestep, integrator, control, control_period)
 
     decomposition = _decomposition(data, c, module, ckind)
@@ -823,7 +890,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     # [estimate]
     et = c.table(data, "estimate")
     ce = c.sub("estimate")
-    est_masses = ce.array(et, "masses", (n,), what="one per agent", positive=True)
+    est_masses = ce.array(et, "masses", (n,), what="one per agent", positive=True, by_agents=True)
     est_model, est_notes = None, ()
     if "model" in et:
         est_name = ce.string(et, "model")
@@ -835,14 +902,14 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
                 ce.fail("model", f"{exc}{not_found_hint(est_name)}")
             ce.fail("model", str(exc))
         if est_info.dof != m or est_info.joint_types != info.joint_types:
-            ce.fail("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "
-                             f"{list(info.joint_types)}")
+            ce.misfit("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "
+                               f"{list(info.joint_types)}", None)
         est_notes = est_info.compile_notes
     from ..maths import disturbances as dist_mod
 
     estimate = EstimateConfig(masses=est_masses, model=est_model,
                               disturbance=dist_mod.parse_belief(et.get("disturbance"), ce), compile_notes=est_notes)
-    disturbances = dist_mod.parse(data, source, Checker, n, m, timestep, seed)
+    disturbances = dist_mod.parse(data, source, functools.partial(Checker, misfits=misfits), n, m, timestep, seed)
     from ..maths import sensing as sensing_mod
 
     sensing = sensing_mod.parse(data, c, m, timestep, duration)
@@ -972,6 +1039,28 @@ def _decomposition(data: dict, c: Checker, module, ckind: str) -> str:
         cd.fail("kind", f"\"integrated\" only applies to laws in decomposed coordinates ({laws}); "
                         f"{ckind} never uses q_L")
     return kind
+
+
+def _force_limits(at: dict, ca: Checker, n: int, m: int) -> np.ndarray | None:
+    """``agents.force_limits`` (n, m): a number, one per DOF (m) or one row per agent (n, m);
+    None when unset (or a misfit, collected)."""
+    if "force_limits" not in at:
+        return None
+    lim = _numeric_array(at["force_limits"])
+    if lim is None or not (lim.ndim == 0 or lim.shape in ((m,), (n, m))):
+        problem = f"expected a number, a list of {m} (one per DOF) or {n} x {m}, got {_short(at['force_limits'])}"
+        if lim is None:
+            ca.fail("force_limits", problem)
+        return ca.misfit("force_limits", problem, None)
+    if not np.all(np.isfinite(lim)) or np.any(lim <= 0):
+        ca.fail("force_limits", "limits must be positive and finite")
+    return np.broadcast_to(lim, (n, m)).astype(float).copy()
+
+
+def _fitting(ca: Checker, **values) -> dict:
+    """The ``[agents]`` ``values`` (by key) that were no misfit: what a law's parser may check
+    (:class:`formation_mj.controllers.Context` ``extra``), never a stand-in."""
+    return {k: v for k, v in values.items() if not ca.misfitted(k)}
 
 
 def _adaptation(at: dict, ca: Checker) -> Adaptation:
