@@ -32,8 +32,10 @@ def per_agent_gain(check, table, name, n, m, *, default=None, required=False, al
 
     arr = _numeric_array(v)
     if arr is None or not (arr.ndim == 0 or arr.shape == (m,) or arr.shape == (n, m)):
-        check.fail(name, f"expected a number, a list of {m} (one per DOF) or {n} x {m} (one row per agent), "
-                         f"got {_short(v)}")
+        problem = f"expected a number, a list of {m} (one per DOF) or {n} x {m} (one row per agent), got {_short(v)}"
+        if arr is None:
+            check.fail(name, problem)
+        return check.misfit(name, problem, np.ones((n, m)))  # (numbers, sized for other agents: collected)
     if not np.all(np.isfinite(arr)):
         check.fail(name, "all values must be finite")
     bad = arr < 0 if allow_zero else arr <= 0

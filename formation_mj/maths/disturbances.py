@@ -161,7 +161,7 @@ def parse(data: dict, source, checker_cls, n: int, m: int, timestep: float, seed
         for key in sorted(KEYS - {"kind", "agents", "start", "end"} - allowed):
             if key in tab:
                 c.fail(key, f"does not apply to kind = \"{kind}\"")
-        per_dof = dict(what=f"one per DOF ({m})")
+        per_dof = dict(what=f"one per DOF ({m})", by_agents=True)  # (a misfit is collected)
         d = Disturbance(kind=kind, agents=tuple(agents), start=start, end=end)
         if kind == "constant":
             d = dataclasses.replace(d, force=c.array(tab, "force", (m,), required=True, **per_dof))

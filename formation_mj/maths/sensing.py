@@ -78,8 +78,10 @@ def parse(data: dict, checker, m: int, timestep: float, duration: float = math.i
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
         c.fail("rate", f"{rate:g} Hz: its period must be a whole multiple of sim.timestep ({timestep:g} s)")
     period = round(ratio) * timestep
-    noise = c.array(t, "position_noise", (m,), default=np.zeros(m), nonneg=True, what=f"one per DOF ({m})")
-    resolution = c.array(t, "quantization", (m,), default=np.zeros(m), nonneg=True, what=f"one per DOF ({m})")
+    noise = c.array(t, "position_noise", (m,), default=np.zeros(m), nonneg=True, what=f"one per DOF ({m})",
+                    by_agents=True)
+    resolution = c.array(t, "quantization", (m,), default=np.zeros(m), nonneg=True, what=f"one per DOF ({m})",
+                         by_agents=True)
     delay = c.number(t, "delay", default=0.0, nonneg=True)
     if delay >= duration:
         c.fail("delay", f"{delay:g} s is not shorter than the run ({duration:g} s)")
