@@ -12,7 +12,7 @@ Public API::
 """
 
 from . import _gl  # noqa: F401  (must run before the first import of mujoco)
-from .errors import FormationError, ModelError, ScenarioError
+from .errors import FormationError, ModelError, ScenarioError, ScenarioErrors
 
 #: The public names, imported on first use (PEP 562) so that ``formation-mj list``, ``validate``
 #: and ``--help`` do not load the simulation core and its compiled kernels (~2 s of imports).
@@ -35,7 +35,7 @@ def __dir__():
     return sorted(set(globals()) | set(_LAZY))
 
 __all__ = [
-    "FormationError", "ModelError", "ScenarioError", "Plant", "Result", "Scenario", "build_plant",
+    "FormationError", "ModelError", "ScenarioError", "ScenarioErrors", "Plant", "Result", "Scenario", "build_plant",
     "load_scenario", "metrics_of", "run", "scenario_from_dict",
 ]
 __version__ = "0.1.0"
