@@ -26,7 +26,7 @@ def _positive_finite(x) -> bool:
 def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, "-m", "formation_mj.commands.bench", "--quick", "--json", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     for key in SECTIONS:
@@ -36,8 +36,12 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
     assert doc["versions"]["mujoco"] and doc["versions"]["numpy"]
 
     seed = doc["seed"]
-    for k in ("ratio_full", "ratio_sim", "bare_s", "full_s", "sim_s", "bare_timer_s", "ratio_sim_vs_timer"):
+    for k in ("ratio_full", "ratio_sim", "bare_s", "full_s", "sim_s", "bare_timer_s", "ratio_sim_vs_timer",
+              "recording_floor_s", "ratio_full_bound"):
         assert _positive_finite(seed[k]), (k, seed[k])
+    # The floor (the series alone) is a part of the recording: a smaller file.
+    assert 0 < seed["floor_rrd_bytes"] < seed["rrd_bytes"]
+    assert len(seed["samples"]["recording_floor_s"]) == len(seed["samples"]["recording_s"])
     sizes = [p["n"] for p in doc["scaling"]["points"]]
     assert len(sizes) == 3 and sizes == sorted(sizes)
     for p in doc["scaling"]["points"]:
@@ -83,7 +87,7 @@ def test_quick_mode_writes_every_section_with_positive_finite_ratios(tmp_path):
 def test_only_runs_one_section(tmp_path):
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, "-m", "formation_mj.commands.bench", "--quick", "--only", "sweep",
-                           "--json", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+                           "--json", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert doc["only"] == "sweep" and "sweep" in doc

@@ -705,3 +705,24 @@ def test_saturated_run_records_the_applied_inputs_next_to_the_commanded_ones(tmp
     assert [v for v in views if v.startswith("Inputs T_i applied by the actuators (after their limits)")]
     queries = values["ViewContents:query"]
     assert ["+ /inputs/T_applied"] in queries and ["+ /inputs/T"] in queries
+
+
+def test_write_series_holds_the_recordings_series_alone(runs, server, tmp_path):
+    """The benchmark's floor of a recording (sinks.recording.write_series) writes the series of
+    the full recording, the same values, and nothing else (no frames, bodies or blueprint)."""
+    r = runs["ct"]
+    path = tmp_path / "series.rrd"
+    R.write_series(path, r["scenario"], r["plant"], r["result"])
+    assert 0 < path.stat().st_size < r["path"].stat().st_size
+    full = set(server.get_dataset("ct").schema().entity_paths())
+    with rr.server.Server(host="127.0.0.1", datasets={"series": [path]}) as srv:
+        client = srv.client()
+        paths = set(client.get_dataset("series").schema().entity_paths())
+        assert paths and paths <= full
+        assert {p.split("/")[1] for p in paths} <= {"errors", "inputs", "physical", "lyapunov", "log_errors",
+                                                     "sliding", "controller"}, paths
+        assert {"/errors/e_L", "/errors/e_E", "/inputs/T", "/physical/e_q", "/lyapunov/V"} <= paths
+        for p in ("/errors/e_E", "/inputs/T", "/physical/e_q"):
+            np.testing.assert_array_equal(_scalar_column(_read(client, "series", [p]), p),
+                                          _scalar_column(_read(server, "ct", [p]), p))
+    assert len(rr.chunk.RrdReader(path).blueprints()) == 0

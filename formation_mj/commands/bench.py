@@ -305,11 +305,11 @@ SEED_REPEATS = 15  # (a 4-agent run is ~0.1 s: on a host whose speed swings by 2
 def bench_seed(cfg: Config) -> dict:
     overrides = [] if cfg.seed_duration is None else [f"duration={cfg.seed_duration}"]
     sc = load_scenario(SEED_SCENARIO, overrides=overrides)
-    from ..sinks.recording import write_recording
+    from ..sinks.recording import write_recording, write_series
 
     probe = build_plant(sc)
     nsteps = _nsteps(sc)
-    bare, full, sim, build, rec, timed = [], [], [], [], [], []
+    bare, full, sim, build, rec, timed, floor = [], [], [], [], [], [], []
     # Repetition 0 is the process's first use of the plant builder, the simulation loop and
     # rerun (one-time initialisation that a `formation-mj run` process pays once): reported as
     # the cold figure; the figure is the best of the next SEED_REPEATS (at least cfg.repeats)
@@ -338,28 +338,37 @@ def bench_seed(cfg: Config) -> dict:
                 raise RuntimeError(f"seed scenario diverged: {result.diverged}")
             rrd_bytes = path.stat().st_size
             path.unlink()
+            floor.append(_timed(lambda: write_series(path, sc, plant, result))[0])  # (derived arrays computed above)
+            floor_bytes = path.stat().st_size
+            path.unlink()
     b = min(bare)
     cold = full[0]
-    full, sim, build, rec = full[1:], sim[1:], build[1:], rec[1:]
+    full, sim, build, rec, floor = full[1:], sim[1:], build[1:], rec[1:], floor[1:]
     return {
         "scenario": str(SEED_SCENARIO.relative_to(ROOT)),
         "n": sc.n, "duration_s": sc.duration, "steps": nsteps,
         "integrator": sc.sim.integrator, "control": sc.sim.control,
         "bare_s": b, "full_s": min(full), "sim_s": min(sim),
         "build_s": min(build), "recording_s": min(rec), "rrd_bytes": rrd_bytes,
+        "recording_floor_s": min(floor), "floor_rrd_bytes": floor_bytes,
+        # (the full run cannot be faster than its simulation, its build and its series' floor)
+        "ratio_full_bound": (min(sim) + min(build) + min(floor)) / b,
         "ratio_full": min(full) / b, "ratio_sim": min(sim) / b,
         "bare_timer_s": min(timed), "ratio_full_vs_timer": min(full) / min(timed),
         "ratio_sim_vs_timer": min(sim) / min(timed),
         "full_s_first": cold, "ratio_full_first": cold / b, "warm_repetitions": warm,
         "us_per_step_full": min(full) / nsteps * 1e6, "us_per_step_bare": b / nsteps * 1e6,
         "samples": {"bare_s": bare, "bare_timer_s": timed, "full_s": full, "sim_s": sim, "build_s": build,
-                    "recording_s": rec},
+                    "recording_s": rec, "recording_floor_s": floor},
         "control_path": _path(result),
         "what": "full = build_plant + formation_mj.run + write_recording (rrd to a temp file); "
                 "sim = formation_mj.run with the plant built; bare = mj_step loop, same model, "
                 "same steps, fresh MjData, same initial state, no controller, MuJoCo's profiling timer "
                 "off as in the run; bare_timer = the same loop with the bindings' default timer on "
-                "(a plain mj_step loop): *_vs_timer ratios divide by it",
+                "(a plain mj_step loop): *_vs_timer ratios divide by it; recording_floor = the run's "
+                "time series alone written to an rrd of their own (sinks.recording.write_series: "
+                "rerun's cost of the bytes that grow with the steps), ratio_full_bound = (sim + build + "
+                "recording_floor) / bare, the least the full run could take with this rerun",
     }
 
 
@@ -897,6 +906,9 @@ def _render_seed(doc: dict) -> list[str]:
         ("  simulation only (run)", f"{s['sim_s']:.4f}", f"{s['sim_s'] / s['steps'] * 1e6:.1f}", f"{s['ratio_sim']:.2f}"),
         ("  build_plant", f"{s['build_s']:.4f}", "", f"{s['build_s'] / s['bare_s']:.2f}"),
         ("  write_recording", f"{s['recording_s']:.4f}", "", f"{s['recording_s'] / s['bare_s']:.2f}"),
+        ("    its floor: the series alone", f"{s['recording_floor_s']:.4f}", "",
+         f"{s['recording_floor_s'] / s['bare_s']:.2f}"),
+        ("  sim + build + floor (a bound)", "", "", f"{s['ratio_full_bound']:.2f}"),
     ])
     return lines
 

@@ -275,6 +275,24 @@ def write_recording(path, scenario, plant, result) -> None:
         rec.disconnect()
 
 
+def write_series(path, scenario, plant, result) -> None:
+    """Writes only the run's time series as :func:`write_recording` sends them (the same
+    entities, values and static styling, in the same record batch) to a recording at ``path``:
+    no visual frames, bodies or blueprint. The part of a recording whose size grows with the
+    steps, and the floor of its cost in rerun (encoding, file, footer): the benchmark times it
+    (``formation_mj.commands.bench``, the seed's ``recording_floor_s``)."""
+    names = tuple(plant.info.joint_names)
+    series = series_layout(result, names, applied=may_differ(plant.model, plant.layout))
+    rec = rr.RecordingStream(APPLICATION_ID)
+    rec.save(str(Path(path)))
+    try:
+        _log_scalar_groups(rec, series + _log_error_layout(result, float(scenario.metrics.threshold)),
+                           time_ns(np.asarray(result.t, dtype=np.float64)))
+    finally:
+        rec.flush()
+        rec.disconnect()
+
+
 def log_run(rec: rr.RecordingStream, scenario, plant, result, *, prefix: str = "") -> None:
     """Logs one run into an open recording, every entity under ``prefix`` (e.g. ``"/ct"``).
 
