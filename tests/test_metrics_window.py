@@ -73,3 +73,35 @@ def test_a_window_of_one_row_is_warned_with_what_to_do(seed_run):
     assert "an earlier [metrics] after" in warned[0]
     m = metrics.compute(seed_run, threshold=1e-3, after=6.5)  # 151 rows of 801
     assert not m["steady_window_size"]["short"] and "warning" not in metrics.table(m, "x")
+
+
+def test_a_short_e_q_band_window_is_warned_too():
+    """The 'steady band e_q' row is measured from e_q's own settling time (4.09 s in the seed): a
+    run that ends a few rows after it (4.12 s: 4 rows of 413) has a band of those rows only, while
+    e's steady window (from 3.95 s, 18 rows) is not short. The console says so in one line, the
+    JSON's window carries the flag; compare names the variant; with [metrics] after the band's
+    window is the steady window, warned once by the steady window's line."""
+    from formation_mj.commands import compare
+
+    run = formation_mj.run(scenario_from_dict(seed(duration=4.12), base_dir=ROOT / "scenarios"))
+    m = metrics.compute(run, threshold=1e-3)
+    w = m["steady_band_e_q_window"]
+    assert w["rule"] == "settling_time_e_q" and w["start"] == m["settling_time_e_q"]
+    k = int(np.flatnonzero(metrics.from_time(run.t, w["start"]))[0])
+    assert (w["rows"], w["of"], w["short"]) == (len(run.t) - k, len(run.t), True) and w["rows"] < 10
+    assert not m["steady_window_size"]["short"]
+    warned = [ln for ln in metrics.table(m, "x").splitlines() if "warning" in ln]
+    assert len(warned) == 1 and warned[0].startswith(
+        f"  warning: the e_q band's window t >= {w['start']:.4g} s (e_q's own settling time) holds {w['rows']} rows "
+        f"of {len(run.t)}: the steady band e_q is of those rows only"), warned
+    assert f"--set metrics.after={w['last_20_percent_from']:.3g}" in warned[0]
+    fake = type("R", (), {"metrics": m, "variant": type("V", (), {"name": "ct"})()})()
+    assert [ln for ln in compare.short_window_lines([fake]) if "e_q band" in ln] == [
+        metrics.short_band_e_q_text(m, runs="ct")]
+    assert " of 413 in ct: " in metrics.short_band_e_q_text(m, runs="ct")
+    # 8 s: e_q settles at 4.09 s with 392 rows to go: no warning
+    assert not metrics.compute(formation_mj.run(scenario_from_dict(seed(duration=8.0), base_dir=ROOT / "scenarios")),
+                               threshold=1e-3)["steady_band_e_q_window"]["short"]
+    late = metrics.compute(run, threshold=1e-3, after=float(run.t[-2]))  # 2 rows: the steady window's line only
+    lines = [ln for ln in metrics.table(late, "x").splitlines() if "warning" in ln]
+    assert len(lines) == 1 and "the steady window" in lines[0]

@@ -474,7 +474,8 @@ def test_the_summary_gives_units_and_counts_the_runs_that_never_settled(tmp_path
     assert doc["units"] == {"steady_band_e_q": "m", "max_abs_e_q": "m", "steady_state_band": "m", "ise": "m^2 s",
                             "control_effort": "N^2 s"}
     assert doc["steady_windows"] == {"runs": 2, "never_settled": 2, "last_20_percent": 2,
-                                                     "e_q_never_settled": 2, "e_q_last_20_percent": 2, "short": 0}
+                                                     "e_q_never_settled": 2, "e_q_last_20_percent": 2, "short": 0,
+                                                     "e_q_short": 0}
     every = next(ln for ln in out if ln.startswith("  all runs (n=2"))
     band = doc["percentiles"][0]["metrics"]["steady_state_band"]["p50"]
     assert f"steady_state_band p50 {band:.3g} m [p5 " in every and " ise p50 " in every and " m^2 s [p5" in every
@@ -483,12 +484,15 @@ def test_the_summary_gives_units_and_counts_the_runs_that_never_settled(tmp_path
                      "over the last 20 % of the run, not a settled band; 2 of 2 never settled in e_q "
                      "(steady_band_e_q: of the last 20 % too); run longer or set [metrics] after"], out
     settled = dict(doc, steady_windows={"runs": 2, "never_settled": 0, "last_20_percent": 0, "e_q_never_settled": 0,
-                                        "e_q_last_20_percent": 0, "short": 0})
+                                        "e_q_last_20_percent": 0, "short": 0, "e_q_short": 0})
     assert "note:" not in sweep.summary_text(settled)
     after = dict(settled["steady_windows"], never_settled=1, short=1)
     assert sweep.steady_window_note(after) == ("  note: 1 of 2 runs never settled (settling_time never) (their "
                                                "bands are from [metrics] after); 1 of 2 had a steady window of "
                                                "very few rows; run longer or set [metrics] after")
+    assert sweep.steady_window_note(dict(settled["steady_windows"], e_q_short=2)) == (
+        "  note: 2 of 2 had an e_q band window (from e_q's settling time) of very few rows; run longer or set "
+        "[metrics] after")
     arms = _spec(tmp_path, '[[axes]]\nkey = "duration"\nvalues = [1.0]\n', "arms.toml")
     arms.write_text(arms.read_text().replace(str(BASE), str(ROOT / "scenarios" / "arms_sync.toml")))
     units = sweep.summary_units(sweep.jobs(sweep.load_spec(arms)))

@@ -453,8 +453,10 @@ def short_window_lines(runs: list[Run]) -> list[str]:
     """One warning line per steady window that holds very few rows
     (:func:`formation_mj.sinks.metrics.short_window_text`): compare's common window once, naming
     the runs it is short in and the variant whose settling time set it; a run's own window
-    (its [metrics] after, or its settling time or last 20 % when no run settles) per run."""
-    from ..sinks.metrics import short_window_text
+    (its [metrics] after, or its settling time or last 20 % when no run settles) per run; then
+    each run's e_q band window that is short
+    (:func:`formation_mj.sinks.metrics.short_band_e_q_text`)."""
+    from ..sinks.metrics import short_band_e_q_text, short_window_text
 
     short = [r for r in runs if (r.metrics.get("steady_window_size") or {}).get("short")]
     common = [r for r in short if r.metrics["steady_window_rule"] == "common_settling_time"]
@@ -467,7 +469,8 @@ def short_window_lines(runs: list[Run]) -> list[str]:
         lines.append(short_window_text(common[0].metrics, window=window,
                                        runs=", ".join(r.variant.name for r in common)))
     lines += [short_window_text(r.metrics, runs=r.variant.name) for r in short if r not in common]
-    return lines
+    # (the 'steady band e_q' row is each run's own window, from its e_q settling time)
+    return lines + [x for x in (short_band_e_q_text(r.metrics, runs=r.variant.name) for r in runs) if x]
 
 
 def _threshold_lines(runs: list[Run]) -> list[str]:

@@ -1357,14 +1357,17 @@ def steady_window_counts(results: list[dict]) -> dict:
     last 20 % of the run as their steady window: ``runs``; ``never_settled`` (settling_time
     None), ``last_20_percent`` (the steady_state_band's window then); the same two for e_q
     (``steady_band_e_q``'s own window); ``short`` (windows of very few rows,
-    :func:`formation_mj.sinks.metrics.window_size`)."""
+    :func:`formation_mj.sinks.metrics.window_size`), ``e_q_short`` (the same of e_q's own band
+    window, from its settling time; with [metrics] after it is the steady window)."""
     ms = [r["metrics"] for r in results if r is not None and "metrics" in r]
     rule_q = lambda m: (m.get("steady_band_e_q_window") or {}).get("rule")
     return {"runs": len(ms), "never_settled": sum(m.get("settling_time") is None for m in ms),
             "last_20_percent": sum(m.get("steady_window_rule") == "last_20_percent" for m in ms),
             "e_q_never_settled": sum("settling_time_e_q" in m and m["settling_time_e_q"] is None for m in ms),
             "e_q_last_20_percent": sum(rule_q(m) == "last_20_percent" for m in ms),
-            "short": sum(bool((m.get("steady_window_size") or {}).get("short")) for m in ms)}
+            "short": sum(bool((m.get("steady_window_size") or {}).get("short")) for m in ms),
+            "e_q_short": sum(bool((m.get("steady_band_e_q_window") or {}).get("short")) and rule_q(m) != "metrics.after"
+                             for m in ms)}
 
 
 def steady_window_note(counts: dict) -> str | None:
@@ -1381,6 +1384,8 @@ def steady_window_note(counts: dict) -> str | None:
                      + (" (steady_band_e_q: of the last 20 % too)" if counts["e_q_last_20_percent"] else ""))
     if counts.get("short"):
         parts.append(f"{counts['short']} of {n} had a steady window of very few rows")
+    if counts.get("e_q_short"):
+        parts.append(f"{counts['e_q_short']} of {n} had an e_q band window (from e_q's settling time) of very few rows")
     if not parts:
         return None
     return "  note: " + "; ".join(parts) + "; run longer or set [metrics] after"

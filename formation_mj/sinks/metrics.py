@@ -314,7 +314,7 @@ def physical_error(result: Result, threshold: float, w: np.ndarray, after: float
         "settling_time_e_q": ts,
         "steady_band_e_q": float(eq[wq].max()) if wq.any() else None,
         # (a table, not a scalar: a sweep's columns are the scalar figures)
-        "steady_band_e_q_window": {"start": float(start), "rule": rule},
+        "steady_band_e_q_window": {"start": float(start), "rule": rule, **window_size(wq, t)},
         "e_q_final": float(eq[-1]),
     }
     if distances:
@@ -479,6 +479,21 @@ def band_e_q_text(metrics: dict) -> str | None:
             "settling time e_q at the same threshold")
 
 
+def short_band_e_q_text(metrics: dict, *, runs: str = "") -> str | None:
+    """One line warning that the window of the 'steady band e_q' row holds very few rows
+    (:func:`window_size`), when that window is e_q's own (its settling time): with ``[metrics]
+    after`` it is the steady window, which :func:`short_window_text` already names. None when it
+    is not short. ``runs``: whose (compare: the variants' names)."""
+    w = metrics.get("steady_band_e_q_window")
+    if not w or not w.get("short") or w["rule"] == "metrics.after":
+        return None
+    held = "no row" if not w["rows"] else "1 row" if w["rows"] == 1 else f"{w['rows']} rows"
+    return (f"warning: the e_q band's window t >= {w['start']:.4g} s ({_BAND_E_Q_RULES[w['rule']]}) holds {held} "
+            f"of {w['of']}{' in ' + runs if runs else ''}: the steady band e_q is of "
+            f"{'that one sample' if w['rows'] == 1 else 'those rows only'}; set [metrics] after (e.g. --set "
+            f"metrics.after={w['last_20_percent_from']:.3g}, the last 20 %) or a longer duration")
+
+
 def _extra_rows(metrics: dict) -> list[str]:
     """Rows only some scenarios have: kicks, persistent disturbances, contacts, saturation per agent."""
     out = []
@@ -535,9 +550,9 @@ def table(metrics: dict, title: str, *, joint_types=None) -> str:
     hidden = set() if follows else (REFERENCE_KEYS if own else REFERENCE_KEYS | SETTLING_KEYS)
     if "settling_threshold" in metrics and "settling_time" not in hidden:
         lines += window_text(metrics, e_q=tracks)
-        short = short_window_text(metrics)
-        if short:
-            lines.append(f"  {short}")
+        for short in (short_window_text(metrics), short_band_e_q_text(metrics) if tracks else None):
+            if short:
+                lines.append(f"  {short}")
     # (above the first row it explains, not above the e_q rows, which are q - q^d whatever the law)
     err_line = f"  (settling time, steady band and RMS e of the law's own error: {err})" \
         if err and "settling_time" not in hidden else None
