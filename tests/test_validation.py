@@ -117,7 +117,7 @@ def test_unknown_key_in_a_transition(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("section,key,value,fragment", [
-    (None, "duration", "fifty", "expected a number, got a string"),
+    (None, "duration", "fifty", "expected a number, got 'fifty' (a string)"),
     ("sim", "integrator", 4, "expected a string, got an integer"),
     ("agents", "count", 4.5, "expected an integer, got 4.5"),  # (the value, not only its kind)
     ("agents", "count", 4.0, "expected an integer, got 4.0 (write 4, without the decimal point)"),
@@ -199,6 +199,23 @@ def test_transitions_must_be_ordered_and_not_overlap(tmp_path, capsys):
     _expect(capsys, _write(tmp_path, d), "formation.transitions[0].end", "must be after start (10)")
 
 
+@pytest.mark.parametrize("setting, fragment", [
+    # a number's error quotes what was given, as the integer check does ("got 4.5")
+    ("duration='fifty'", "duration: expected a number, got 'fifty' (a string)"),
+    ("duration=true", "duration: expected a number, got true (a boolean)"),
+    ("duration=[1, 2]", "duration: expected a number, got [1, 2] (a list)"),
+    ("duration=1979-05-27", "duration: expected a number, got 1979-05-27 (a date)"),
+    ("duration={a = 1}", "duration: expected a number, got a table"),
+    # out of range: the value in full, not rounded to the limit it broke (-1.0000001 is not -1)
+    ("duration=-1.0000001", "duration: -1.0000001 must be positive"),
+    ("sim.fluid_density=-0.1234567", "sim.fluid_density: -0.1234567 must not be negative"),
+    ("duration=-5.0", "duration: -5 must be positive"),  # (a whole float as a whole number)
+    ("duration=nan", "duration: nan is not finite"),
+])
+def test_a_bad_number_quotes_the_value_given(capsys, setting, fragment):
+    _expect(capsys, SEED_FILE, f"--set {setting}: {fragment}", "", "--set", setting)
+
+
 def _third(**kw) -> dict:
     """The seed scenario with a third transition (after its two): 50 -> 60 s, back to the line."""
     return {"start": 50.0, "end": 60.0, "to": [[0, 10], [0, 10], [0, 10]]} | kw
@@ -209,8 +226,8 @@ def _third(**kw) -> dict:
     ([_third(start=None)], "formation.transitions[2].start", "missing"),
     ([_third(end=None)], "formation.transitions[2].end", "missing"),
     ([_third(to=None)], "formation.transitions[2].to", "missing"),
-    ([_third(start="50")], "formation.transitions[2].start", "expected a number, got a string"),
-    ([_third(end=True)], "formation.transitions[2].end", "expected a number, got a boolean"),
+    ([_third(start="50")], "formation.transitions[2].start", "expected a number, got '50' (a string)"),
+    ([_third(end=True)], "formation.transitions[2].end", "expected a number, got true (a boolean)"),
     ([_third(start=40.0)], "formation.transitions[2].start",
      "40 is before the end of transitions[1] (45): the transitions must be in time order"),
     ([_third(end=50.0)], "formation.transitions[2].end", "50 must be after start (50)"),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import datetime
 import difflib
 import math
 import re
@@ -422,7 +423,7 @@ class Checker:
             return default
         v = table[name]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(name, f"expected a number, got {_typename(v)}")
+            self.fail(name, f"expected a number, got {_given_for_number(v)}")
         try:
             f = float(v)
         except OverflowError:  # an integer beyond the float range
@@ -430,9 +431,9 @@ class Checker:
         if not math.isfinite(f):
             self.fail(name, f"{v} is not finite")
         if positive and not f > 0:
-            self.fail(name, f"{_fmt(v)} must be positive")
+            self.fail(name, f"{_exact(v)} must be positive")
         if nonneg and not f >= 0:
-            self.fail(name, f"{_fmt(v)} must not be negative")
+            self.fail(name, f"{_exact(v)} must not be negative")
         return f
 
     def positive(self, table, name, *, default=None, required=False):
@@ -558,6 +559,30 @@ def _given(v) -> str:
     if isinstance(v, str):
         return f"{_short(v)} (a string)"
     return _typename(v)
+
+
+def _given_for_number(v) -> str:
+    """What was given instead of a number, for a one-line error: a string, boolean, list or date
+    as written and what it is (``'fifty' (a string)``, ``true (a boolean)``); a table by its kind."""
+    if isinstance(v, bool):
+        return f"{str(v).lower()} (a boolean)"
+    if isinstance(v, str):
+        return f"{_short(v)} (a string)"
+    if isinstance(v, list):
+        return f"{_short(v)} (a list)"
+    if isinstance(v, (datetime.date, datetime.time)):  # (datetime is a date)
+        kind = "a date and time" if isinstance(v, datetime.datetime) else f"a {type(v).__name__}"
+        return f"{v.isoformat()} ({kind})"
+    return _typename(v)
+
+
+def _exact(v) -> str:
+    """A number as the user wrote it, as short as it goes: ``-1`` for -1.0, but ``-1.0000001``
+    in full (``_fmt``'s six significant digits would print the limit it broke, not the value)."""
+    if isinstance(v, int):
+        return str(v)
+    short = f"{v:g}"
+    return short if float(short) == v else repr(v)
 
 
 def _first_non_number(v, at: str = "") -> str | None:
