@@ -7,6 +7,7 @@ import copy
 import os
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -214,6 +215,23 @@ def test_transitions_must_be_ordered_and_not_overlap(tmp_path, capsys):
 ])
 def test_a_bad_number_quotes_the_value_given(capsys, setting, fragment):
     _expect(capsys, SEED_FILE, f"--set {setting}: {fragment}", "", "--set", setting)
+
+
+def test_estimate_masses_beyond_the_float_range_are_refused(tmp_path, capsys):
+    """Four masses of 1e308 sum to inf (M_s of (3.3)): refused up front, naming the field, and no
+    numpy RuntimeWarning (an overflow in average_position) reaches the user; nothing is written."""
+    smc = str(ROOT / "scenarios" / "seed_ch6_smc_sat.toml")
+    setting = "estimate.masses=[1e308, 1e308, 1e308, 1e308]"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _expect(capsys, smc, f"--set {setting}: estimate.masses", "the masses sum beyond the largest float",
+                "--set", setting)
+        assert main(["run", smc, "--set", setting, "--out", str(tmp_path / "out")]) == 2
+    assert "estimate.masses: the masses sum beyond" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    # large but summable masses are the user's to try (the run diverges and says so)
+    sc = formation_mj.load_scenario(smc, overrides=["estimate.masses=[4e307, 4e307, 4e307, 4e307]"])
+    assert np.all(sc.estimate.masses == 4e307)
 
 
 def _third(**kw) -> dict:

@@ -561,6 +561,15 @@ def _given(v) -> str:
     return _typename(v)
 
 
+def _check_total_mass(check: Checker, name: str, masses: np.ndarray | None) -> None:
+    """``masses`` (n,) must sum within the float range: the decomposition divides by
+    M_s = sum M_i (3.3), and an infinite M_s is no group of agents (numpy would only warn of an
+    overflow in the middle of the run). Python's float sum: inf, and no warning, when it overflows."""
+    if masses is not None and not math.isfinite(sum(float(x) for x in masses)):
+        check.fail(name, f"the masses sum beyond the largest float ({_fmt(np.finfo(float).max)}): "
+                         "they are not the masses of any agents")
+
+
 def _given_for_number(v) -> str:
     """What was given instead of a number, for a one-line error: a string, boolean, list or date
     as written and what it is (``'fifty' (a string)``, ``true (a boolean)``); a table by its kind."""
@@ -849,6 +858,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     et = c.table(data, "estimate")
     ce = c.sub("estimate")
     est_masses = ce.array(et, "masses", (n,), what="one per agent", positive=True)
+    _check_total_mass(ce, "masses", est_masses)
     est_model, est_notes = None, ()
     if "model" in et:
         est_name = ce.string(et, "model")
