@@ -234,6 +234,15 @@ def test_estimate_masses_beyond_the_float_range_are_refused(tmp_path, capsys):
     assert np.all(sc.estimate.masses == 4e307)
 
 
+def test_agent_masses_beyond_the_float_range_are_refused(capsys):
+    """The plant's masses too: their M_s is the same sum (the run warned of the same overflow)."""
+    setting = "agents.masses=[1e308, 1e308, 1e308, 1e308]"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _expect(capsys, SEED_FILE, f"--set {setting}: agents.masses", "the masses sum beyond the largest float",
+                "--set", setting)
+
+
 def _third(**kw) -> dict:
     """The seed scenario with a third transition (after its two): 50 -> 60 s, back to the line."""
     return {"start": 50.0, "end": 60.0, "to": [[0, 10], [0, 10], [0, 10]]} | kw

@@ -766,6 +766,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
     if n < 2:
         ca.fail("count", "a formation needs at least 2 agents")
     masses = ca.array(at, "masses", (n,), what="one per agent", positive=True)
+    _check_total_mass(ca, "masses", masses)
     if masses is not None and np.all(masses == info.total_mass):
         masses = None  # (the file's own: nothing to scale; the run's JSON writes unset masses so)
     q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}")
