@@ -210,6 +210,37 @@ def test_an_invalid_base_is_named(tmp_path):
     assert ": base: base.toml: duraton: unknown key" in str(exc.value), str(exc.value)
 
 
+@pytest.mark.parametrize("name", ["seed_ch6_smc_sat", "seed_ch6_smc_sat.toml"])
+def test_a_bare_base_name_is_the_bundled_scenario_as_for_run(tmp_path, monkeypatch, name):
+    """`base = "seed_ch6_smc_sat"` in a spec anywhere finds the bundled scenario, the lookup of
+    `formation-mj run NAME` with the spec's folder for the current one: a file of that name beside
+    the spec comes first, and the current folder plays no part."""
+    spec = tmp_path / "spec" / "s.toml"
+    spec.parent.mkdir()
+    spec.write_text(f'base = "{name}"\n' + AXIS)
+    elsewhere = tmp_path / "cwd"
+    elsewhere.mkdir()
+    (elsewhere / "seed_ch6_smc_sat.toml").write_text("not = [toml")  # (the current folder's: never read)
+    monkeypatch.chdir(elsewhere)
+    loaded = sweep.load_spec(spec)
+    assert loaded.base_path == BASE
+    assert [j.data["controller"]["gamma"] for j in sweep.jobs(loaded)] == [150.0]
+    # a file of that name beside the spec is the one used (relative paths stay the spec's)
+    (spec.parent / "seed_ch6_smc_sat.toml").write_text(BASE.read_text().replace("duration = 50.0",
+                                                                                "duration = 20.0"))
+    assert sweep.load_spec(spec).base_path == spec.parent / "seed_ch6_smc_sat.toml"
+    assert sweep.load_spec(spec).base_data["duration"] == 20.0
+
+
+def test_a_missing_bare_base_name_gets_the_bundled_hint(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text('base = "seed_ch6_smc_sa"\n' + AXIS)
+    with pytest.raises(ScenarioError) as exc:
+        sweep.load_spec(spec)
+    assert str(exc.value) == (f"{spec}: base: {tmp_path / 'seed_ch6_smc_sa'}: file not found (nor a bundled "
+                              "scenario; did you mean 'seed_ch6_smc_sat'? see formation-mj list)")
+
+
 def test_cli_invalid_spec_exits_2_before_running(tmp_path):
     path = _spec(tmp_path, '[[axes]]\nkey = "controller.gamma"\nvalues = [100.0, -1.0]\n')
     p = _cli("sweep", path, "--out", tmp_path / "o")

@@ -3,7 +3,7 @@
 A sweep spec is TOML data (nothing in it is evaluated)::
 
     name = "estimate_mass_spread"          # output stem
-    base = "../seed_ch6_smc_sat.toml"      # the scenario, relative to the spec
+    base = "../seed_ch6_smc_sat.toml"      # the scenario, relative to the spec (or "seed_ch6_smc_sat": bundled)
     seed = 1                               # root of every random draw
     samples = 8                            # random draws per grid point
     set = ["duration=3"]                   # --set-style overrides of the base (optional)
@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScenarioError
+from ..model.bundled import bundled_hint, scenario_path
 from ..model.scenario import Checker, apply_overrides, read_toml, scenario_from_dict
 
 SPEC_KEYS = ("name", "description", "base", "seed", "samples", "set", "axes", "summary")
@@ -218,12 +219,14 @@ def load_spec(path, overrides=()) -> Spec:
     check_name(name, source=path, key="name")
     description = c.string(doc, "description", default="")
     base_rel = c.string(doc, "base", required=True)
-    base_path = (path.parent / base_rel) if not Path(base_rel).is_absolute() else Path(base_rel)
+    base_path = scenario_path(base_rel, folder=path.parent)  # (a bare name: the spec's folder, then bundled)
     seed = c.integer(doc, "seed", default=0, minimum=0)
     raw_set = doc.get("set", [])
     if not isinstance(raw_set, list) or not all(isinstance(x, str) for x in raw_set):
         c.fail("set", "expected a list of \"KEY=VALUE\" strings")
     sets = tuple(raw_set) + tuple(overrides)
+    if not base_path.exists():  # (the hint is of the name as given, not of the spec's folder joined to it)
+        c.fail("base", f"{base_path}: file not found{bundled_hint(Path(base_rel))}")
     try:
         base_data = read_toml(base_path)
     except ScenarioError as exc:

@@ -18,23 +18,27 @@ def bundled_names() -> list[str]:
     return sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml"))
 
 
-def scenario_path(text) -> Path:
+def scenario_path(text, *, folder=None) -> Path:
     """A SCENARIO argument as a file: the path itself when it exists and is no directory (or has
     a folder in it); else, for a bare name, ``NAME.toml`` in the current folder, then the bundled
     scenario of that name (``seed_ch6_ct`` or ``seed_ch6_ct.toml``); else the path unchanged, for
     the loader to report as missing or as a directory.
 
+    ``folder``: the folder a relative path is relative to and a bare name is looked for in first
+    (a sweep spec's ``base``: the spec's folder); None, the current folder.
+
     A directory of the bare name (``--out seed_ch6_ct`` makes one) is not "a file of that name
     in the current folder": the bundled scenario is still found through it."""
     path = Path(text)
+    here = Path(folder or "") / path  # (an absolute path stays itself)
     explicit = len(path.parts) != 1 or "/" in str(text)  # ("./seed_ch6_ct" has one part)
-    if explicit or (path.exists() and not path.is_dir()):
-        return path
-    local = Path(f"{path.name}.toml")
+    if explicit or (here.exists() and not here.is_dir()):
+        return here
+    local = Path(folder or "") / f"{path.name}.toml"
     if path.suffix != ".toml" and local.is_file():
         return local
     bundled = SCENARIOS_DIR / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
-    return bundled if bundled.is_file() else path
+    return bundled if bundled.is_file() else here
 
 
 def bundled_hint(path: Path) -> str:
