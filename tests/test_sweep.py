@@ -250,6 +250,27 @@ def test_cli_invalid_spec_exits_2_before_running(tmp_path):
     assert not (tmp_path / "o" / "s.sweep.json").exists()
 
 
+@pytest.mark.parametrize("address", ["local", "127.0.0.1:1"])
+def test_a_spec_whose_runs_are_invalid_fails_before_ray_is_touched(tmp_path, monkeypatch, capsys, address):
+    """`sweep --ray` validates every run first: run 1's gamma = -1 is one line, and Ray is neither
+    started nor reached (its connect function fails the test if called; ray is not imported)."""
+    import sys
+
+    from formation_mj.commands.cli import main
+
+    def connect(*args, **kwargs):
+        raise AssertionError("connect_ray was called before the runs were validated")
+
+    monkeypatch.setattr(sweep, "connect_ray", connect)
+    imported = "ray" in sys.modules
+    path = _spec(tmp_path, '[[axes]]\nkey = "controller.gamma"\nvalues = [100.0, -1.0]\n')
+    assert main(["sweep", str(path), "--ray", address, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "run 1 (controller.gamma=-1): controller.gamma" in err, err
+    assert ("ray" in sys.modules) == imported
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("out", [None, "o/deep"])
 def test_a_spec_whose_runs_are_invalid_makes_no_output_folder(tmp_path, monkeypatch, capsys, out):
     """An axis key typo is one line naming run 0 and the key, and, as for run, compare, tune and

@@ -1477,8 +1477,10 @@ def output_set(spec: Spec, out: Path, max_runs: int = MAX_RUNS):
 
 def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address: str | None = None,
               keep_runs: bool = False, log=None, max_runs: int = MAX_RUNS, ray_timeout: float = 30.0,
-              ray_ship: str | None = None, ray_retries: int = 3) -> dict:
+              ray_ship: str | None = None, ray_retries: int = 3, job_list: list[Job] | None = None) -> dict:
     """Builds, validates and runs every job, then writes the aggregated outputs; returns the document.
+    ``job_list``: the spec's :func:`jobs`, when the caller has validated them already (``cmd``
+    does, before it reaches Ray).
 
     On Ctrl-C the finished runs are kept: the table holds their rows, the document says
     ``"interrupted"`` (with the planned and finished counts). A run that raised is a row with
@@ -1486,7 +1488,8 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
     from ..outputs import partial_removed_note
 
     check_size(spec, max_runs)
-    job_list = jobs(spec, max_runs=max_runs)  # all validated before anything runs or --out is made
+    if job_list is None:
+        job_list = jobs(spec, max_runs=max_runs)  # all validated before anything runs or --out is made
     workers = workers or os.cpu_count() or 1
     check_memory(job_list, 1 if ray_address else workers)
     with output_set(spec, out, max_runs) as outs:  # checked and locked before the first run
@@ -1634,6 +1637,8 @@ def cmd(args) -> int:
         return EXIT_INVALID
     spec = load_spec(args.spec, args.overrides)
     check_size(spec, args.max_runs)
+    job_list = jobs(spec, max_runs=args.max_runs)  # every run valid, and fits, before Ray is touched
+    check_memory(job_list, 1 if args.ray else args.workers or os.cpu_count() or 1)
     started = False
     if args.ray:  # connected (bounded by --ray-timeout) before the output set is opened
         ray, started = connect_ray(args.ray, args.workers, args.ray_timeout, args.ray_ship)
@@ -1643,7 +1648,7 @@ def cmd(args) -> int:
     try:
         doc = run_sweep(spec, args.out, workers=args.workers, ray_address=args.ray, keep_runs=args.keep_runs,
                         log=log, max_runs=args.max_runs, ray_timeout=args.ray_timeout, ray_ship=args.ray_ship,
-                        ray_retries=args.ray_retries)
+                        ray_retries=args.ray_retries, job_list=job_list)
     finally:
         if started:
             ray.shutdown()
