@@ -182,6 +182,31 @@ def test_a_variant_that_differs_in_more_than_compare_varies_is_noted(tmp_path, c
     assert capsys.readouterr().err == ""
 
 
+def test_a_controllers_files_own_compare_tables_are_noted_as_unused(tmp_path, capsys):
+    """A --controllers file is one variant (its [controller] and [estimate]): its own
+    [compare.NAME] tables are not run, and one note line says so and how to run them."""
+    from formation_mj.commands import compare
+
+    ct = ROOT / "scenarios" / "seed_ch6_ct.toml"
+    _, variants = compare.load_variants(ct, [str(COMPARE)], ["duration=0.2"])
+    assert [v.name for v in variants] == ["seed_ch6_compare"]
+    mine = [n for n in variants[0].notes if "[compare." in n]
+    assert mine == [f"note: --controllers {COMPARE}: its [compare.ct], [compare.smc_sign], [compare.smc_sat], "
+                    "[compare.ct_wrong_masses] tables are not used: a file given to --controllers is one variant "
+                    f"(its [controller] and [estimate]); `formation-mj compare {COMPARE}` runs its variants"], mine
+    one = tmp_path / "one.toml"
+    one.write_text(ct.read_text() + "\n[compare.fast]\n[compare.fast.controller]\nkind = \"computed_torque\"\n"
+                                    "kp = 20.0\nkv = 9.0\n")
+    assert main(["compare", str(ct), "--out", str(tmp_path / "o"), "--no-rerun", "--set", "duration=0.2",
+                 "--controllers", f"{ct},{one}"]) == 0
+    notes = [x for x in capsys.readouterr().err.splitlines() if x.startswith("note: ")]
+    assert notes == [f"note: --controllers {one}: its [compare.fast] table is not used: a file given to "
+                     f"--controllers is one variant (its [controller] and [estimate]); `formation-mj compare {one}` "
+                     "runs its variants"], notes
+    # (a file without [compare] tables: no such note, as for the bundled runs above)
+    assert not compare._variant_tables_note(str(ct), {"controller": {}})
+
+
 def test_the_bundled_variants_are_one_task_each():
     """No note for the bundled compare scenarios: their variants vary what compare varies."""
     from formation_mj.commands import compare

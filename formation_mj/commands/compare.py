@@ -25,8 +25,9 @@ validated as a full scenario before anything runs, and ``formation-mj validate``
 (names have no '/' or '.') is a path; one that is no scenario file is a one-line error naming it.
 A note (one line, on stderr) names what a variant says that its run does not use (a
 ``--controllers`` file's tables besides [controller] and [estimate] that differ from the
-base's), and a variant whose run differs from the first one's in more than compare varies
-(:data:`VARIED`: e.g. its duration or masses), whose metrics are then of a different task.
+base's; its own ``[compare.NAME]`` tables, a line of their own), and a variant whose run
+differs from the first one's in more than compare varies (:data:`VARIED`: e.g. its duration
+or masses), whose metrics are then of a different task.
 
 Outputs (``DIR/NAME.compare.*``, one output set of :mod:`formation_mj.outputs`: written together or not at all):
 ``.rrd`` one recording, each run under its own entity prefix ``/VARIANT/...`` (the same layout
@@ -135,7 +136,21 @@ def _file_variant(spec: str, base: dict, *, source, base_dir, overrides) -> Vari
     notes = (f"note: --controllers {spec}: the run takes only its [controller] and [estimate]; its "
              f"{_listed(unused)} {'differs' if len(unused) == 1 else 'differ'} from the base scenario's, which "
              "the run uses",) if unused else ()
+    notes += _variant_tables_note(spec, other)
     return Variant(name=name, label=path.stem, spec={"file": str(path)}, scenario=sc, notes=notes)
+
+
+def _variant_tables_note(spec: str, other: dict) -> tuple:
+    """The note of a ``--controllers`` file's own ``[compare.NAME]`` tables (``other``, its
+    document), or (): a file given there is one variant, its [controller] and [estimate]; its
+    variants are run by giving the file as the scenario."""
+    if "compare" not in other:
+        return ()
+    own = other["compare"]
+    named = _listed([f"[compare.{k}]" for k in own]) if isinstance(own, dict) and own else "[compare]"
+    return (f"note: --controllers {spec}: its {named} {'table is' if named.count('[') == 1 else 'tables are'} not "
+            f"used: a file given to --controllers is one variant (its [controller] and [estimate]); "
+            f"`formation-mj compare {spec}` runs its variants",)
 
 
 #: What compare varies between its runs: a variant's controller and model, how it senses and
