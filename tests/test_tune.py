@@ -211,6 +211,66 @@ def _history(start_ok: bool):
     return {"history": h, "objective": "ise", "name": "x", "params": [{"key": "controller.kp"}]}
 
 
+def _laid_out(fig) -> None:
+    """The axes fill most of the figure and every label drawn (the y ticks in view, the axis
+    labels, the title) lies inside it: what a wrecked layout around a stray tick label breaks."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    (ax,) = fig.axes
+    assert ax.get_position().height > 0.6 and ax.get_position().width > 0.6, ax.get_position()
+    lo, hi = sorted(ax.get_ylim())
+    texts = [t for t, v in zip(ax.get_yticklabels(), ax.get_yticks()) if lo <= v <= hi and t.get_text()]
+    assert texts, "no y tick label in view"
+    for t in texts + [ax.xaxis.label, ax.yaxis.label, ax.title]:
+        b = t.get_window_extent(renderer)
+        assert b.x0 >= 0 and b.y0 >= 0 and b.x1 <= fig.bbox.width and b.y1 <= fig.bbox.height, (t.get_text(), b)
+
+
+@pytest.mark.parametrize("value", [0.1, 10.0, 30.0, 2643.53])
+def test_equal_objectives_draw_a_figure_without_warnings(value):
+    """Every evaluation alike (a settling time that reads as the whole duration, e.g. with
+    --set duration=0.1): on a log axis their limits were a few ulps apart, matplotlib warned
+    (identical ylims, divide by zero) and the layout shrank the axes around a stray label. With
+    warnings as errors the figure is drawn, linear, with its labels on it."""
+    import io
+    import warnings
+
+    import matplotlib.pyplot as plt
+
+    h = [{"eval": k, "objective": value, "feasible": True} for k in range(7)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = tune.convergence_figure({"history": h, "objective": "settling", "name": "seed_ch6_ct",
+                                       "params": [{"key": "controller.kp"}]})
+        fig.savefig(io.BytesIO(), format="png", dpi=110)
+        _laid_out(fig)
+    assert fig.axes[0].get_yscale() == "linear"
+    plt.close(fig)
+    fig = tune.convergence_figure(_history(True))  # (values that spread: still a log axis)
+    assert fig.axes[0].get_yscale() == "log"
+    plt.close(fig)
+
+
+def test_tune_with_a_short_duration_warns_of_nothing_in_its_figure(tmp_path, capsys):
+    """`tune --set duration=0.1` (the settling time of every evaluation is the duration): no
+    Python warning from the figure, which is laid out."""
+    import warnings
+
+    import matplotlib.pyplot as plt
+    from formation_mj.commands.cli import main
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(["tune", str(CT), "--params", "controller.kp", "--objective", "settling", "--budget", "7",
+                     "--set", "duration=0.1", "--out", str(tmp_path), "--quiet"]) == 0
+        res = json.loads((tmp_path / "seed_ch6_ct.tune.json").read_text())
+        assert {e["objective"] for e in res["history"]} == {0.1}
+        fig = tune.convergence_figure(res)
+        _laid_out(fig)
+        plt.close(fig)
+    assert (tmp_path / "seed_ch6_ct.tune.png").stat().st_size > 1000
+
+
 @pytest.mark.parametrize("start_ok", [True, False])
 def test_the_figure_counts_evaluations_from_1_and_draws_every_legend_entry(start_ok):
     """The console says 'eval 4/5' for history[3] (the best here): the figure's x is that 4, and

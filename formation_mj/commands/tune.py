@@ -463,7 +463,7 @@ def convergence_figure(res: dict):
     import matplotlib.pyplot as plt
 
     h = res["history"]
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    fig, ax = plt.subplots(figsize=(7.5, 4.2), layout="constrained")  # (tight_layout, called once, could warn)
     ok = [(e["eval"] + 1, e["objective"]) for e in h if e["feasible"]]
     bad = [e["eval"] + 1 for e in h[1:] if not e["feasible"]]
     ymax = max(v for _, v in ok) if ok else 1.0
@@ -476,7 +476,7 @@ def convergence_figure(res: dict):
             run.append(best)
         xs = [e["eval"] + 1 for e in h]
         ax.step(xs, [b if math.isfinite(b) else np.nan for b in run], where="post", lw=1.6, label="best so far")
-        if all(v > 0 for _, v in ok):
+        if _log_axis([v for _, v in ok]):
             ax.set_yscale("log")
     if bad:
         ax.plot(bad, [ymax] * len(bad), "x", color="red", label="penalised (invalid / diverged / force)")
@@ -494,8 +494,17 @@ def convergence_figure(res: dict):
     ax.set_title(f"{res['name']}: tuning {', '.join(p['key'] for p in res['params'])}", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
     return fig
+
+
+def _log_axis(values: list) -> bool:
+    """Whether the objective values (the feasible ones) are drawn on a log axis: all positive
+    and spread by more than round-off. Equal values (a settling time that reads as the whole
+    duration, every evaluation alike) on a log axis gave limits a few ulps apart, on which
+    matplotlib placed the ticks by round-off, warned (divide by zero, identical ylims) and laid
+    the figure out around a label far off the axes; a linear axis widens equal limits itself."""
+    lo, hi = min(values), max(values)
+    return lo > 0 and hi > lo * (1 + 1e-6)
 
 
 #: The members of a tune output set (after the stem NAME).
