@@ -3,7 +3,7 @@
 A sweep spec is TOML data (nothing in it is evaluated)::
 
     name = "estimate_mass_spread"          # output stem
-    base = "../seed_ch6_smc_sat.toml"      # the scenario, relative to the spec
+    base = "../seed_ch6_smc_sat.toml"      # the scenario, relative to the spec (or "seed_ch6_smc_sat": bundled)
     seed = 1                               # root of every random draw
     samples = 8                            # random draws per grid point
     set = ["duration=3"]                   # --set-style overrides of the base (optional)
@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScenarioError
+from ..model.bundled import bundled_hint, scenario_path
 from ..model.scenario import Checker, apply_overrides, read_toml, scenario_from_dict
 
 SPEC_KEYS = ("name", "description", "base", "seed", "samples", "set", "axes", "summary")
@@ -218,12 +219,14 @@ def load_spec(path, overrides=()) -> Spec:
     check_name(name, source=path, key="name")
     description = c.string(doc, "description", default="")
     base_rel = c.string(doc, "base", required=True)
-    base_path = (path.parent / base_rel) if not Path(base_rel).is_absolute() else Path(base_rel)
+    base_path = scenario_path(base_rel, folder=path.parent)  # (a bare name: the spec's folder, then bundled)
     seed = c.integer(doc, "seed", default=0, minimum=0)
     raw_set = doc.get("set", [])
     if not isinstance(raw_set, list) or not all(isinstance(x, str) for x in raw_set):
         c.fail("set", "expected a list of \"KEY=VALUE\" strings")
     sets = tuple(raw_set) + tuple(overrides)
+    if not base_path.exists():  # (the hint is of the name as given, not of the spec's folder joined to it)
+        c.fail("base", f"{base_path}: file not found{bundled_hint(Path(base_rel))}")
     try:
         base_data = read_toml(base_path)
     except ScenarioError as exc:
@@ -1479,8 +1482,10 @@ def output_set(spec: Spec, out: Path, max_runs: int = MAX_RUNS):
 
 def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address: str | None = None,
               keep_runs: bool = False, log=None, max_runs: int = MAX_RUNS, ray_timeout: float = 30.0,
-              ray_ship: str | None = None, ray_retries: int = 3) -> dict:
+              ray_ship: str | None = None, ray_retries: int = 3, job_list: list[Job] | None = None) -> dict:
     """Builds, validates and runs every job, then writes the aggregated outputs; returns the document.
+    ``job_list``: the spec's :func:`jobs`, when the caller has validated them already (``cmd``
+    does, before it reaches Ray).
 
     On Ctrl-C the finished runs are kept: the table holds their rows, the document says
     ``"interrupted"`` (with the planned and finished counts). A run that raised is a row with
@@ -1488,7 +1493,8 @@ def run_sweep(spec: Spec, out: Path, *, workers: int | None = None, ray_address:
     from ..outputs import partial_removed_note
 
     check_size(spec, max_runs)
-    job_list = jobs(spec, max_runs=max_runs)  # all validated before anything runs or --out is made
+    if job_list is None:
+        job_list = jobs(spec, max_runs=max_runs)  # all validated before anything runs or --out is made
     workers = workers or os.cpu_count() or 1
     check_memory(job_list, 1 if ray_address else workers)
     with output_set(spec, out, max_runs) as outs:  # checked and locked before the first run
@@ -1636,6 +1642,8 @@ def cmd(args) -> int:
         return EXIT_INVALID
     spec = load_spec(args.spec, args.overrides)
     check_size(spec, args.max_runs)
+    job_list = jobs(spec, max_runs=args.max_runs)  # every run valid, and fits, before Ray is touched
+    check_memory(job_list, 1 if args.ray else args.workers or os.cpu_count() or 1)
     started = False
     if args.ray:  # connected (bounded by --ray-timeout) before the output set is opened
         ray, started = connect_ray(args.ray, args.workers, args.ray_timeout, args.ray_ship)
@@ -1645,7 +1653,7 @@ def cmd(args) -> int:
     try:
         doc = run_sweep(spec, args.out, workers=args.workers, ray_address=args.ray, keep_runs=args.keep_runs,
                         log=log, max_runs=args.max_runs, ray_timeout=args.ray_timeout, ray_ship=args.ray_ship,
-                        ray_retries=args.ray_retries)
+                        ray_retries=args.ray_retries, job_list=job_list)
     finally:
         if started:
             ray.shutdown()

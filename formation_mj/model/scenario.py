@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import datetime
 import difflib
 import functools
 import math
@@ -448,7 +449,7 @@ class Checker:
             return default
         v = table[name]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(name, f"expected a number, got {_typename(v)}")
+            self.fail(name, f"expected a number, got {_given_for_number(v)}")
         try:
             f = float(v)
         except OverflowError:  # an integer beyond the float range
@@ -456,9 +457,9 @@ class Checker:
         if not math.isfinite(f):
             self.fail(name, f"{v} is not finite")
         if positive and not f > 0:
-            self.fail(name, f"{_fmt(v)} must be positive")
+            self.fail(name, f"{_exact(v)} must be positive")
         if nonneg and not f >= 0:
-            self.fail(name, f"{_fmt(v)} must not be negative")
+            self.fail(name, f"{_exact(v)} must not be negative")
         return f
 
     def positive(self, table, name, *, default=None, required=False):
@@ -601,6 +602,39 @@ def _given(v) -> str:
     if isinstance(v, str):
         return f"{_short(v)} (a string)"
     return _typename(v)
+
+
+def _check_total_mass(check: Checker, name: str, masses: np.ndarray | None) -> None:
+    """``masses`` (n,) must sum within the float range: the decomposition divides by
+    M_s = sum M_i (3.3), and an infinite M_s is no group of agents (numpy would only warn of an
+    overflow in the middle of the run). Python's float sum: inf, and no warning, when it overflows."""
+    if masses is not None and not math.isfinite(sum(float(x) for x in masses)):
+        check.fail(name, f"the masses sum beyond the largest float ({_fmt(np.finfo(float).max)}): "
+                         "they are not the masses of any agents")
+
+
+def _given_for_number(v) -> str:
+    """What was given instead of a number, for a one-line error: a string, boolean, list or date
+    as written and what it is (``'fifty' (a string)``, ``true (a boolean)``); a table by its kind."""
+    if isinstance(v, bool):
+        return f"{str(v).lower()} (a boolean)"
+    if isinstance(v, str):
+        return f"{_short(v)} (a string)"
+    if isinstance(v, list):
+        return f"{_short(v)} (a list)"
+    if isinstance(v, (datetime.date, datetime.time)):  # (datetime is a date)
+        kind = "a date and time" if isinstance(v, datetime.datetime) else f"a {type(v).__name__}"
+        return f"{v.isoformat()} ({kind})"
+    return _typename(v)
+
+
+def _exact(v) -> str:
+    """A number as the user wrote it, as short as it goes: ``-1`` for -1.0, but ``-1.0000001``
+    in full (``_fmt``'s six significant digits would print the limit it broke, not the value)."""
+    if isinstance(v, int):
+        return str(v)
+    short = f"{v:g}"
+    return short if float(short) == v else repr(v)
 
 
 def _first_non_number(v, at: str = "") -> str | None:
@@ -803,6 +837,7 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
     if n < 2:
         ca.fail("count", "a formation needs at least 2 agents")
     masses = ca.array(at, "masses", (n,), what="one per agent", positive=True, by_agents=True)
+    _check_total_mass(ca, "masses", masses)
     if masses is not None and np.all(masses == info.total_mass):
         masses = None  # (the file's own: nothing to scale; the run's JSON writes unset masses so)
     q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}",
@@ -891,6 +926,7 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
     et = c.table(data, "estimate")
     ce = c.sub("estimate")
     est_masses = ce.array(et, "masses", (n,), what="one per agent", positive=True, by_agents=True)
+    _check_total_mass(ce, "masses", est_masses)
     est_model, est_notes = None, ()
     if "model" in et:
         est_name = ce.string(et, "model")
