@@ -216,3 +216,38 @@ def test_gains_given_per_dof_are_named_with_the_rest(scenario, gains):
     keys = [e.key for e in info.value.errors]
     assert sorted(keys) == sorted(dof_sized_fields(data))
     assert {f"controller.{k}" for k in gains} <= set(keys)
+
+
+def _spec(tmp_path: Path, sets, axis: str) -> Path:
+    path = tmp_path / "swap_sweep.toml"
+    path.write_text(f'name = "swp"\nbase = "seed_ch6_smc_sat"\nsamples = 1\nset = {sets!r}\n'.replace("'", '"')
+                    + f"[[axes]]\n{axis}\n")
+    return path
+
+
+def test_a_sweep_of_a_swapped_base_names_every_field(tmp_path):
+    """A sweep spec whose base (with the spec's set list) swaps the agent model: validate names
+    every misfitting field of the base, one line each, as `validate SCENARIO` does."""
+    data = read_toml(SCENARIOS / "seed_ch6_smc_sat.toml")
+    spec = _spec(tmp_path, ["duration=1", "agents.model=point_mass_3d"], 'key = "controller.gamma"\nvalues = [150.0]')
+    proc = cli("validate", spec)
+    rc, err = proc.returncode, proc.stderr
+    lines = err.strip().splitlines()
+    assert rc == 2 and "Traceback" not in err and len(lines) > 1, err
+    assert all(ln.startswith(f"error: {spec}: base: seed_ch6_smc_sat: ") for ln in lines), lines
+    named = [ln.split(": ")[4] for ln in lines]
+    assert sorted(named) == sorted(set(dof_sized_fields(data)) - {"controller.gamma"}), named
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_sweep_axis_that_swaps_the_model_names_every_field_of_the_run(tmp_path):
+    """The base is valid and an axis swaps the model: the first run's problems, every one, each
+    line naming the run."""
+    data = read_toml(SCENARIOS / "seed_ch6_smc_sat.toml")
+    spec = _spec(tmp_path, ["duration=1"], 'key = "agents.model"\nvalues = ["point_mass_3d"]')
+    proc = cli("sweep", spec, "--out", tmp_path / "o")
+    rc, err = proc.returncode, proc.stderr
+    lines = err.strip().splitlines()
+    assert rc == 2 and "Traceback" not in err and len(lines) == len(dof_sized_fields(data)), err
+    assert all(ln.startswith(f"error: {spec}: run 0 (agents.model=") for ln in lines), lines
+    assert not (tmp_path / "o").exists()

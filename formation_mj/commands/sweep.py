@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, ScenarioErrors, scenario_errors
 from ..model.bundled import bundled_hint, scenario_path
 from ..model.scenario import Checker, apply_overrides, read_toml, scenario_from_dict
 
@@ -291,22 +291,34 @@ def unused_override_notes(sets, overrides, axis_keys) -> tuple:
 def _check_base(c: Checker, base_data: dict, base_path: Path, base_rel: str, sets, overrides, axis_keys) -> None:
     """The base with its overrides must be a valid scenario on its own, except for what the
     axes replace in every run: a mistake there (a misspelt override key, say) is reported as
-    the override's or the base's, not as a problem of the first run."""
+    the override's or the base's, not as a problem of the first run; every problem of several
+    (a swapped agent model: :class:`~formation_mj.errors.ScenarioErrors`) so, one line each."""
     try:
         scenario_from_dict(base_data, source=str(base_path), base_dir=base_path.parent)
     except ScenarioError as exc:
-        key = exc.key or ""
-        keys = getattr(exc, "keys", ()) or (key,)  # (duration / sim.timestep: an error of both)
-        if any(kk == k or kk.startswith(k + ".") for kk in keys for k in axis_keys):
-            return  # every run replaces it: the runs are checked one by one (jobs)
-        cli = {item.split("=", 1)[0].strip() for item in overrides}
-        for item in reversed(sets):  # (the last one to set a key is the one in force)
-            k = item.split("=", 1)[0].strip()
-            for kk in keys:
-                if kk == k or kk.startswith(k + "."):
-                    c.fail(f"--set {k}" if k in cli else f"set {k}", getattr(exc, "problems", {}).get(kk, exc.problem))
-        given = f" (with {' '.join(f'--set {item}' for item in overrides)})" if overrides else ""
-        c.fail("base", f"{base_rel}{given}: {key + ': ' if key else ''}{exc.problem}")
+        found = [_base_error(c, e, base_rel, sets, overrides, axis_keys)
+                 for e in (exc.errors if isinstance(exc, ScenarioErrors) else (exc,))]
+        found = [e for e in found if e is not None]
+        if found:
+            raise scenario_errors(found) from None
+
+
+def _base_error(c: Checker, exc: ScenarioError, base_rel: str, sets, overrides, axis_keys) -> ScenarioError | None:
+    """One problem of the base, named as the override's that set its key or as the base's;
+    None when every run replaces that key (an axis: the runs are checked one by one, jobs)."""
+    key = exc.key or ""
+    keys = getattr(exc, "keys", ()) or (key,)  # (duration / sim.timestep: an error of both)
+    if any(kk == k or kk.startswith(k + ".") for kk in keys for k in axis_keys):
+        return None
+    cli = {item.split("=", 1)[0].strip() for item in overrides}
+    for item in reversed(sets):  # (the last one to set a key is the one in force)
+        k = item.split("=", 1)[0].strip()
+        for kk in keys:
+            if kk == k or kk.startswith(k + "."):
+                return ScenarioError(c.source, f"--set {k}" if k in cli else f"set {k}",
+                                     getattr(exc, "problems", {}).get(kk, exc.problem))
+    given = f" (with {' '.join(f'--set {item}' for item in overrides)})" if overrides else ""
+    return ScenarioError(c.source, "base", f"{base_rel}{given}: {key + ': ' if key else ''}{exc.problem}")
 
 
 def _summary(c: Checker, doc: dict, base_data: dict, axes) -> dict | None:
@@ -434,9 +446,9 @@ def jobs(spec: Spec, *, keep_dir: Path | None = None, max_runs: int = MAX_RUNS) 
             try:
                 data = set_values(spec.base_data, upd, source=spec.path)
                 sc = scenario_from_dict(data, source=f"{spec.path}: {where}", base_dir=spec.base_path.parent)
-            except ScenarioError as exc:
-                raise ScenarioError(spec.path, f"{where}", f"{exc.key + ': ' if exc.key else ''}{exc.problem}") \
-                    from None
+            except ScenarioError as exc:  # (each problem of several on its own line, all named by the run)
+                raise scenario_errors([ScenarioError(spec.path, f"{where}", f"{e.key + ': ' if e.key else ''}{e.problem}")
+                                       for e in (exc.errors if isinstance(exc, ScenarioErrors) else (exc,))]) from None
             out.append(Job(index=index, name=name, values=values, grid_point=g, sample=j,
                            seed=upd.get("seed", values.get("seed")), data=data, source=str(spec.base_path),
                            base_dir=str(spec.base_path.parent), keep_dir=str(keep_dir) if keep_dir else None,
