@@ -126,6 +126,52 @@ def test_locking_one_of_two_coupled_fingers_or_nothing_is_a_problem():
     assert "\n" not in msg
 
 
+#: An arm joint and a gripper whose finger closes a loop, as xArm 7's and Robotiq 2F-85's do: the
+#: driver link carries the finger, and a connect constraint ties the finger to a spring link
+#: hinged on the gripper base; a weld ties a site on the finger to one on the driver link.
+FOUR_BAR = """<mujoco><worldbody><body name="base"><geom size=".1" mass="2"/>
+  <body name="link" pos="0 0 .2"><joint name="pan" axis="0 0 1"/><geom size=".05" mass="1"/>
+    <body name="gripper" pos="0 0 .2"><geom size=".03" mass=".5"/>
+      <body name="driver" pos="0 .03 .05"><joint name="driver_joint" axis="1 0 0"/><geom size=".01" mass=".05"/>
+        <site name="on_driver" pos="0 0 .01"/>
+        <body name="finger" pos="0 .03 .04"><joint name="finger_joint" axis="1 0 0"/><geom size=".01" mass=".05"/>
+          <site name="on_finger"/></body></body>
+      <body name="spring_link" pos="0 .02 .07"><joint name="spring_joint" axis="1 0 0"/>
+        <geom size=".01" mass=".02"/></body></body></body></body></worldbody>
+  <equality><connect body1="finger" body2="spring_link" anchor="0 .01 .01"/>
+    <weld site1="on_finger" site2="on_driver"/></equality>
+  <actuator><motor joint="pan"/></actuator></mujoco>"""
+
+
+def test_a_loop_closed_by_connect_and_weld_goes_when_every_joint_in_it_is_locked(tmp_path):
+    """A user locks a gripper's joints (xArm 7's six finger and knuckle joints): the connect and
+    weld constraints between the now welded bodies hold nothing and are removed, so the arm is an
+    agent; they stayed, and "equality constraints couple the agent's DOFs" named no way out."""
+    p = tmp_path / "four_bar.xml"
+    p.write_text(FOUR_BAR)
+    info = inspect_agent(p, adaptation=Adaptation(lock_joints=("driver_joint", "finger_joint", "spring_joint")))
+    assert info.dof == 1 and info.joint_names == ("pan",)
+    assert info.model.neq == 0
+    connect = [n for n in info.notes if n.startswith("removed the connect constraint between bodies 'finger' and "
+                                                     "'spring_link'")]
+    assert connect and "(finger_joint, driver_joint, spring_joint)" in connect[0]
+    assert any(n.startswith("removed the weld constraint between sites 'on_finger' and 'on_driver'") for n in info.notes)
+    model, layout, _ = build(p, 2, adaptation=Adaptation(lock_joints=("*_joint",)))
+    assert model.neq == 0 and model.nv == 2
+
+
+def test_a_loop_through_a_joint_left_free_still_couples_the_dofs(tmp_path):
+    """The spring link's joint left free: the connect still closes a loop through it (kept, and
+    reported); the weld's bodies are welded (finger and driver locked), so it goes."""
+    p = tmp_path / "four_bar.xml"
+    p.write_text(FOUR_BAR.replace('<motor joint="pan"/>', '<motor joint="pan"/><motor joint="spring_joint"/>'))
+    info = examine_agent(p, adaptation=Adaptation(lock_joints=("driver_joint", "finger_joint")))
+    assert info.model.neq == 1 and info.model.eq_type[0] == mujoco.mjtEq.mjEQ_CONNECT
+    assert any(p.startswith("equality constraints couple") for p in info.problems)
+    assert not any("connect constraint" in n for n in info.notes)
+    assert any("weld constraint" in n for n in info.notes)
+
+
 def test_cheetah_with_its_planar_root_locked_is_a_six_dof_agent():
     """dm_control's cheetah: rootx/rootz/rooty are unactuated slide/hinge joints of the torso;
     locking root* fixes the torso and leaves the six motorised leg joints."""

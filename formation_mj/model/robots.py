@@ -15,7 +15,9 @@ The edits, on a freshly parsed :class:`mujoco.MjSpec`:
   get a name derived from their body (the composed model looks joints up by name);
 * ``lock_joints``: the joints whose names match a glob pattern are removed, which welds their
   bodies to the parents where qpos0 has them; equality constraints, fixed tendons, actuators
-  and sensors that involve only locked joints go with them;
+  and sensors that involve only locked joints go with them, and so do connect and weld
+  constraints between two bodies that every joint between them being locked welds together
+  (a gripper's closed four-bar loop);
 * ``base = "fixed"``: the root body's free joint is removed (the body stays where qpos0 has it,
   relative to the agent's ``base_positions``);
 * ``actuators = "torque"``: every actuator that drives one joint and is not already a force
@@ -218,6 +220,9 @@ def _delete_joint_users(spec: mujoco.MjSpec, locked: set, out: Outcome) -> None:
             out.problems.append(f"tendon '{t.name}' couples locked joint(s) {', '.join(inside)} with "
                                 f"{', '.join(n for n in joints if n not in locked)}: lock all of them or none")
     for eq in list(spec.equalities):
+        if eq.type in _BODY_EQ:
+            _delete_welded_loop(spec, eq, locked, out)
+            continue
         if eq.type == mujoco.mjtEq.mjEQ_JOINT:
             objs, gone = [n for n in (eq.name1, eq.name2) if n], locked
         elif eq.type == mujoco.mjtEq.mjEQ_TENDON:
@@ -246,6 +251,53 @@ def _delete_joint_users(spec: mujoco.MjSpec, locked: set, out: Outcome) -> None:
                                                       and s.objname not in remaining):
             spec.delete(s)
             out.notes.append(f"removed sensor '{s.name or s.objname}' (it reads '{s.objname}', removed)")
+
+
+_BODY_EQ = (mujoco.mjtEq.mjEQ_CONNECT, mujoco.mjtEq.mjEQ_WELD)
+
+
+def _delete_welded_loop(spec: mujoco.MjSpec, eq, locked: set, out: Outcome) -> None:
+    """Removes a connect or weld constraint whose two bodies the locking welds together: every
+    joint between them in the body tree is locked (a gripper's four-bar loop, say), so the
+    constraint holds nothing any more. One that still spans a free joint is left to the check
+    of the compiled model (it couples the agent's DOFs)."""
+    between = _joints_between(spec, eq)
+    if not between or not set(between) <= locked:
+        return
+    kind = "connect" if eq.type == mujoco.mjtEq.mjEQ_CONNECT else "weld"
+    what = "sites" if eq.objtype == mujoco.mjtObj.mjOBJ_SITE else "bodies"
+    ends = " and ".join(f"'{n}'" for n in (eq.name1, eq.name2 or "world"))
+    spec.delete(eq)
+    out.notes.append(f"removed the {kind} constraint {f'{eq.name!r} ' if eq.name else ''}between {what} {ends}: "
+                     f"the joints between them are locked ({', '.join(between)}), so they are welded together")
+
+
+def _joints_between(spec: mujoco.MjSpec, eq) -> list | None:
+    """The names of the joints on the body-tree path between a connect/weld constraint's two
+    bodies (for sites, their bodies; no second name: the world), None when a name does not
+    resolve (the compiler reports it)."""
+    sites = eq.objtype == mujoco.mjtObj.mjOBJ_SITE
+    ends = []
+    for name in (eq.name1, eq.name2):
+        if not name or (name == "world" and not sites):
+            ends.append(spec.worldbody)
+            continue
+        element = spec.site(name) if sites else spec.body(name)
+        if element is None:
+            return None
+        ends.append(element.parent if sites else element)
+    chains = [_ancestry(b) for b in ends]
+    common = next(b for b in chains[0] if b in chains[1])
+    return [j.name for chain in chains for body in chain[:chain.index(common)] for j in body.joints]
+
+
+def _ancestry(body) -> list:
+    """``body``, its parent, ..., the world body."""
+    chain = []
+    while body is not None:
+        chain.append(body)
+        body = body.parent
+    return chain
 
 
 # ----------------------------------------------------------------------------- torque
