@@ -186,6 +186,26 @@ def test_cheetah_with_its_planar_root_locked_is_a_six_dof_agent():
                for n in info.compile_notes), info.compile_notes
 
 
+def test_a_dropped_keyframe_gives_its_pose_on_the_joints_the_agent_keeps(tmp_path):
+    """Menagerie's 'home' keyframes are the robots' sensible start (the Panda's qpos0 has joint4 at
+    0, outside its range [-3.07, -0.07]); dropped, the note gives each key's values on the DOFs
+    left after the free joint and the locked ones are removed, in the agent's DOF order, to paste
+    into initial_positions. A key with no qpos of the file's size has no values to give."""
+    p = tmp_path / "keyed.xml"
+    p.write_text('<mujoco><worldbody><body name="torso" pos="0 0 1"><freejoint name="root"/><geom size=".1"/>'
+                 '<body name="a"><joint name="j1" axis="0 0 1"/><geom size=".1"/>'
+                 '<body name="b"><joint name="ball" type="ball"/><joint name="j2" type="slide"/><geom size=".1"/>'
+                 '<body name="c"><joint name="finger"/><geom size=".1"/></body></body></body></body></worldbody>'
+                 '<actuator><motor joint="j1"/><motor joint="j2"/></actuator><keyframe>'
+                 '<key name="home" qpos="0 0 1 1 0 0 0  -1.2345678 1 0 0 0  0.25 0.04"/>'
+                 '<key name="push" ctrl="1 2"/></keyframe></mujoco>')
+    info = examine_agent(p, adaptation=Adaptation(base="fixed", lock_joints=("finger",)))
+    note = info.notes[0]
+    assert note.startswith("dropped 2 keyframe(s) 'home', 'push':"), info.notes
+    assert note.endswith("; on the agent's joints (j1, j2): 'home' = [-1.23457, 0.25]")
+    assert info.joint_names == ("j1", "ball", "j2")  # (the ball joint is a problem of its own)
+
+
 # ----------------------------------------------------------------------------- base
 def test_a_floating_base_is_a_problem_naming_its_body_until_fixed():
     info = examine_agent(FLOATING)

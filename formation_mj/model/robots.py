@@ -27,7 +27,8 @@ The edits, on a freshly parsed :class:`mujoco.MjSpec`:
   class, gains, biases, activation dynamics, ``inheritrange``) is reset; the actuator's own
   armature and damping are physical and kept;
 * whenever anything is edited, keyframes are dropped (their qpos and ctrl are sized for the
-  file as published; a scenario sets its own initial state).
+  file as published; a scenario sets its own initial state); the note gives each one's values
+  on the joints the agent keeps, for ``initial_positions``.
 """
 
 from __future__ import annotations
@@ -100,20 +101,47 @@ def adapt(spec: mujoco.MjSpec, path: Path, adaptation: Adaptation = AS_PUBLISHED
     _note_world_level(spec, out)
     if not adaptation.edits:
         return out
-    keys = list(spec.keys)
-    if keys:
-        names = ", ".join(f"'{k.name}'" if k.name else "(unnamed)" for k in keys)
-        for k in keys:
-            spec.delete(k)
-        out.notes.append(f"dropped {len(keys)} keyframe(s) {names}: their qpos/ctrl fit the file as published "
-                         "(the scenario's initial_positions set the state)")
+    keys, at = list(spec.keys), len(out.notes)
+    poses = _key_poses(spec, keys)
+    for k in keys:
+        spec.delete(k)
     if adaptation.base == "fixed":
         _fix_base(spec, out)
     if adaptation.lock_joints:
         _lock(spec, adaptation.lock_joints, out)
     if adaptation.actuators == "torque":
         _to_torque(spec, out)
+    if keys:  # (said first, with the poses on the joints the edits left)
+        out.notes.insert(at, _dropped_keys_note(keys, poses, spec))
     return out
+
+
+def _key_poses(spec: mujoco.MjSpec, keys) -> list:
+    """Per keyframe, {joint name: its qpos} for the slide and hinge joints, or None when the key
+    sets no qpos of the file's size."""
+    widths = {mujoco.mjtJoint.mjJNT_FREE: 7, mujoco.mjtJoint.mjJNT_BALL: 4}
+    where, adr = {}, 0
+    for j in spec.joints:  # (qpos order: the compiled model's joint order)
+        width = widths.get(j.type, 1)
+        if width == 1:
+            where[j.name] = adr
+        adr += width
+    return [{n: float(k.qpos[i]) for n, i in where.items()} if len(k.qpos) == adr else None for k in keys]
+
+
+def _dropped_keys_note(keys, poses, spec: mujoco.MjSpec) -> str:
+    """The note on dropped keyframes, with each one's pose on the joints the agent keeps (the
+    file's named poses, such as Menagerie's 'home', are the usual start: qpos0 may lie outside a
+    joint's range)."""
+    names = [f"'{k.name}'" if k.name else "(unnamed)" for k in keys]
+    note = (f"dropped {len(keys)} keyframe(s) {', '.join(names)}: their qpos/ctrl fit the file as published "
+            "(the scenario's initial_positions set the state)")
+    kept = [j.name for j in spec.joints if j.type in (mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE)]
+    shown = [f"{name} = [{', '.join(f'{pose[j]:.6g}' for j in kept)}]"
+             for name, pose in zip(names, poses) if pose is not None and kept]
+    if shown:
+        note += f"; on the agent's joints ({', '.join(kept)}): " + "; ".join(shown)
+    return note
 
 
 # ----------------------------------------------------------------------------- always
