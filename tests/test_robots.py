@@ -285,6 +285,22 @@ def _M0(path, adaptation):
     return M
 
 
+def test_the_colliding_geoms_counted_are_the_agents_not_the_files_floor_and_walls(tmp_path):
+    """A Menagerie scene.xml has a floor under <worldbody>, dm_control's reacher a floor, four
+    walls and two marker geoms: composition leaves them behind (a note says so), so the warning
+    counts the root body's geoms only (reacher said 10 where its arm has 3)."""
+    p = tmp_path / "scene.xml"
+    p.write_text('<mujoco><worldbody><geom name="floor" type="plane" size="1 1 .1"/><geom name="wall" size=".1"/>'
+                 '<body><joint name="j"/><geom size=".1"/><geom size=".1" contype="0" conaffinity="0"/>'
+                 '<body><joint name="k"/><geom size=".1"/></body></body></worldbody>'
+                 '<actuator><motor joint="j"/><motor joint="k"/></actuator></mujoco>')
+    info = inspect_agent(p)
+    assert any(w.startswith("2 geom(s) can collide") for w in info.warnings), info.warnings
+    assert any("2 geoms ('floor', 'wall')" in n for n in info.notes)
+    info = inspect_agent(_suite() / "reacher.xml")
+    assert any(w.startswith("3 geom(s) can collide") for w in info.warnings), info.warnings
+
+
 def test_largest_stable_gain_is_the_rk4_real_axis_bound():
     """Critically damped, the error dynamics' double root is -sqrt(kp); RK4's stability interval
     on the negative real axis ends at -2.785293563... (the real root of 1 + x + x^2/2 + x^3/6 +

@@ -642,7 +642,8 @@ def _warnings(model, names) -> list:
                    "inside the ranges)")
     if model.ntendon and model.tendon_limited.any():
         out.append("tendon limits: constraint forces no law models")
-    colliding = np.flatnonzero((model.geom_contype != 0) | (model.geom_conaffinity != 0))
+    colliding = np.flatnonzero(((model.geom_contype != 0) | (model.geom_conaffinity != 0))
+                               & (model.geom_bodyid != 0))  # (the world's geoms, a floor, are not attached)
     if colliding.size:
         out.append(f"{colliding.size} geom(s) can collide (contype/conaffinity): only with sim.contacts = true "
                    "(off by default), and then contacts between links, agents and the floor are forces no law models")
