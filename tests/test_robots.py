@@ -261,6 +261,22 @@ def test_info_lists_every_problem_at_once(capsys):
     assert len(cap.err.strip().splitlines()) == 1
 
 
+def test_info_names_the_actuators_it_cannot_use_rather_than_saying_there_are_none(capsys):
+    """A Panda or UR5e as published: seven position servos on its joints and a tendon actuator.
+    info said "actuators: none on joints", beside problems about those very actuators; it names
+    each and what it drives, and after the adaptation only the one left unusable."""
+    assert main(["info", str(SERVO_ARM)]) == 2
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  actuators:"))
+    assert line == ("  actuators: none usable as they are (see the problems): pan -> shoulder_pan, lift -> shoulder_lift, "
+                    "elbow_servo -> elbow, gripper -> tendon 'grip'")
+    assert main(["info", str(SERVO_ARM), "--actuators", "torque"]) == 2
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  actuators:"))
+    assert line.startswith("  actuators: pan -> shoulder_pan (force/ctrl 1), ")
+    assert line.endswith("; not usable as they are (see the problems): gripper -> tendon 'grip'")
+    assert main(["info", str(QUADROTOR), "--base", "fixed"]) == 2
+    assert "  actuators: none usable as they are (see the problems): thrust1 -> site 'rotor1', " in capsys.readouterr().out
+
+
 def test_info_shows_changes_ranges_passive_terms_inertia_gains_and_warnings(capsys):
     assert main(["info", str(SERVO_ARM), "--actuators", "torque", "--lock", "finger_*", "--timestep", "0.002"]) == 0
     out = capsys.readouterr().out

@@ -105,6 +105,8 @@ class AgentInfo:
     #: what MuJoCo's compiler warned of (Python UserWarnings, e.g. a deprecated compiler
     #: attribute), one line each (:func:`compile_notes`): ``info`` and ``run`` print them as notes
     compile_notes: tuple[str, ...] = ()
+    #: the compiled file's indices of ``actuator_names`` (its other actuators are not usable as they are)
+    actuator_ids: tuple[int, ...] = ()
     #: the compiled agent file, for the inertia at qpos0 (computed when first asked for: a
     #: build needs neither, and the MjData it takes costs the bindings ~1.5 ms)
     model: object = dataclasses.field(default=None, repr=False, compare=False)
@@ -158,9 +160,7 @@ class AgentInfo:
         lines += [
             "  bodies: " + ", ".join(f"{n} {mass:.6g} kg" for n, mass in zip(self.body_names, self.body_masses)),
             f"  total mass: {self.total_mass:.6g} kg",
-            "  actuators: " + (", ".join(
-                f"{a or '(unnamed)'} -> {(self.dof_labels or self.joint_names)[d]} (force/ctrl {self.ctrl_gain[d]:.6g})"
-                for a, d in zip(self.actuator_names, self.act_dof)) or "none on joints"),
+            "  actuators: " + self._actuator_text(),
             f"  inertia: {inertia}",
         ]
         lines += self._gain_lines(timestep, integrator)
@@ -180,6 +180,20 @@ class AgentInfo:
             lines.append(f"  usable: under-actuated ({_count(self.n_act, 'actuator')}, {_count(self.dof, 'DOF')}): "
                          "only with controllers that handle it (lawton)")
         return "\n".join(lines)
+
+    def _actuator_text(self) -> str:
+        """The force actuators on joints, then the file's other actuators (servos, tendon or site
+        actuators: the problems say why each is not usable) by name and what they drive."""
+        usable = ", ".join(
+            f"{a or '(unnamed)'} -> {(self.dof_labels or self.joint_names)[d]} (force/ctrl {self.ctrl_gain[d]:.6g})"
+            for a, d in zip(self.actuator_names, self.act_dof))
+        model = self.model
+        if model is None or model.nu == len(self.actuator_ids):
+            return usable or "none"
+        others = ", ".join(_actuator_target(model, a) for a in range(model.nu) if a not in self.actuator_ids)
+        if not usable:
+            return f"none usable as they are (see the problems): {others}"
+        return f"{usable}; not usable as they are (see the problems): {others}"
 
     def _inertia_text(self) -> str:
         if self.constant_inertia:
@@ -696,6 +710,7 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
         joint_names=tuple(_name(model, _JOINT, j) for j in range(model.njnt)),
         joint_types=tuple(types),
         actuator_names=tuple(_name(model, _ACTUATOR, a) for a in good),
+        actuator_ids=tuple(int(a) for a in good),
         act_dof=act_dof,
         ctrl_gain=ctrl_gain,
         body_names=tuple(_name(model, _BODY, b) for b in bodies),
@@ -731,6 +746,20 @@ def _joints_without_actuator(model: mujoco.MjModel) -> list[str]:
               if int(model.actuator_trntype[a]) in _JOINT_TRN}
     return [f"'{_name(model, _JOINT, j)}'" if _name(model, _JOINT, j) else f"#{j} (unnamed)"
             for j in range(model.njnt) if _JOINT_KINDS[int(model.jnt_type[j])].scalar and j not in driven]
+
+
+def _actuator_target(model: mujoco.MjModel, a: int) -> str:
+    """'NAME -> what it drives' (a joint by name, else the transmission's kind and target)."""
+    label = _name(model, _ACTUATOR, a) or f"#{a}"
+    trn, target = int(model.actuator_trntype[a]), int(model.actuator_trnid[a, 0])
+    if trn in _JOINT_TRN:
+        return f"{label} -> {_name(model, _JOINT, target)}"
+    kind = {int(mujoco.mjtTrn.mjTRN_TENDON): (mujoco.mjtObj.mjOBJ_TENDON, "tendon"),
+            int(mujoco.mjtTrn.mjTRN_SITE): (mujoco.mjtObj.mjOBJ_SITE, "site"),
+            int(mujoco.mjtTrn.mjTRN_BODY): (mujoco.mjtObj.mjOBJ_BODY, "body")}.get(trn)
+    if kind is None or target < 0:
+        return f"{label} -> {transmission_name(trn)}"
+    return f"{label} -> {kind[1]} '{_name(model, kind[0], target)}'"
 
 
 def _name(model: mujoco.MjModel, kind, i) -> str:
