@@ -74,6 +74,20 @@ def test_a_motor_already_on_a_joint_is_kept_and_its_torque_limit_shown():
     assert any(n.startswith("not attached") and "1 geom ('floor')" in n for n in info.notes)
 
 
+def test_force_limits_never_raise_the_files_own_limits():
+    """agents.force_limits set every ctrlrange to +-limit / gear, replacing the file's: 200 N m on
+    a Panda lifted its published 12 N m wrist limits, and 1 N m on dm_control's reacher (motors
+    of +-1 ctrl x gear 0.05) gave 20 times its torque. The tighter of the two is kept."""
+    limits = np.array([[50.0, 50.0, 50.0], [30.0, 30.0, 30.0]])
+    model, layout, info = build(SERVO_ARM, 2, adaptation=ARM_AS_AGENT, force_limits=limits)
+    # the adapted file: pan +-60 (its forcerange), lift +-40 (its joint's actuatorfrcrange), elbow unlimited
+    np.testing.assert_array_equal(model.actuator_ctrlrange[layout.act_adr[0]], [[-50, 50], [-40, 40], [-50, 50]])
+    np.testing.assert_array_equal(model.actuator_ctrlrange[layout.act_adr[1]], [[-30, 30], [-30, 30], [-30, 30]])
+    model, layout, info = build(_suite() / "reacher.xml", 2, force_limits=np.array([[1.0, 0.01], [1.0, 0.01]]))
+    for i in range(2):  # ctrl +-1 is 0.05 N m: kept; 0.01 N m is ctrl +-0.2
+        np.testing.assert_allclose(model.actuator_ctrlrange[layout.act_adr[i]], [[-1, 1], [-0.2, 0.2]], rtol=1e-15)
+
+
 def test_masses_scale_an_adapted_agent():
     model, layout, info = build(SERVO_ARM, 2, masses=[5.0, 8.0], adaptation=ARM_AS_AGENT)
     for i, mass in enumerate((5.0, 8.0)):

@@ -448,12 +448,14 @@ def _attach_group(spec: mujoco.MjSpec, group: mujoco.MjSpec) -> None:
 
 def _limit_forces(actuators: list, info: AgentInfo, limits: np.ndarray) -> None:
     """Actuator ctrlrange (one agent's actuators, file order) such that the joint force of each
-    DOF stays within +-limits (m,)."""
+    DOF stays within +-limits (m,), and within the file's own ctrlrange where that is tighter (a
+    published robot's torque limits, e.g. the Panda's 12 N m on joints 5-7, are never raised)."""
     for k, act in enumerate(actuators):
         dof = info.act_dof[k]
         bound = float(limits[dof]) / abs(float(info.ctrl_gain[dof]))
+        own = info.ctrlrange[k] if info.ctrlrange is not None else (-np.inf, np.inf)
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = [-bound, bound]
+        act.ctrlrange = [max(-bound, float(own[0])), min(bound, float(own[1]))]
 
 
 def _explicit_inertials(root: mujoco.MjsBody, compiled: mujoco.MjModel) -> tuple:
