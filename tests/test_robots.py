@@ -138,6 +138,9 @@ def test_locking_one_of_two_coupled_fingers_or_nothing_is_a_problem():
     assert "tendon 'grip' couples locked joint(s) finger_left with finger_right" in msg
     assert "equality constraint between finger_left and finger_right couples locked finger_left" in msg
     assert "\n" not in msg
+    # the tendon still names the removed finger_left: MuJoCo's "joint 'finger_left' not found in
+    # tendon 0" only echoes the problems above, so it is not appended to them
+    assert "does not compile" not in msg and "not found" not in msg
 
 
 #: An arm joint and a gripper whose finger closes a loop, as xArm 7's and Robotiq 2F-85's do: the

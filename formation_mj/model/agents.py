@@ -511,8 +511,8 @@ def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation,
         model = compile_spec(spec, notes=compiled_notes)
     except Exception as exc:
         reason = f"does not compile: {_first_line(exc)}"
-        if outcome.problems:
-            reason = "; ".join(outcome.problems) + "; " + reason
+        if outcome.problems:  # (a problem that left a removed joint named: its echo is not repeated)
+            reason = "; ".join(outcome.problems) + ("" if outcome.dangling else "; " + reason)
         raise ModelError(path, reason) from None
     info = _check_model(model, path, underactuated, problems=list(outcome.problems), renamed=outcome.renamed)
     return dataclasses.replace(info, ignored_options=option_settings(spec), adaptation=adaptation,

@@ -91,6 +91,9 @@ class Outcome:
     notes: list = dataclasses.field(default_factory=list)
     problems: list = dataclasses.field(default_factory=list)
     renamed: set = dataclasses.field(default_factory=set)  # joints unnamed in the file, by the name given
+    #: a tendon or equality couples a removed joint with a kept one (a problem): it still names the
+    #: removed joint, so the compile error that follows ("joint ... not found") is only its echo
+    dangling: bool = False
 
 
 def adapt(spec: mujoco.MjSpec, path: Path, adaptation: Adaptation = AS_PUBLISHED) -> Outcome:
@@ -245,6 +248,7 @@ def _delete_joint_users(spec: mujoco.MjSpec, locked: set, out: Outcome) -> None:
             spec.delete(t)
             out.notes.append(f"removed tendon '{t.name}' (only locked joints: {', '.join(joints)})")
         elif inside:
+            out.dangling = True
             out.problems.append(f"tendon '{t.name}' couples locked joint(s) {', '.join(inside)} with "
                                 f"{', '.join(n for n in joints if n not in locked)}: lock all of them or none")
     for eq in list(spec.equalities):
@@ -263,6 +267,7 @@ def _delete_joint_users(spec: mujoco.MjSpec, locked: set, out: Outcome) -> None:
             spec.delete(eq)
             out.notes.append(f"removed equality constraint {label} (only locked joints)")
         elif inside:
+            out.dangling = True
             out.problems.append(f"equality constraint {label} couples locked {', '.join(inside)} with "
                                 f"{', '.join(n for n in objs if n not in gone)}: lock all of them or none")
     for a in list(spec.actuators):
