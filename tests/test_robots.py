@@ -268,14 +268,38 @@ def test_meshes_textures_assetdir_and_includes_resolve_against_the_files_folder(
 
 # ----------------------------------------------------------------------------- info
 def test_info_lists_every_problem_at_once(capsys):
+    """Every problem, the servos of one kind in one line: a Panda as published repeated "actuator
+    'actuatorN' has a bias (position/velocity servo); use a motor (or set ...)" seven times, a
+    1300-character error line."""
     assert main(["info", str(SERVO_ARM)]) == 2
     cap = capsys.readouterr()
-    for problem in ("equality constraints couple", "actuator 'pan' has a bias", "actuator 'lift' has a bias",
-                    "actuator 'elbow_servo' has a bias", "actuator 'gripper' does not act on a joint (it drives a "
-                    "tendon)", "not fully actuated: 5 DOFs but 4 actuators"):
+    for problem in ("equality constraints couple", "actuators 'pan', 'lift', 'elbow_servo' have a bias "
+                    "(position/velocity servos); use motors (or set agents.actuators = \"torque\"",
+                    "actuator 'gripper' does not act on a joint (it drives a tendon)",
+                    "not fully actuated: 5 DOFs but 4 actuators"):
         assert problem in cap.out and problem in cap.err
-    assert "usable: no (6 problems)" in cap.out
+    assert "usable: no (4 problems)" in cap.out
+    assert cap.err.count("has a bias") + cap.err.count("have a bias") == 1
     assert len(cap.err.strip().splitlines()) == 1
+
+
+def test_actuators_of_one_kind_of_problem_are_one_line_each_kind(tmp_path):
+    """The shadow hand's four tendon actuators, a servo and two actuators with activation dynamics:
+    one line per kind, each naming its actuators in file order, at the place of the first."""
+    p = tmp_path / "hand.xml"
+    p.write_text('<mujoco><worldbody><body><joint name="a"/><geom size=".1"/><body><joint name="b"/><geom size=".1"/>'
+                 '<body><joint name="c"/><geom size=".1"/></body></body></body></worldbody>'
+                 '<tendon><fixed name="t"><joint joint="a" coef="1"/><joint joint="b" coef="1"/></fixed></tendon>'
+                 '<actuator><intvelocity name="i1" joint="a" kp="1" actrange="-1 1"/><motor name="m1" tendon="t"/>'
+                 '<position name="p" joint="b" kp="1"/><intvelocity name="i2" joint="c" kp="1" actrange="-1 1"/>'
+                 '<motor name="m2" tendon="t"/></actuator></mujoco>')
+    problems = examine_agent(p).problems
+    assert problems[:3] == (
+        "actuators 'i1', 'i2' have activation dynamics; use force actuators (motors) (or set agents.actuators = "
+        "\"torque\"; info: --actuators torque)",
+        "actuators 'm1', 'm2' do not act on a joint (each drives a tendon); each actuator must drive one DOF",
+        "actuator 'p' has a bias (position/velocity servo); use a motor (or set agents.actuators = \"torque\"; "
+        "info: --actuators torque)")
 
 
 def test_info_names_the_actuators_it_cannot_use_rather_than_saying_there_are_none(capsys):

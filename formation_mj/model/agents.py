@@ -573,24 +573,23 @@ def _check_actuators(model, problems):
     """(act_dof, ctrl_gain, joint-driving actuator indices) and the problems of each actuator."""
     m = model.nv
     act_dof, ctrl_gain, seen, good, wrench = [], np.zeros(m), {}, [], []
+    kinds = {}  # actuators of one kind of problem, said in one line where the first of them was
     for a in range(model.nu):
         label = _name(model, _ACTUATOR, a) or f"#{a}"
         trn = int(model.actuator_trntype[a])
         if trn not in _JOINT_TRN:
-            problems.append(f"actuator '{label}' does not act on a joint (it drives {transmission_name(trn)}); each "
-                            "actuator must drive one DOF")
+            _of_kind(kinds, problems, ("transmission", trn), label)
             if trn in _WRENCH_TRN:
                 wrench.append(label)
             continue
-        hint = " (or set agents.actuators = \"torque\"; info: --actuators torque)"
         if int(model.actuator_dyntype[a]) != _DYN_NONE:
-            problems.append(f"actuator '{label}' has activation dynamics; use a force actuator (motor){hint}")
+            _of_kind(kinds, problems, ("dynamics",), label)
             continue
         if int(model.actuator_gaintype[a]) != _GAIN_FIXED:
-            problems.append(f"actuator '{label}' has a non-fixed gain; use a force actuator (motor){hint}")
+            _of_kind(kinds, problems, ("gain",), label)
             continue
         if int(model.actuator_biastype[a]) != _BIAS_NONE and np.any(model.actuator_biasprm[a]):
-            problems.append(f"actuator '{label}' has a bias (position/velocity servo); use a motor{hint}")
+            _of_kind(kinds, problems, ("bias",), label)
             continue
         with np.errstate(over="ignore"):  # (an overflow is reported below, not warned about)
             gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
@@ -612,10 +611,37 @@ def _check_actuators(model, problems):
         act_dof.append(dof)
         ctrl_gain[dof] = gain
         good.append(a)
+    for kind, (at, labels) in kinds.items():
+        problems[at] = _kind_problem(kind, labels)
     if wrench:
         problems.append(f"this robot is driven by site or body wrenches ({', '.join(wrench)}), as quadrotors and "
                         "thrusters are: such a robot cannot be an agent for the joint-space laws")
     return np.array(act_dof, dtype=int), ctrl_gain, good
+
+
+def _of_kind(kinds: dict, problems: list, kind: tuple, label: str) -> None:
+    """Counts actuator ``label`` under ``kind``; the first of a kind holds its place in ``problems``."""
+    if kind not in kinds:
+        kinds[kind] = (len(problems), [])
+        problems.append(None)
+    kinds[kind][1].append(label)
+
+
+def _kind_problem(kind: tuple, labels: list) -> str:
+    """One line for every actuator of one kind of problem (a Panda's seven position servos)."""
+    one = len(labels) == 1
+    who = f"actuator '{labels[0]}'" if one else "actuators " + ", ".join(f"'{x}'" for x in labels)
+    hint = " (or set agents.actuators = \"torque\"; info: --actuators torque)"
+    if kind[0] == "transmission":
+        drives = transmission_name(kind[1])
+        return (f"{who} does not act on a joint (it drives {drives}); each actuator must drive one DOF" if one else
+                f"{who} do not act on a joint (each drives {drives}); each actuator must drive one DOF")
+    if kind[0] == "bias":
+        return (f"{who} has a bias (position/velocity servo); use a motor{hint}" if one else
+                f"{who} have a bias (position/velocity servos); use motors{hint}")
+    what = "activation dynamics" if kind[0] == "dynamics" else "a non-fixed gain"
+    return (f"{who} has {what}; use a force actuator (motor){hint}" if one else
+            f"{who} have {what}; use force actuators (motors){hint}")
 
 
 def _unlimited(m: int) -> np.ndarray:
