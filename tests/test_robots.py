@@ -189,6 +189,21 @@ def test_a_loop_through_a_joint_left_free_still_couples_the_dofs(tmp_path):
     assert any("weld constraint" in n for n in info.notes)
 
 
+def test_the_equality_problem_names_each_constraint_and_the_joints_of_its_loop(tmp_path):
+    """Cassie with its passive joints locked stays unusable: each shin's loops close through the
+    knee and foot, motorised joints no lock may take. The problem said only "equality constraints
+    couple the agent's DOFs ... (lock the coupled joints)"; it names each constraint, and for a
+    connect or weld the joints of its loop (the ones to lock, all of them, for it to go)."""
+    p = tmp_path / "four_bar.xml"
+    p.write_text(FOUR_BAR)
+    problem = next(x for x in examine_agent(p).problems if x.startswith("equality constraints"))
+    assert problem.startswith("equality constraints couple the agent's DOFs (connect of bodies 'finger' and "
+                              "'spring_link' (a loop through finger_joint, driver_joint, spring_joint); weld of bodies "
+                              "'finger' and 'driver' (a loop through finger_joint)); ")
+    problem = next(x for x in examine_agent(SERVO_ARM).problems if x.startswith("equality constraints"))
+    assert "(joints finger_left and finger_right)" in problem
+
+
 def test_cheetah_with_its_planar_root_locked_is_a_six_dof_agent():
     """dm_control's cheetah: rootx/rootz/rooty are unactuated slide/hinge joints of the torso;
     locking root* fixes the torso and leaves the six motorised leg joints."""

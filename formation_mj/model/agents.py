@@ -698,8 +698,8 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     types = _check_joints(model, problems, renamed)
     m = model.nv
     if model.neq:
-        problems.append("equality constraints couple the agent's DOFs; an agent must be fully actuated "
-                        "and unconstrained (lock the coupled joints with agents.lock_joints)")
+        problems.append(f"equality constraints couple the agent's DOFs ({'; '.join(_equalities(model))}); an agent "
+                        "must be fully actuated and unconstrained (lock the coupled joints with agents.lock_joints)")
     act_dof, ctrl_gain, good = _check_actuators(model, problems)
     if model.njnt and model.nu != m and not (underactuated and 1 <= model.nu < m):
         bare = _joints_without_actuator(model)
@@ -758,6 +758,49 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
 
 
 _JOINT, _ACTUATOR, _BODY = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY
+
+
+_EQ_KINDS = {int(mujoco.mjtEq.mjEQ_CONNECT): "connect", int(mujoco.mjtEq.mjEQ_WELD): "weld",
+             int(mujoco.mjtEq.mjEQ_JOINT): "joint", int(mujoco.mjtEq.mjEQ_TENDON): "tendon"}
+
+
+def _equalities(model: mujoco.MjModel) -> list[str]:
+    """Each equality constraint in words, with the joints it couples: a connect or weld by its
+    bodies and the joints between them in the tree (the ones to lock, all of them, for it to go)."""
+    out = []
+    for e in range(model.neq):
+        kind = _EQ_KINDS.get(int(model.eq_type[e]), "flex or distance")
+        name = _name(model, mujoco.mjtObj.mjOBJ_EQUALITY, e)
+        label = f"'{name}': " if name else ""
+        ids, objtype = (int(model.eq_obj1id[e]), int(model.eq_obj2id[e])), int(model.eq_objtype[e])
+        if kind in ("joint", "tendon"):
+            of = _JOINT if kind == "joint" else mujoco.mjtObj.mjOBJ_TENDON
+            names = [_name(model, of, i) for i in ids if i >= 0]
+            out.append(f"{label}{kind}s {' and '.join(names)}" if len(names) == 2 else f"{label}{kind} {names[0]} fixed")
+        elif kind in ("connect", "weld"):
+            bodies = [max(i, 0) if objtype != int(mujoco.mjtObj.mjOBJ_SITE) else int(model.site_bodyid[i])
+                      for i in ids]
+            ends = " and ".join(f"'{_name(model, _BODY, b) or 'world'}'" for b in bodies)
+            through = _joints_between(model, *bodies)
+            out.append(f"{label}{kind} of bodies {ends}" + (f" (a loop through {', '.join(through)})" if through else ""))
+        else:
+            out.append(f"{label}{kind}")
+    return out
+
+
+def _joints_between(model: mujoco.MjModel, a: int, b: int) -> list[str]:
+    """The joints on the body-tree path between bodies a and b, in the order the path meets them."""
+    def chain(body):
+        up = [body]
+        while body:
+            body = int(model.body_parentid[body])
+            up.append(body)
+        return up
+    ca, cb = chain(a), chain(b)
+    common = next(x for x in ca if x in cb)
+    path = ca[:ca.index(common)] + cb[:cb.index(common)]
+    return [_name(model, _JOINT, j) for body in path
+            for j in range(model.body_jntadr[body], model.body_jntadr[body] + model.body_jntnum[body])]
 
 
 def _count(n: int, noun: str) -> str:
