@@ -291,3 +291,28 @@ def test_the_desired_discs_look_as_the_readme_says(short_video):
     assert r > 220 and g > 0.8 * r and b < 0.35 * r, (r, g, b)  # yellow, as rendered (not 255, 140, 25)
     text = " ".join((ROOT / "README.md").read_text().split())
     assert "the desired positions as yellow discs under the agents (RGBA 1, 0.55, 0.1: orange, rendered yellow" in text
+
+
+def test_frames_draw_the_floor_and_a_robots_visual_geoms_not_its_collision_geoms(tmp_path):
+    """Menagerie files keep collision meshes in geom group 3 beside the visual ones in group 2;
+    the video turned group 3 on to show the floor, so three Pandas were drawn with their
+    collision hulls over the visual meshes. The floor has a group of its own now."""
+    import mujoco
+
+    from formation_mj.model.builder import build
+    from formation_mj.sinks.video import scene_option
+
+    p = tmp_path / "robot.xml"
+    p.write_text('<mujoco><worldbody><body name="link"><joint name="j" type="slide"/>'
+                 '<geom name="visual" size=".1" group="2" contype="0" conaffinity="0"/>'
+                 '<geom name="collision" type="box" size=".1 .1 .1" group="3"/></body></worldbody>'
+                 '<actuator><motor joint="j"/></actuator></mujoco>')
+    model, _, _ = build(p, 2)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    scene = mujoco.MjvScene(model, maxgeom=100)
+    mujoco.mjv_updateScene(model, data, scene_option(mujoco), None, mujoco.MjvCamera(),
+                           mujoco.mjtCatBit.mjCAT_ALL, scene)
+    drawn = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, scene.geoms[k].objid) for k in range(scene.ngeom)
+             if scene.geoms[k].objtype == mujoco.mjtObj.mjOBJ_GEOM}
+    assert drawn == {"floor", "agent0/visual", "agent1/visual"}

@@ -41,6 +41,11 @@ INTEGRATORS = {
     "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
 }
 
+#: The geom group of the world's floor: hidden under MuJoCo's default visual options, and not
+#: group 3, where published robot files (Menagerie, the bundled diff_drive) keep their
+#: collision-only geoms, which the video must not draw for showing the floor.
+FLOOR_GROUP = 5
+
 
 def agent_prefix(i: int) -> str:
     """The name prefix of agent ``i`` in the composed model."""
@@ -203,7 +208,7 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
     floor.rgba = [0.85, 0.87, 0.9, 1]
     floor.contype = 1 if world.floor else 0
     floor.conaffinity = 1 if world.floor else 0
-    floor.group = 3
+    floor.group = FLOOR_GROUP
     light = spec.worldbody.add_light()
     light.name = "sun"
     light.pos = [0, 0, 50]

@@ -175,8 +175,7 @@ def write_video(path, scenario, plant, result) -> int:
         camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         camera.azimuth = AZIMUTH
         camera.elevation = elevation
-        option = mujoco.MjvOption()
-        option.geomgroup[3] = 1  # the builder's visual-only floor
+        option = scene_option(mujoco)
         frame = np.empty((height, width, 3), dtype=np.uint8)
         floor = _floor_geom(mujoco, model)
         writer = _open_writer(path, fps)
@@ -303,6 +302,16 @@ def _grid_spacing(distance: float) -> float:
         if base * f >= raw:
             return base * f
     return base * 10.0
+
+
+def scene_option(mujoco):
+    """The frames' visual options: MuJoCo's default geom groups (0-2: a published robot's visual
+    geoms; group 3, its collision meshes, stays hidden) and the builder's floor."""
+    from ..model.builder import FLOOR_GROUP
+
+    option = mujoco.MjvOption()
+    option.geomgroup[FLOOR_GROUP] = 1
+    return option
 
 
 def _floor_geom(mujoco, model) -> int:
