@@ -480,6 +480,33 @@ def test_the_estimate_model_is_adapted_as_the_agents_are():
     assert build_estimate(sc).layout.m == 3
 
 
+def test_an_estimate_file_without_the_locked_joints_is_the_estimate_of_one_with_them(tmp_path):
+    """A Panda's estimate without its hand (Menagerie's panda_nohand.xml beside panda.xml): the
+    agents' lock_joints = ["finger_*"] applied to it matched nothing, an error, so a model that
+    leaves out the hand could not be the controller's. There it is a note; the estimate's joints
+    must still match the agents' (checked)."""
+    arm = "".join(f'<body name="l{k}" pos="0 0 .3"><joint name="{j}" axis="{ax}"/><geom size=".04" mass="2"/>'
+                  for k, (j, ax) in enumerate([("shoulder_pan", "0 0 1"), ("shoulder_lift", "0 1 0"),
+                                               ("elbow", "0 1 0")]))
+    p = tmp_path / "arm_nohand.xml"
+    p.write_text(f'<mujoco><worldbody><body name="base"><geom size=".1" mass="4"/>{arm}{"</body>" * 4}</worldbody>'
+                 '<actuator><motor joint="shoulder_pan"/><motor joint="shoulder_lift"/><motor joint="elbow"/>'
+                 '</actuator></mujoco>')
+    d = _arm_scenario()
+    d["estimate"] = {"model": str(p)}
+    sc = formation_mj.scenario_from_dict(d)
+    from formation_mj.simulation.runner import build_estimate
+
+    assert build_estimate(sc).layout.m == 3
+    info = inspect_agent(p, adaptation=sc.agents.adaptation.for_estimate())
+    assert "lock_joints pattern 'finger_*' matches no joint (joints: shoulder_pan, shoulder_lift, elbow)" in info.notes
+    with pytest.raises(ModelError, match="matches no joint"):  # (the agents' own file: still an error)
+        inspect_agent(p, adaptation=sc.agents.adaptation)
+    d["estimate"] = {"model": str(_suite() / "reacher.xml")}
+    with pytest.raises(ScenarioError, match="do not match the agent's"):
+        formation_mj.scenario_from_dict(d)
+
+
 def test_world_options_reach_an_adapted_agent():
     model, _, _ = build(SERVO_ARM, 2, adaptation=ARM_AS_AGENT, world=World(timestep=0.004, integrator="Euler"))
     assert model.opt.timestep == 0.004 and model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER

@@ -63,6 +63,9 @@ class Adaptation:
     actuators: str = "as_is"
     lock_joints: tuple[str, ...] = ()
     base: str = "as_is"
+    #: a ``lock_joints`` pattern may match no joint (a note, not a problem): an estimate model's
+    #: file may lack the joints the agents' file locks (a Panda without its hand)
+    unmatched_ok: bool = False
 
     def __post_init__(self):
         if self.actuators not in ACTUATOR_MODES:
@@ -74,7 +77,12 @@ class Adaptation:
     @property
     def edits(self) -> bool:
         """True when the file is edited beyond path resolution and joint naming."""
-        return self != AS_PUBLISHED
+        return (self.actuators, self.lock_joints, self.base) != ("as_is", (), "as_is")
+
+    def for_estimate(self) -> "Adaptation":
+        """The adaptation of an ``estimate.model`` file: the agents', its lock patterns allowed to
+        match nothing (the estimate's joints must still match the agents', which is checked)."""
+        return dataclasses.replace(self, unmatched_ok=True)
 
     def resolved(self) -> dict:
         """The scenario keys that say this adaptation (for the run's JSON)."""
@@ -111,7 +119,7 @@ def adapt(spec: mujoco.MjSpec, path: Path, adaptation: Adaptation = AS_PUBLISHED
     if adaptation.base == "fixed":
         _fix_base(spec, out)
     if adaptation.lock_joints:
-        _lock(spec, adaptation.lock_joints, out)
+        _lock(spec, adaptation.lock_joints, out, unmatched_ok=adaptation.unmatched_ok)
     if adaptation.actuators == "torque":
         _to_torque(spec, out)
     if keys:  # (said first, with the poses on the joints the edits left)
@@ -217,13 +225,14 @@ def _fix_base(spec: mujoco.MjSpec, out: Outcome) -> None:
 
 
 # ----------------------------------------------------------------------------- locking
-def _lock(spec: mujoco.MjSpec, patterns, out: Outcome) -> None:
+def _lock(spec: mujoco.MjSpec, patterns, out: Outcome, *, unmatched_ok: bool = False) -> None:
     names = [j.name for j in spec.joints]
     locked = set()
     for pat in patterns:
         hit = [n for n in names if fnmatch.fnmatchcase(n, pat)]
         if not hit:
-            out.problems.append(f"lock_joints pattern '{pat}' matches no joint (joints: {', '.join(names)})")
+            (out.notes if unmatched_ok else out.problems).append(
+                f"lock_joints pattern '{pat}' matches no joint (joints: {', '.join(names)})")
         locked.update(hit)
     if not locked:
         return

@@ -829,7 +829,7 @@ def scenario_from_dict(data: dict, *, source=None, base_dir=None) -> Scenario:
         est_name = ce.string(et, "model")
         est_model = resolve_agent_path(est_name, base_dir)
         try:
-            est_info = inspect_agent(est_model, underactuated=underactuated, adaptation=adaptation)
+            est_info = inspect_agent(est_model, underactuated=underactuated, adaptation=adaptation.for_estimate())
         except ModelError as exc:
             if not est_model.exists():
                 ce.fail("model", f"{exc}{not_found_hint(est_name)}")

@@ -98,8 +98,9 @@ def build_estimate(scenario: Scenario) -> ModelTerms | None:
     a = scenario.agents
     path = est.model if est.model is not None else a.model
     masses = est.masses if est.masses is not None else (a.masses if est.model is None else None)
+    adaptation = a.adaptation if est.model is None else a.adaptation.for_estimate()
     model, layout, _ = build(path, a.count, masses=masses, world=world_of(scenario),
-                             underactuated=_underactuated(scenario), adaptation=a.adaptation)
+                             underactuated=_underactuated(scenario), adaptation=adaptation)
     return ModelTerms(model, layout)
 
 
