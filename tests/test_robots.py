@@ -373,6 +373,24 @@ def test_the_colliding_geoms_counted_are_the_agents_not_the_files_floor_and_wall
     assert any(w.startswith("3 geom(s) can collide") for w in info.warnings), info.warnings
 
 
+def test_a_file_in_degrees_is_said_to_be_so_with_a_range_both_ways(tmp_path):
+    """dm_control's files keep MuJoCo's default angle="degree" (reacher's wrist: range="-160 160"),
+    while info's table, initial_positions and the references are radians: a user reading the
+    file wrote degrees. info says so once, with the first limited hinge's range both ways; a file
+    in radians, or one with no limited hinge, has no such note."""
+    body = '<worldbody><body><joint name="{}" range="-90 45"/><geom size=".1"/></body></worldbody>'
+    p = tmp_path / "deg.xml"
+    p.write_text(f'<mujoco>{body.format("elbow")}<actuator><motor joint="elbow"/></actuator></mujoco>')
+    info = inspect_agent(p)
+    np.testing.assert_allclose(info.joint_ranges, [[-np.pi / 2, np.pi / 4]])
+    assert ("the file writes angles in degrees (<compiler angle=\"degree\">, MuJoCo's default): joint 'elbow' "
+            "range [-90, 45] there is [-1.571, 0.7854] rad; initial_positions") in " ".join(info.notes)
+    p.write_text(f'<mujoco><compiler angle="radian"/>{body.format("elbow")}<actuator><motor joint="elbow"/>'
+                 '</actuator></mujoco>')
+    assert not any("degrees" in n for n in inspect_agent(p).notes)
+    assert not any("degrees" in n for n in inspect_agent(_suite() / "pendulum.xml").notes)  # (no range)
+
+
 def test_largest_stable_gain_is_the_rk4_real_axis_bound():
     """Critically damped, the error dynamics' double root is -sqrt(kp); RK4's stability interval
     on the negative real axis ends at -2.785293563... (the real root of 1 + x + x^2/2 + x^3/6 +

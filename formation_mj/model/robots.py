@@ -110,6 +110,7 @@ def adapt(spec: mujoco.MjSpec, path: Path, adaptation: Adaptation = AS_PUBLISHED
     _absolute_asset_paths(spec, path)
     _name_unnamed_joints(spec, out)
     _note_world_level(spec, out)
+    _note_degrees(spec, out)
     if not adaptation.edits:
         return out
     keys, at = list(spec.keys), len(out.notes)
@@ -179,6 +180,21 @@ def _note_world_level(spec: mujoco.MjSpec, out: Outcome) -> None:
     if parts:
         out.notes.append("not attached (outside the root body, under <worldbody>): " + "; ".join(parts)
                          + "; the scenario's world has its own floor and light")
+
+
+def _note_degrees(spec: mujoco.MjSpec, out: Outcome) -> None:
+    """A file that writes angles in degrees (MuJoCo's default, kept by dm_control's suite) shows
+    its hinge ranges in degrees, while every figure formation_mj reads or prints is in radians:
+    said, with the first limited hinge's range both ways."""
+    if not spec.compiler.degree:
+        return
+    hinge = next((j for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE and j.range[0] < j.range[1]), None)
+    if hinge is None:
+        return
+    deg = hinge.range
+    out.notes.append(f"the file writes angles in degrees (<compiler angle=\"degree\">, MuJoCo's default): joint "
+                     f"'{hinge.name}' range {_fmt_range(deg)} there is {_fmt_range(np.radians(deg), 4)} rad; "
+                     "initial_positions, the references and everything info and run print are in radians")
 
 
 def _name_unnamed_joints(spec: mujoco.MjSpec, out: Outcome) -> None:
@@ -372,8 +388,8 @@ def _force_limit(spec: mujoco.MjSpec, act, joint) -> tuple[np.ndarray | None, st
     return np.array([lo, hi]), f"{_fmt_range((lo, hi))} (from {' and '.join(where)})"
 
 
-def _fmt_range(r) -> str:
-    return f"[{r[0]:.6g}, {r[1]:.6g}]"
+def _fmt_range(r, digits: int = 6) -> str:
+    return f"[{r[0]:.{digits}g}, {r[1]:.{digits}g}]"
 
 
 def _kind(act) -> str:
