@@ -88,6 +88,40 @@ def test_force_limits_never_raise_the_files_own_limits():
         np.testing.assert_allclose(model.actuator_ctrlrange[layout.act_adr[i]], [[-1, 1], [-0.2, 0.2]], rtol=1e-15)
 
 
+def test_an_actuator_on_a_tendon_of_one_joint_is_moved_onto_the_joint_with_the_same_force(tmp_path):
+    """dm_control's point_mass drives root_x and root_y through fixed tendons whose other
+    coefficient is 0: each tendon moves one joint alone, so its actuator drives that joint, and
+    with actuators = "torque" it is moved onto it (gear x coefficient). It was refused as 'does
+    not act on a joint', leaving the suite's point mass no agent. A tendon of two joints stays
+    refused."""
+    p = tmp_path / "tendons.xml"
+    p.write_text('<mujoco><worldbody><body><joint name="a" type="slide"/><joint name="b" type="slide" axis="0 1 0"/>'
+                 '<joint name="c" type="slide" axis="0 0 1"/><geom size=".1" mass="2"/></body></worldbody><tendon>'
+                 '<fixed name="ta"><joint joint="a" coef="2"/><joint joint="b" coef="0"/></fixed>'
+                 '<fixed name="tb"><joint joint="b" coef="-0.5"/></fixed>'
+                 '<fixed name="tab"><joint joint="a" coef="1"/><joint joint="b" coef="1"/></fixed></tendon>'
+                 '<actuator><motor name="ma" tendon="ta" gear="3" ctrlrange="-1 1"/>'
+                 '<position name="pb" tendon="tb" kp="50" forcerange="-4 4"/><motor name="mc" joint="c"/></actuator>'
+                 '</mujoco>')
+    original = mujoco.MjModel.from_xml_path(str(p))
+    info = inspect_agent(p, adaptation=Adaptation(actuators="torque"))
+    assert info.actuator_names == ("ma", "pb", "mc") and list(info.act_dof) == [0, 1, 2]
+    np.testing.assert_array_equal(info.force_range[:2], [[-6, 6], [-2, 2]])  # ctrlrange x 3 x 2; forcerange x 0.5
+    assert any(n.startswith("actuator 'ma' on tendon 'ta', which moves joint 'a' alone (coefficient 2), -> on joint "
+                            "'a'") for n in info.notes)
+    d0, d = mujoco.MjData(original), mujoco.MjData(info.model)
+    d0.ctrl[0] = d.ctrl[0] = 0.5
+    for data, model in ((d0, original), (d, info.model)):
+        mujoco.mj_forward(model, data)
+    assert d.qfrc_actuator[0] == d0.qfrc_actuator[0] == 3.0  # 0.5 x gear 3 x coefficient 2
+    p.write_text(p.read_text().replace('tendon="ta"', 'tendon="tab"'))
+    assert any("actuator 'ma' does not act on a joint (it drives a tendon)" in x
+               for x in examine_agent(p, adaptation=Adaptation(actuators="torque")).problems)
+    suite = inspect_agent(_suite() / "point_mass.xml", adaptation=Adaptation(actuators="torque"))
+    assert suite.joint_names == ("root_x", "root_y") and suite.fully_actuated
+    np.testing.assert_array_equal(suite.force_range, [[-0.1, 0.1], [-0.1, 0.1]])  # ctrlrange +-1 x gear 0.1
+
+
 def test_masses_scale_an_adapted_agent():
     model, layout, info = build(SERVO_ARM, 2, masses=[5.0, 8.0], adaptation=ARM_AS_AGENT)
     for i, mass in enumerate((5.0, 8.0)):

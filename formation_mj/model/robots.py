@@ -25,7 +25,8 @@ The edits, on a freshly parsed :class:`mujoco.MjSpec`:
   ``actuatorfrcrange`` and/or the actuator's ``forcerange`` (times its gear) where given, else
   unlimited. Everything else a servo carries (ctrlrange in joint units, often from a default
   class, gains, biases, activation dynamics, ``inheritrange``) is reset; the actuator's own
-  armature and damping are physical and kept;
+  armature and damping are physical and kept; an actuator on a fixed tendon that moves one
+  joint alone is first moved onto that joint (gear times the tendon's coefficient);
 * whenever anything is edited, keyframes are dropped (their qpos and ctrl are sized for the
   file as published; a scenario sets its own initial state); the note gives each one's values
   on the joints the agent keeps, for ``initial_positions``.
@@ -401,7 +402,30 @@ def _kind(act) -> str:
     return "actuator with a non-fixed gain"
 
 
+def _tendon_onto_joint(spec: mujoco.MjSpec, out: Outcome) -> None:
+    """An actuator on a fixed tendon that moves one joint alone (every other coefficient 0, as
+    dm_control's point_mass drives root_x and root_y) drives that joint: it is moved onto it,
+    its gear times the coefficient, so the joint force is what it was. A tendon with its own
+    actuator force range keeps its actuator (that limit has no joint-side equal)."""
+    tendons = {t.name: t for t in spec.tendons}
+    auto = bool(spec.compiler.autolimits)
+    for a in spec.actuators:
+        tendon = tendons.get(a.target) if a.trntype == mujoco.mjtTrn.mjTRN_TENDON else None
+        if tendon is None or _limited(tendon.actfrclimited, tendon.actfrcrange, auto):
+            continue
+        wraps = list(tendon.path)
+        moving = [w for w in wraps if w.coef != 0]
+        if not wraps or any(w.type != mujoco.mjtWrap.mjWRAP_JOINT for w in wraps) or len(moving) != 1:
+            continue
+        joint, coef = moving[0].target.name, float(moving[0].coef)
+        a.trntype, a.target = mujoco.mjtTrn.mjTRN_JOINT, joint
+        a.gear = np.r_[float(a.gear[0]) * coef, np.zeros(len(a.gear) - 1)]
+        out.notes.append(f"actuator '{a.name or tendon.name}' on tendon '{tendon.name}', which moves joint '{joint}' "
+                         f"alone (coefficient {coef:g}), -> on joint '{joint}' (gear x {coef:g}: the same joint force)")
+
+
 def _to_torque(spec: mujoco.MjSpec, out: Outcome) -> None:
+    _tendon_onto_joint(spec, out)
     joints = {j.name: j for j in spec.joints}
     driven = {}
     for a in list(spec.actuators):
