@@ -315,6 +315,27 @@ def test_meshes_textures_assetdir_and_includes_resolve_against_the_files_folder(
     assert model.nmat > 0  # from common/materials.xml
 
 
+def test_a_missing_mesh_is_said_to_be_missing_with_the_path_looked_at(tmp_path, monkeypatch):
+    """A Menagerie folder fetched without its largest meshes (the UR5e's upperarm_3.obj): MuJoCo
+    says "Error: Error opening file 'PATH'", which read as "does not compile: Error: Error opening
+    file ..."; the error says the file does not exist, at the path the file's folder gives,
+    whatever the working directory."""
+    robot = tmp_path / "robot"
+    (robot / "assets").mkdir(parents=True)
+    (robot / "arm.xml").write_text('<mujoco><compiler meshdir="assets"/><asset><mesh file="upperarm.obj"/></asset>'
+                                   '<worldbody><body><joint name="j"/><geom type="mesh" mesh="upperarm"/></body>'
+                                   '</worldbody><actuator><motor joint="j"/></actuator></mujoco>')
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ModelError) as exc:
+        inspect_agent(Path("robot/arm.xml"))
+    assert str(exc.value) == (f"robot/arm.xml: a file it names does not exist: {robot / 'assets' / 'upperarm.obj'} "
+                              "(an asset of the file: meshdir, texturedir and assetdir are resolved against the agent "
+                              "file's folder)")
+    (robot / "assets" / "upperarm.obj").write_text("v 0 0 0\n")  # there, but not a mesh: MuJoCo's own words
+    with pytest.raises(ModelError, match="does not compile: Error: at least 4 vertices required"):
+        inspect_agent(robot / "arm.xml")
+
+
 # ----------------------------------------------------------------------------- info
 def test_info_lists_every_problem_at_once(capsys):
     """Every problem, the servos of one kind in one line: a Panda as published repeated "actuator

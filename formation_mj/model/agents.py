@@ -510,13 +510,27 @@ def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation,
     try:
         model = compile_spec(spec, notes=compiled_notes)
     except Exception as exc:
-        reason = f"does not compile: {_first_line(exc)}"
+        reason = _missing_file(str(exc)) or f"does not compile: {_first_line(exc)}"
         if outcome.problems:  # (a problem that left a removed joint named: its echo is not repeated)
             reason = "; ".join(outcome.problems) + ("" if outcome.dangling else "; " + reason)
         raise ModelError(path, reason) from None
     info = _check_model(model, path, underactuated, problems=list(outcome.problems), renamed=outcome.renamed)
     return dataclasses.replace(info, ignored_options=option_settings(spec), adaptation=adaptation,
                                notes=tuple(outcome.notes), compile_notes=tuple(compiled_notes)), model
+
+
+_OPENING = re.compile(r"Error opening file '(?P<path>[^']+)'")
+
+
+def _missing_file(message: str) -> str | None:
+    """MuJoCo's "Error: Error opening file 'PATH'" for a mesh, texture or height field that is not
+    there, said as such (a robot collection fetched without its large meshes), with where the
+    file's folders resolve; None for any other compile error."""
+    found = _OPENING.search(message)
+    if found is None or os.path.lexists(found["path"]):
+        return None
+    return (f"a file it names does not exist: {found['path']} (an asset of the file: meshdir, texturedir and "
+            "assetdir are resolved against the agent file's folder)")
 
 
 def option_settings(spec: mujoco.MjSpec) -> tuple[str, ...]:
