@@ -544,6 +544,31 @@ def test_set_takes_a_bare_path_as_a_string(tmp_path, capsys):
     assert "agents.model" in err and "file not found" in err and "not a TOML value" not in err
 
 
+def test_a_run_whose_desired_configuration_leaves_a_joint_range_says_so():
+    """A Panda's reference 0.02 rad past joint4's upper limit (-0.07) settled 0.26 rad off with
+    nothing to say why: the limit is a constraint force no law models. The run's metrics say
+    where q^d = S_W^-1 q_a^d leaves a range; here the elbow's reference 2.4 + 0.1 t passes its
+    limit 2.5 at t = 1 s, for both agents (the formation offsets only the pan joint)."""
+    from formation_mj.sinks.metrics import metrics_of, table
+
+    d = _arm_scenario()
+    d["average"] = {"kind": "polynomial", "coefficients": [[0.0, 0.0], [-0.3, 0.0], [2.4, 0.1]]}
+    d["agents"]["initial_positions"] = [[0.1, -0.3, 2.4], [-0.1, -0.3, 2.4]]
+    sc = formation_mj.scenario_from_dict(d)
+    r = formation_mj.run(sc)
+    exits = metrics_of(r, sc)["desired_outside_joint_range"]
+    assert exits["joints"] == ["elbow"] and exits["agents"] == [0, 1]
+    t_out = r.t[np.flatnonzero(r.q_des[:, 0, 2] > 2.5 + 1e-9)]
+    assert exits["first_time"] == t_out[0] == pytest.approx(1.0, abs=0.0021)  # (one step of 0.002 s)
+    assert exits["fraction"] == pytest.approx(len(t_out) / len(r.t))
+    assert exits["worst"] == {"joint": "elbow", "agent": exits["worst"]["agent"], "unit": "rad",
+                              "beyond": pytest.approx(0.1, rel=1e-9)}  # 2.4 + 0.1 x 2 - 2.5
+    line = [ln for ln in table(metrics_of(r, sc), "t").splitlines() if "q^d outside a range" in ln]
+    assert line and "elbow (agents 0, 1) from t = 1 s" in line[0] and "0.1 rad beyond" in line[0]
+    r = formation_mj.run(formation_mj.scenario_from_dict(_arm_scenario()))  # inside every range: no such figure
+    assert "desired_outside_joint_range" not in metrics_of(r, formation_mj.scenario_from_dict(_arm_scenario()))
+
+
 def test_the_estimate_model_is_adapted_as_the_agents_are():
     d = _arm_scenario()
     d["estimate"] = {"model": str(SERVO_ARM)}

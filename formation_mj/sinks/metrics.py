@@ -191,12 +191,45 @@ def compute(result: Result, *, threshold: float = 1e-3, after: float | None = No
         from .. import controllers
 
         module = controllers.get(scenario.controller)
+        if getattr(module, "REFERENCE", True):
+            exits = desired_outside_ranges(result, scenario.agents.info)
+            if exits is not None:
+                out["desired_outside_joint_range"] = exits
         extra = getattr(module, "extra_metrics", None)
         if extra is not None:
             out.update(extra(result, scenario.controller_params))
         if not getattr(module, "REFERENCE", True):
             out["tracks_reference"] = False
     return out
+
+
+def desired_outside_ranges(result: Result, info) -> dict | None:
+    """Where the desired configuration q^d leaves a joint's range (a published arm's limits:
+    the Panda's joint4 ends at -0.07 rad), None when it never does. The limit's constraint force
+    is no law's model, so such a run settles off target with no other sign of why.
+
+    Returns {"joints": the DOFs whose q^d leaves its range (agent order), "agents", "first_time"
+    (s), "fraction" (of the rows, any agent and DOF), "worst": {"joint", "agent", "beyond"} (by
+    how much, in the joint's "unit")}."""
+    ranges = getattr(info, "joint_ranges", None)
+    if ranges is None or not np.isfinite(ranges).any():
+        return None
+    qd = result.q_des  # (N, n, m)
+    lo, hi = ranges[:, 0], ranges[:, 1]
+    with np.errstate(invalid="ignore"):  # (inf - inf where a side is unlimited: never beyond)
+        beyond = np.maximum(lo - qd, qd - hi)
+    beyond = np.where(np.isfinite(beyond), beyond, -np.inf)
+    outside = beyond > 1e-9 * np.maximum(1.0, np.abs(qd))  # (round-off at a reference that touches a bound)
+    if not outside.any():
+        return None
+    labels = info.dof_labels or info.joint_names
+    rows = outside.any(axis=(1, 2))
+    r, i, k = np.unravel_index(int(np.argmax(np.where(outside, beyond, -np.inf))), beyond.shape)
+    return {"joints": [labels[j] for j in np.flatnonzero(outside.any(axis=(0, 1)))],
+            "agents": [int(a) for a in np.flatnonzero(outside.any(axis=(0, 2)))],
+            "first_time": float(result.t[np.argmax(rows)]), "fraction": float(rows.mean()),
+            "worst": {"joint": labels[k], "agent": int(i), "beyond": float(beyond[r, i, k]),
+                      "unit": "rad" if tuple(info.joint_types)[k:k + 1] == ("hinge",) else "m"}}
 
 
 def _integrals(result: Result, t: np.ndarray, span: float) -> tuple[float, float, float, str]:
@@ -508,6 +541,13 @@ def _extra_rows(metrics: dict) -> list[str]:
     for w in metrics.get("mujoco_warnings", ()):  # e.g. contacts dropped: the physics is not the model's
         hint = ": raise sim.memory" if "arena" in w.lower() else ""
         out.append(f"  {'MuJoCo warned':<24} {w}{hint}")
+    exits = metrics.get("desired_outside_joint_range")
+    if exits:
+        w = exits["worst"]
+        out.append(f"  {'q^d outside a range':<24} {', '.join(exits['joints'])} (agents "
+                   f"{', '.join(map(str, exits['agents']))}) from t = {exits['first_time']:.3g} s, "
+                   f"{exits['fraction']:.0%} of the rows, up to {w['beyond']:.3g} {w['unit']} beyond ({w['joint']}, agent"
+                   f"{w['agent']}): the joint limit is a force no law models")
     applied = applied_forces_line(metrics)
     if applied:
         out.append(applied)
