@@ -117,6 +117,9 @@ def test_an_actuator_on_a_tendon_of_one_joint_is_moved_onto_the_joint_with_the_s
     p.write_text(p.read_text().replace('tendon="ta"', 'tendon="tab"'))
     assert any("actuator 'ma' does not act on a joint (it drives a tendon)" in x
                for x in examine_agent(p, adaptation=Adaptation(actuators="torque")).problems)
+    assert examine_agent(_suite() / "point_mass.xml").problems == (  # as published: said what to set
+        "actuators 't1', 't2' do not act on a joint (each drives a tendon); each actuator must drive one DOF (their "
+        "tendons move one joint each: set agents.actuators = \"torque\"; info: --actuators torque)",)
     suite = inspect_agent(_suite() / "point_mass.xml", adaptation=Adaptation(actuators="torque"))
     assert suite.joint_names == ("root_x", "root_y") and suite.fully_actuated
     np.testing.assert_array_equal(suite.force_range, [[-0.1, 0.1], [-0.1, 0.1]])  # ctrlrange +-1 x gear 0.1

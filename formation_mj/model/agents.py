@@ -592,7 +592,8 @@ def _check_actuators(model, problems):
         label = _name(model, _ACTUATOR, a) or f"#{a}"
         trn = int(model.actuator_trntype[a])
         if trn not in _JOINT_TRN:
-            _of_kind(kinds, problems, ("transmission", trn), label)
+            one = trn == _TENDON_TRN and _tendon_of_one_joint(model, int(model.actuator_trnid[a, 0]))
+            _of_kind(kinds, problems, ("transmission", trn) + (("one joint",) if one else ()), label)
             if trn in _WRENCH_TRN:
                 wrench.append(label)
             continue
@@ -648,14 +649,30 @@ def _kind_problem(kind: tuple, labels: list) -> str:
     hint = " (or set agents.actuators = \"torque\"; info: --actuators torque)"
     if kind[0] == "transmission":
         drives = transmission_name(kind[1])
-        return (f"{who} does not act on a joint (it drives {drives}); each actuator must drive one DOF" if one else
+        text = (f"{who} does not act on a joint (it drives {drives}); each actuator must drive one DOF" if one else
                 f"{who} do not act on a joint (each drives {drives}); each actuator must drive one DOF")
+        if kind[2:]:  # (a fixed tendon that moves one joint alone: the torque adaptation moves it there)
+            text += (f" ({'its tendon moves one joint alone' if one else 'their tendons move one joint each'}: "
+                     "set agents.actuators = \"torque\"; info: --actuators torque)")
+        return text
     if kind[0] == "bias":
         return (f"{who} has a bias (position/velocity servo); use a motor{hint}" if one else
                 f"{who} have a bias (position/velocity servos); use motors{hint}")
     what = "activation dynamics" if kind[0] == "dynamics" else "a non-fixed gain"
     return (f"{who} has {what}; use a force actuator (motor){hint}" if one else
             f"{who} have {what}; use force actuators (motors){hint}")
+
+
+_TENDON_TRN = int(mujoco.mjtTrn.mjTRN_TENDON)
+
+
+def _tendon_of_one_joint(model: mujoco.MjModel, t: int) -> bool:
+    """Whether fixed tendon ``t`` moves one joint alone (every other coefficient 0) and has no
+    actuator force range of its own: what ``actuators = "torque"`` moves onto the joint."""
+    wraps = range(model.tendon_adr[t], model.tendon_adr[t] + model.tendon_num[t])
+    return (not model.tendon_actfrclimited[t] and len(wraps) > 0
+            and all(int(model.wrap_type[w]) == int(mujoco.mjtWrap.mjWRAP_JOINT) for w in wraps)
+            and sum(model.wrap_prm[w] != 0 for w in wraps) == 1)
 
 
 def _unlimited(m: int) -> np.ndarray:
