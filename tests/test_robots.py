@@ -74,6 +74,57 @@ def test_a_motor_already_on_a_joint_is_kept_and_its_torque_limit_shown():
     assert any(n.startswith("not attached") and "1 geom ('floor')" in n for n in info.notes)
 
 
+def test_force_limits_never_raise_the_files_own_limits():
+    """agents.force_limits set every ctrlrange to +-limit / gear, replacing the file's: 200 N m on
+    a Panda lifted its published 12 N m wrist limits, and 1 N m on dm_control's reacher (motors
+    of +-1 ctrl x gear 0.05) gave 20 times its torque. The tighter of the two is kept."""
+    limits = np.array([[50.0, 50.0, 50.0], [30.0, 30.0, 30.0]])
+    model, layout, info = build(SERVO_ARM, 2, adaptation=ARM_AS_AGENT, force_limits=limits)
+    # the adapted file: pan +-60 (its forcerange), lift +-40 (its joint's actuatorfrcrange), elbow unlimited
+    np.testing.assert_array_equal(model.actuator_ctrlrange[layout.act_adr[0]], [[-50, 50], [-40, 40], [-50, 50]])
+    np.testing.assert_array_equal(model.actuator_ctrlrange[layout.act_adr[1]], [[-30, 30], [-30, 30], [-30, 30]])
+    model, layout, info = build(_suite() / "reacher.xml", 2, force_limits=np.array([[1.0, 0.01], [1.0, 0.01]]))
+    for i in range(2):  # ctrl +-1 is 0.05 N m: kept; 0.01 N m is ctrl +-0.2
+        np.testing.assert_allclose(model.actuator_ctrlrange[layout.act_adr[i]], [[-1, 1], [-0.2, 0.2]], rtol=1e-15)
+
+
+def test_an_actuator_on_a_tendon_of_one_joint_is_moved_onto_the_joint_with_the_same_force(tmp_path):
+    """dm_control's point_mass drives root_x and root_y through fixed tendons whose other
+    coefficient is 0: each tendon moves one joint alone, so its actuator drives that joint, and
+    with actuators = "torque" it is moved onto it (gear x coefficient). It was refused as 'does
+    not act on a joint', leaving the suite's point mass no agent. A tendon of two joints stays
+    refused."""
+    p = tmp_path / "tendons.xml"
+    p.write_text('<mujoco><worldbody><body><joint name="a" type="slide"/><joint name="b" type="slide" axis="0 1 0"/>'
+                 '<joint name="c" type="slide" axis="0 0 1"/><geom size=".1" mass="2"/></body></worldbody><tendon>'
+                 '<fixed name="ta"><joint joint="a" coef="2"/><joint joint="b" coef="0"/></fixed>'
+                 '<fixed name="tb"><joint joint="b" coef="-0.5"/></fixed>'
+                 '<fixed name="tab"><joint joint="a" coef="1"/><joint joint="b" coef="1"/></fixed></tendon>'
+                 '<actuator><motor name="ma" tendon="ta" gear="3" ctrlrange="-1 1"/>'
+                 '<position name="pb" tendon="tb" kp="50" forcerange="-4 4"/><motor name="mc" joint="c"/></actuator>'
+                 '</mujoco>')
+    original = mujoco.MjModel.from_xml_path(str(p))
+    info = inspect_agent(p, adaptation=Adaptation(actuators="torque"))
+    assert info.actuator_names == ("ma", "pb", "mc") and list(info.act_dof) == [0, 1, 2]
+    np.testing.assert_array_equal(info.force_range[:2], [[-6, 6], [-2, 2]])  # ctrlrange x 3 x 2; forcerange x 0.5
+    assert any(n.startswith("actuator 'ma' on tendon 'ta', which moves joint 'a' alone (coefficient 2), -> on joint "
+                            "'a'") for n in info.notes)
+    d0, d = mujoco.MjData(original), mujoco.MjData(info.model)
+    d0.ctrl[0] = d.ctrl[0] = 0.5
+    for data, model in ((d0, original), (d, info.model)):
+        mujoco.mj_forward(model, data)
+    assert d.qfrc_actuator[0] == d0.qfrc_actuator[0] == 3.0  # 0.5 x gear 3 x coefficient 2
+    p.write_text(p.read_text().replace('tendon="ta"', 'tendon="tab"'))
+    assert any("actuator 'ma' does not act on a joint (it drives a tendon)" in x
+               for x in examine_agent(p, adaptation=Adaptation(actuators="torque")).problems)
+    assert examine_agent(_suite() / "point_mass.xml").problems == (  # as published: said what to set
+        "actuators 't1', 't2' do not act on a joint (each drives a tendon); each actuator must drive one DOF (their "
+        "tendons move one joint each: set agents.actuators = \"torque\"; info: --actuators torque)",)
+    suite = inspect_agent(_suite() / "point_mass.xml", adaptation=Adaptation(actuators="torque"))
+    assert suite.joint_names == ("root_x", "root_y") and suite.fully_actuated
+    np.testing.assert_array_equal(suite.force_range, [[-0.1, 0.1], [-0.1, 0.1]])  # ctrlrange +-1 x gear 0.1
+
+
 def test_masses_scale_an_adapted_agent():
     model, layout, info = build(SERVO_ARM, 2, masses=[5.0, 8.0], adaptation=ARM_AS_AGENT)
     for i, mass in enumerate((5.0, 8.0)):
@@ -124,6 +175,70 @@ def test_locking_one_of_two_coupled_fingers_or_nothing_is_a_problem():
     assert "tendon 'grip' couples locked joint(s) finger_left with finger_right" in msg
     assert "equality constraint between finger_left and finger_right couples locked finger_left" in msg
     assert "\n" not in msg
+    # the tendon still names the removed finger_left: MuJoCo's "joint 'finger_left' not found in
+    # tendon 0" only echoes the problems above, so it is not appended to them
+    assert "does not compile" not in msg and "not found" not in msg
+
+
+#: An arm joint and a gripper whose finger closes a loop, as xArm 7's and Robotiq 2F-85's do: the
+#: driver link carries the finger, and a connect constraint ties the finger to a spring link
+#: hinged on the gripper base; a weld ties a site on the finger to one on the driver link.
+FOUR_BAR = """<mujoco><worldbody><body name="base"><geom size=".1" mass="2"/>
+  <body name="link" pos="0 0 .2"><joint name="pan" axis="0 0 1"/><geom size=".05" mass="1"/>
+    <body name="gripper" pos="0 0 .2"><geom size=".03" mass=".5"/>
+      <body name="driver" pos="0 .03 .05"><joint name="driver_joint" axis="1 0 0"/><geom size=".01" mass=".05"/>
+        <site name="on_driver" pos="0 0 .01"/>
+        <body name="finger" pos="0 .03 .04"><joint name="finger_joint" axis="1 0 0"/><geom size=".01" mass=".05"/>
+          <site name="on_finger"/></body></body>
+      <body name="spring_link" pos="0 .02 .07"><joint name="spring_joint" axis="1 0 0"/>
+        <geom size=".01" mass=".02"/></body></body></body></body></worldbody>
+  <equality><connect body1="finger" body2="spring_link" anchor="0 .01 .01"/>
+    <weld site1="on_finger" site2="on_driver"/></equality>
+  <actuator><motor joint="pan"/></actuator></mujoco>"""
+
+
+def test_a_loop_closed_by_connect_and_weld_goes_when_every_joint_in_it_is_locked(tmp_path):
+    """A user locks a gripper's joints (xArm 7's six finger and knuckle joints): the connect and
+    weld constraints between the now welded bodies hold nothing and are removed, so the arm is an
+    agent; they stayed, and "equality constraints couple the agent's DOFs" named no way out."""
+    p = tmp_path / "four_bar.xml"
+    p.write_text(FOUR_BAR)
+    info = inspect_agent(p, adaptation=Adaptation(lock_joints=("driver_joint", "finger_joint", "spring_joint")))
+    assert info.dof == 1 and info.joint_names == ("pan",)
+    assert info.model.neq == 0
+    connect = [n for n in info.notes if n.startswith("removed the connect constraint between bodies 'finger' and "
+                                                     "'spring_link'")]
+    assert connect and "(finger_joint, driver_joint, spring_joint)" in connect[0]
+    assert any(n.startswith("removed the weld constraint between sites 'on_finger' and 'on_driver'") for n in info.notes)
+    model, layout, _ = build(p, 2, adaptation=Adaptation(lock_joints=("*_joint",)))
+    assert model.neq == 0 and model.nv == 2
+
+
+def test_a_loop_through_a_joint_left_free_still_couples_the_dofs(tmp_path):
+    """The spring link's joint left free: the connect still closes a loop through it (kept, and
+    reported); the weld's bodies are welded (finger and driver locked), so it goes."""
+    p = tmp_path / "four_bar.xml"
+    p.write_text(FOUR_BAR.replace('<motor joint="pan"/>', '<motor joint="pan"/><motor joint="spring_joint"/>'))
+    info = examine_agent(p, adaptation=Adaptation(lock_joints=("driver_joint", "finger_joint")))
+    assert info.model.neq == 1 and info.model.eq_type[0] == mujoco.mjtEq.mjEQ_CONNECT
+    assert any(p.startswith("equality constraints couple") for p in info.problems)
+    assert not any("connect constraint" in n for n in info.notes)
+    assert any("weld constraint" in n for n in info.notes)
+
+
+def test_the_equality_problem_names_each_constraint_and_the_joints_of_its_loop(tmp_path):
+    """Cassie with its passive joints locked stays unusable: each shin's loops close through the
+    knee and foot, motorised joints no lock may take. The problem said only "equality constraints
+    couple the agent's DOFs ... (lock the coupled joints)"; it names each constraint, and for a
+    connect or weld the joints of its loop (the ones to lock, all of them, for it to go)."""
+    p = tmp_path / "four_bar.xml"
+    p.write_text(FOUR_BAR)
+    problem = next(x for x in examine_agent(p).problems if x.startswith("equality constraints"))
+    assert problem.startswith("equality constraints couple the agent's DOFs (connect of bodies 'finger' and "
+                              "'spring_link' (a loop through finger_joint, driver_joint, spring_joint); weld of bodies "
+                              "'finger' and 'driver' (a loop through finger_joint)); ")
+    problem = next(x for x in examine_agent(SERVO_ARM).problems if x.startswith("equality constraints"))
+    assert "(joints finger_left and finger_right)" in problem
 
 
 def test_cheetah_with_its_planar_root_locked_is_a_six_dof_agent():
@@ -138,6 +253,26 @@ def test_cheetah_with_its_planar_root_locked_is_a_six_dof_agent():
     # Python UserWarning naming formation_mj's source line
     assert any(n.startswith("the agent file uses compiler attribute 'settotalmass', which MuJoCo deprecates")
                for n in info.compile_notes), info.compile_notes
+
+
+def test_a_dropped_keyframe_gives_its_pose_on_the_joints_the_agent_keeps(tmp_path):
+    """Menagerie's 'home' keyframes are the robots' sensible start (the Panda's qpos0 has joint4 at
+    0, outside its range [-3.07, -0.07]); dropped, the note gives each key's values on the DOFs
+    left after the free joint and the locked ones are removed, in the agent's DOF order, to paste
+    into initial_positions. A key with no qpos of the file's size has no values to give."""
+    p = tmp_path / "keyed.xml"
+    p.write_text('<mujoco><worldbody><body name="torso" pos="0 0 1"><freejoint name="root"/><geom size=".1"/>'
+                 '<body name="a"><joint name="j1" axis="0 0 1"/><geom size=".1"/>'
+                 '<body name="b"><joint name="ball" type="ball"/><joint name="j2" type="slide"/><geom size=".1"/>'
+                 '<body name="c"><joint name="finger"/><geom size=".1"/></body></body></body></body></worldbody>'
+                 '<actuator><motor joint="j1"/><motor joint="j2"/></actuator><keyframe>'
+                 '<key name="home" qpos="0 0 1 1 0 0 0  -1.2345678 1 0 0 0  0.25 0.04"/>'
+                 '<key name="push" ctrl="1 2"/></keyframe></mujoco>')
+    info = examine_agent(p, adaptation=Adaptation(base="fixed", lock_joints=("finger",)))
+    note = info.notes[0]
+    assert note.startswith("dropped 2 keyframe(s) 'home', 'push':"), info.notes
+    assert note.endswith("; on the agent's joints (j1, j2): 'home' = [-1.23457, 0.25]")
+    assert info.joint_names == ("j1", "ball", "j2")  # (the ball joint is a problem of its own)
 
 
 # ----------------------------------------------------------------------------- base
@@ -183,16 +318,77 @@ def test_meshes_textures_assetdir_and_includes_resolve_against_the_files_folder(
     assert model.nmat > 0  # from common/materials.xml
 
 
+def test_a_missing_mesh_is_said_to_be_missing_with_the_path_looked_at(tmp_path, monkeypatch):
+    """A Menagerie folder fetched without its largest meshes (the UR5e's upperarm_3.obj): MuJoCo
+    says "Error: Error opening file 'PATH'", which read as "does not compile: Error: Error opening
+    file ..."; the error says the file does not exist, at the path the file's folder gives,
+    whatever the working directory."""
+    robot = tmp_path / "robot"
+    (robot / "assets").mkdir(parents=True)
+    (robot / "arm.xml").write_text('<mujoco><compiler meshdir="assets"/><asset><mesh file="upperarm.obj"/></asset>'
+                                   '<worldbody><body><joint name="j"/><geom type="mesh" mesh="upperarm"/></body>'
+                                   '</worldbody><actuator><motor joint="j"/></actuator></mujoco>')
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ModelError) as exc:
+        inspect_agent(Path("robot/arm.xml"))
+    assert str(exc.value) == (f"robot/arm.xml: a file it names does not exist: {robot / 'assets' / 'upperarm.obj'} "
+                              "(an asset of the file: meshdir, texturedir and assetdir are resolved against the agent "
+                              "file's folder)")
+    (robot / "assets" / "upperarm.obj").write_text("v 0 0 0\n")  # there, but not a mesh: MuJoCo's own words
+    with pytest.raises(ModelError, match="does not compile: Error: at least 4 vertices required"):
+        inspect_agent(robot / "arm.xml")
+
+
 # ----------------------------------------------------------------------------- info
 def test_info_lists_every_problem_at_once(capsys):
+    """Every problem, the servos of one kind in one line: a Panda as published repeated "actuator
+    'actuatorN' has a bias (position/velocity servo); use a motor (or set ...)" seven times, a
+    1300-character error line."""
     assert main(["info", str(SERVO_ARM)]) == 2
     cap = capsys.readouterr()
-    for problem in ("equality constraints couple", "actuator 'pan' has a bias", "actuator 'lift' has a bias",
-                    "actuator 'elbow_servo' has a bias", "actuator 'gripper' does not act on a joint (it drives a "
-                    "tendon)", "not fully actuated: 5 DOFs but 4 actuators"):
+    for problem in ("equality constraints couple", "actuators 'pan', 'lift', 'elbow_servo' have a bias "
+                    "(position/velocity servos); use motors (or set agents.actuators = \"torque\"",
+                    "actuator 'gripper' does not act on a joint (it drives a tendon)",
+                    "not fully actuated: 5 DOFs but 4 actuators"):
         assert problem in cap.out and problem in cap.err
-    assert "usable: no (6 problems)" in cap.out
+    assert "usable: no (4 problems)" in cap.out
+    assert cap.err.count("has a bias") + cap.err.count("have a bias") == 1
     assert len(cap.err.strip().splitlines()) == 1
+
+
+def test_actuators_of_one_kind_of_problem_are_one_line_each_kind(tmp_path):
+    """The shadow hand's four tendon actuators, a servo and two actuators with activation dynamics:
+    one line per kind, each naming its actuators in file order, at the place of the first."""
+    p = tmp_path / "hand.xml"
+    p.write_text('<mujoco><worldbody><body><joint name="a"/><geom size=".1"/><body><joint name="b"/><geom size=".1"/>'
+                 '<body><joint name="c"/><geom size=".1"/></body></body></body></worldbody>'
+                 '<tendon><fixed name="t"><joint joint="a" coef="1"/><joint joint="b" coef="1"/></fixed></tendon>'
+                 '<actuator><intvelocity name="i1" joint="a" kp="1" actrange="-1 1"/><motor name="m1" tendon="t"/>'
+                 '<position name="p" joint="b" kp="1"/><intvelocity name="i2" joint="c" kp="1" actrange="-1 1"/>'
+                 '<motor name="m2" tendon="t"/></actuator></mujoco>')
+    problems = examine_agent(p).problems
+    assert problems[:3] == (
+        "actuators 'i1', 'i2' have activation dynamics; use force actuators (motors) (or set agents.actuators = "
+        "\"torque\"; info: --actuators torque)",
+        "actuators 'm1', 'm2' do not act on a joint (each drives a tendon); each actuator must drive one DOF",
+        "actuator 'p' has a bias (position/velocity servo); use a motor (or set agents.actuators = \"torque\"; "
+        "info: --actuators torque)")
+
+
+def test_info_names_the_actuators_it_cannot_use_rather_than_saying_there_are_none(capsys):
+    """A Panda or UR5e as published: seven position servos on its joints and a tendon actuator.
+    info said "actuators: none on joints", beside problems about those very actuators; it names
+    each and what it drives, and after the adaptation only the one left unusable."""
+    assert main(["info", str(SERVO_ARM)]) == 2
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  actuators:"))
+    assert line == ("  actuators: none usable as they are (see the problems): pan -> shoulder_pan, lift -> shoulder_lift, "
+                    "elbow_servo -> elbow, gripper -> tendon 'grip'")
+    assert main(["info", str(SERVO_ARM), "--actuators", "torque"]) == 2
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("  actuators:"))
+    assert line.startswith("  actuators: pan -> shoulder_pan (force/ctrl 1), ")
+    assert line.endswith("; not usable as they are (see the problems): gripper -> tendon 'grip'")
+    assert main(["info", str(QUADROTOR), "--base", "fixed"]) == 2
+    assert "  actuators: none usable as they are (see the problems): thrust1 -> site 'rotor1', " in capsys.readouterr().out
 
 
 def test_info_shows_changes_ranges_passive_terms_inertia_gains_and_warnings(capsys):
@@ -217,6 +413,40 @@ def _M0(path, adaptation):
     M = np.zeros((model.nv, model.nv))
     mujoco.mj_fullM(model, d, M)
     return M
+
+
+def test_the_colliding_geoms_counted_are_the_agents_not_the_files_floor_and_walls(tmp_path):
+    """A Menagerie scene.xml has a floor under <worldbody>, dm_control's reacher a floor, four
+    walls and two marker geoms: composition leaves them behind (a note says so), so the warning
+    counts the root body's geoms only (reacher said 10 where its arm has 3)."""
+    p = tmp_path / "scene.xml"
+    p.write_text('<mujoco><worldbody><geom name="floor" type="plane" size="1 1 .1"/><geom name="wall" size=".1"/>'
+                 '<body><joint name="j"/><geom size=".1"/><geom size=".1" contype="0" conaffinity="0"/>'
+                 '<body><joint name="k"/><geom size=".1"/></body></body></worldbody>'
+                 '<actuator><motor joint="j"/><motor joint="k"/></actuator></mujoco>')
+    info = inspect_agent(p)
+    assert any(w.startswith("2 geom(s) can collide") for w in info.warnings), info.warnings
+    assert any("2 geoms ('floor', 'wall')" in n for n in info.notes)
+    info = inspect_agent(_suite() / "reacher.xml")
+    assert any(w.startswith("3 geom(s) can collide") for w in info.warnings), info.warnings
+
+
+def test_a_file_in_degrees_is_said_to_be_so_with_a_range_both_ways(tmp_path):
+    """dm_control's files keep MuJoCo's default angle="degree" (reacher's wrist: range="-160 160"),
+    while info's table, initial_positions and the references are radians: a user reading the
+    file wrote degrees. info says so once, with the first limited hinge's range both ways; a file
+    in radians, or one with no limited hinge, has no such note."""
+    body = '<worldbody><body><joint name="{}" range="-90 45"/><geom size=".1"/></body></worldbody>'
+    p = tmp_path / "deg.xml"
+    p.write_text(f'<mujoco>{body.format("elbow")}<actuator><motor joint="elbow"/></actuator></mujoco>')
+    info = inspect_agent(p)
+    np.testing.assert_allclose(info.joint_ranges, [[-np.pi / 2, np.pi / 4]])
+    assert ("the file writes angles in degrees (<compiler angle=\"degree\">, MuJoCo's default): joint 'elbow' "
+            "range [-90, 45] there is [-1.571, 0.7854] rad; initial_positions") in " ".join(info.notes)
+    p.write_text(f'<mujoco><compiler angle="radian"/>{body.format("elbow")}<actuator><motor joint="elbow"/>'
+                 '</actuator></mujoco>')
+    assert not any("degrees" in n for n in inspect_agent(p).notes)
+    assert not any("degrees" in n for n in inspect_agent(_suite() / "pendulum.xml").notes)  # (no range)
 
 
 def test_largest_stable_gain_is_the_rk4_real_axis_bound():
@@ -317,6 +547,31 @@ def test_set_takes_a_bare_path_as_a_string(tmp_path, capsys):
     assert "agents.model" in err and "file not found" in err and "not a TOML value" not in err
 
 
+def test_a_run_whose_desired_configuration_leaves_a_joint_range_says_so():
+    """A Panda's reference 0.02 rad past joint4's upper limit (-0.07) settled 0.26 rad off with
+    nothing to say why: the limit is a constraint force no law models. The run's metrics say
+    where q^d = S_W^-1 q_a^d leaves a range; here the elbow's reference 2.4 + 0.1 t passes its
+    limit 2.5 at t = 1 s, for both agents (the formation offsets only the pan joint)."""
+    from formation_mj.sinks.metrics import metrics_of, table
+
+    d = _arm_scenario()
+    d["average"] = {"kind": "polynomial", "coefficients": [[0.0, 0.0], [-0.3, 0.0], [2.4, 0.1]]}
+    d["agents"]["initial_positions"] = [[0.1, -0.3, 2.4], [-0.1, -0.3, 2.4]]
+    sc = formation_mj.scenario_from_dict(d)
+    r = formation_mj.run(sc)
+    exits = metrics_of(r, sc)["desired_outside_joint_range"]
+    assert exits["joints"] == ["elbow"] and exits["agents"] == [0, 1]
+    t_out = r.t[np.flatnonzero(r.q_des[:, 0, 2] > 2.5 + 1e-9)]
+    assert exits["first_time"] == t_out[0] == pytest.approx(1.0, abs=0.0021)  # (one step of 0.002 s)
+    assert exits["fraction"] == pytest.approx(len(t_out) / len(r.t))
+    assert exits["worst"] == {"joint": "elbow", "agent": exits["worst"]["agent"], "unit": "rad",
+                              "beyond": pytest.approx(0.1, rel=1e-9)}  # 2.4 + 0.1 x 2 - 2.5
+    line = [ln for ln in table(metrics_of(r, sc), "t").splitlines() if "q^d outside a range" in ln]
+    assert line and "elbow (agents 0, 1) from t = 1 s" in line[0] and "0.1 rad beyond" in line[0]
+    r = formation_mj.run(formation_mj.scenario_from_dict(_arm_scenario()))  # inside every range: no such figure
+    assert "desired_outside_joint_range" not in metrics_of(r, formation_mj.scenario_from_dict(_arm_scenario()))
+
+
 def test_the_estimate_model_is_adapted_as_the_agents_are():
     d = _arm_scenario()
     d["estimate"] = {"model": str(SERVO_ARM)}
@@ -324,6 +579,33 @@ def test_the_estimate_model_is_adapted_as_the_agents_are():
     from formation_mj.simulation.runner import build_estimate
 
     assert build_estimate(sc).layout.m == 3
+
+
+def test_an_estimate_file_without_the_locked_joints_is_the_estimate_of_one_with_them(tmp_path):
+    """A Panda's estimate without its hand (Menagerie's panda_nohand.xml beside panda.xml): the
+    agents' lock_joints = ["finger_*"] applied to it matched nothing, an error, so a model that
+    leaves out the hand could not be the controller's. There it is a note; the estimate's joints
+    must still match the agents' (checked)."""
+    arm = "".join(f'<body name="l{k}" pos="0 0 .3"><joint name="{j}" axis="{ax}"/><geom size=".04" mass="2"/>'
+                  for k, (j, ax) in enumerate([("shoulder_pan", "0 0 1"), ("shoulder_lift", "0 1 0"),
+                                               ("elbow", "0 1 0")]))
+    p = tmp_path / "arm_nohand.xml"
+    p.write_text(f'<mujoco><worldbody><body name="base"><geom size=".1" mass="4"/>{arm}{"</body>" * 4}</worldbody>'
+                 '<actuator><motor joint="shoulder_pan"/><motor joint="shoulder_lift"/><motor joint="elbow"/>'
+                 '</actuator></mujoco>')
+    d = _arm_scenario()
+    d["estimate"] = {"model": str(p)}
+    sc = formation_mj.scenario_from_dict(d)
+    from formation_mj.simulation.runner import build_estimate
+
+    assert build_estimate(sc).layout.m == 3
+    info = inspect_agent(p, adaptation=sc.agents.adaptation.for_estimate())
+    assert "lock_joints pattern 'finger_*' matches no joint (joints: shoulder_pan, shoulder_lift, elbow)" in info.notes
+    with pytest.raises(ModelError, match="matches no joint"):  # (the agents' own file: still an error)
+        inspect_agent(p, adaptation=sc.agents.adaptation)
+    d["estimate"] = {"model": str(_suite() / "reacher.xml")}
+    with pytest.raises(ScenarioError, match="do not match the agent's"):
+        formation_mj.scenario_from_dict(d)
 
 
 def test_world_options_reach_an_adapted_agent():

@@ -105,6 +105,8 @@ class AgentInfo:
     #: what MuJoCo's compiler warned of (Python UserWarnings, e.g. a deprecated compiler
     #: attribute), one line each (:func:`compile_notes`): ``info`` and ``run`` print them as notes
     compile_notes: tuple[str, ...] = ()
+    #: the compiled file's indices of ``actuator_names`` (its other actuators are not usable as they are)
+    actuator_ids: tuple[int, ...] = ()
     #: the compiled agent file, for the inertia at qpos0 (computed when first asked for: a
     #: build needs neither, and the MjData it takes costs the bindings ~1.5 ms)
     model: object = dataclasses.field(default=None, repr=False, compare=False)
@@ -158,9 +160,7 @@ class AgentInfo:
         lines += [
             "  bodies: " + ", ".join(f"{n} {mass:.6g} kg" for n, mass in zip(self.body_names, self.body_masses)),
             f"  total mass: {self.total_mass:.6g} kg",
-            "  actuators: " + (", ".join(
-                f"{a or '(unnamed)'} -> {(self.dof_labels or self.joint_names)[d]} (force/ctrl {self.ctrl_gain[d]:.6g})"
-                for a, d in zip(self.actuator_names, self.act_dof)) or "none on joints"),
+            "  actuators: " + self._actuator_text(),
             f"  inertia: {inertia}",
         ]
         lines += self._gain_lines(timestep, integrator)
@@ -180,6 +180,20 @@ class AgentInfo:
             lines.append(f"  usable: under-actuated ({_count(self.n_act, 'actuator')}, {_count(self.dof, 'DOF')}): "
                          "only with controllers that handle it (lawton)")
         return "\n".join(lines)
+
+    def _actuator_text(self) -> str:
+        """The force actuators on joints, then the file's other actuators (servos, tendon or site
+        actuators: the problems say why each is not usable) by name and what they drive."""
+        usable = ", ".join(
+            f"{a or '(unnamed)'} -> {(self.dof_labels or self.joint_names)[d]} (force/ctrl {self.ctrl_gain[d]:.6g})"
+            for a, d in zip(self.actuator_names, self.act_dof))
+        model = self.model
+        if model is None or model.nu == len(self.actuator_ids):
+            return usable or "none"
+        others = ", ".join(_actuator_target(model, a) for a in range(model.nu) if a not in self.actuator_ids)
+        if not usable:
+            return f"none usable as they are (see the problems): {others}"
+        return f"{usable}; not usable as they are (see the problems): {others}"
 
     def _inertia_text(self) -> str:
         if self.constant_inertia:
@@ -496,13 +510,27 @@ def _examined(path: Path, *, underactuated: bool, adaptation: Adaptation,
     try:
         model = compile_spec(spec, notes=compiled_notes)
     except Exception as exc:
-        reason = f"does not compile: {_first_line(exc)}"
-        if outcome.problems:
-            reason = "; ".join(outcome.problems) + "; " + reason
+        reason = _missing_file(str(exc)) or f"does not compile: {_first_line(exc)}"
+        if outcome.problems:  # (a problem that left a removed joint named: its echo is not repeated)
+            reason = "; ".join(outcome.problems) + ("" if outcome.dangling else "; " + reason)
         raise ModelError(path, reason) from None
     info = _check_model(model, path, underactuated, problems=list(outcome.problems), renamed=outcome.renamed)
     return dataclasses.replace(info, ignored_options=option_settings(spec), adaptation=adaptation,
                                notes=tuple(outcome.notes), compile_notes=tuple(compiled_notes)), model
+
+
+_OPENING = re.compile(r"Error opening file '(?P<path>[^']+)'")
+
+
+def _missing_file(message: str) -> str | None:
+    """MuJoCo's "Error: Error opening file 'PATH'" for a mesh, texture or height field that is not
+    there, said as such (a robot collection fetched without its large meshes), with where the
+    file's folders resolve; None for any other compile error."""
+    found = _OPENING.search(message)
+    if found is None or os.path.lexists(found["path"]):
+        return None
+    return (f"a file it names does not exist: {found['path']} (an asset of the file: meshdir, texturedir and "
+            "assetdir are resolved against the agent file's folder)")
 
 
 def option_settings(spec: mujoco.MjSpec) -> tuple[str, ...]:
@@ -559,24 +587,24 @@ def _check_actuators(model, problems):
     """(act_dof, ctrl_gain, joint-driving actuator indices) and the problems of each actuator."""
     m = model.nv
     act_dof, ctrl_gain, seen, good, wrench = [], np.zeros(m), {}, [], []
+    kinds = {}  # actuators of one kind of problem, said in one line where the first of them was
     for a in range(model.nu):
         label = _name(model, _ACTUATOR, a) or f"#{a}"
         trn = int(model.actuator_trntype[a])
         if trn not in _JOINT_TRN:
-            problems.append(f"actuator '{label}' does not act on a joint (it drives {transmission_name(trn)}); each "
-                            "actuator must drive one DOF")
+            one = trn == _TENDON_TRN and _tendon_of_one_joint(model, int(model.actuator_trnid[a, 0]))
+            _of_kind(kinds, problems, ("transmission", trn) + (("one joint",) if one else ()), label)
             if trn in _WRENCH_TRN:
                 wrench.append(label)
             continue
-        hint = " (or set agents.actuators = \"torque\"; info: --actuators torque)"
         if int(model.actuator_dyntype[a]) != _DYN_NONE:
-            problems.append(f"actuator '{label}' has activation dynamics; use a force actuator (motor){hint}")
+            _of_kind(kinds, problems, ("dynamics",), label)
             continue
         if int(model.actuator_gaintype[a]) != _GAIN_FIXED:
-            problems.append(f"actuator '{label}' has a non-fixed gain; use a force actuator (motor){hint}")
+            _of_kind(kinds, problems, ("gain",), label)
             continue
         if int(model.actuator_biastype[a]) != _BIAS_NONE and np.any(model.actuator_biasprm[a]):
-            problems.append(f"actuator '{label}' has a bias (position/velocity servo); use a motor{hint}")
+            _of_kind(kinds, problems, ("bias",), label)
             continue
         with np.errstate(over="ignore"):  # (an overflow is reported below, not warned about)
             gain = model.actuator_gainprm[a, 0] * model.actuator_gear[a, 0]
@@ -598,10 +626,53 @@ def _check_actuators(model, problems):
         act_dof.append(dof)
         ctrl_gain[dof] = gain
         good.append(a)
+    for kind, (at, labels) in kinds.items():
+        problems[at] = _kind_problem(kind, labels)
     if wrench:
         problems.append(f"this robot is driven by site or body wrenches ({', '.join(wrench)}), as quadrotors and "
                         "thrusters are: such a robot cannot be an agent for the joint-space laws")
     return np.array(act_dof, dtype=int), ctrl_gain, good
+
+
+def _of_kind(kinds: dict, problems: list, kind: tuple, label: str) -> None:
+    """Counts actuator ``label`` under ``kind``; the first of a kind holds its place in ``problems``."""
+    if kind not in kinds:
+        kinds[kind] = (len(problems), [])
+        problems.append(None)
+    kinds[kind][1].append(label)
+
+
+def _kind_problem(kind: tuple, labels: list) -> str:
+    """One line for every actuator of one kind of problem (a Panda's seven position servos)."""
+    one = len(labels) == 1
+    who = f"actuator '{labels[0]}'" if one else "actuators " + ", ".join(f"'{x}'" for x in labels)
+    hint = " (or set agents.actuators = \"torque\"; info: --actuators torque)"
+    if kind[0] == "transmission":
+        drives = transmission_name(kind[1])
+        text = (f"{who} does not act on a joint (it drives {drives}); each actuator must drive one DOF" if one else
+                f"{who} do not act on a joint (each drives {drives}); each actuator must drive one DOF")
+        if kind[2:]:  # (a fixed tendon that moves one joint alone: the torque adaptation moves it there)
+            text += (f" ({'its tendon moves one joint alone' if one else 'their tendons move one joint each'}: "
+                     "set agents.actuators = \"torque\"; info: --actuators torque)")
+        return text
+    if kind[0] == "bias":
+        return (f"{who} has a bias (position/velocity servo); use a motor{hint}" if one else
+                f"{who} have a bias (position/velocity servos); use motors{hint}")
+    what = "activation dynamics" if kind[0] == "dynamics" else "a non-fixed gain"
+    return (f"{who} has {what}; use a force actuator (motor){hint}" if one else
+            f"{who} have {what}; use force actuators (motors){hint}")
+
+
+_TENDON_TRN = int(mujoco.mjtTrn.mjTRN_TENDON)
+
+
+def _tendon_of_one_joint(model: mujoco.MjModel, t: int) -> bool:
+    """Whether fixed tendon ``t`` moves one joint alone (every other coefficient 0) and has no
+    actuator force range of its own: what ``actuators = "torque"`` moves onto the joint."""
+    wraps = range(model.tendon_adr[t], model.tendon_adr[t] + model.tendon_num[t])
+    return (not model.tendon_actfrclimited[t] and len(wraps) > 0
+            and all(int(model.wrap_type[w]) == int(mujoco.mjtWrap.mjWRAP_JOINT) for w in wraps)
+            and sum(model.wrap_prm[w] != 0 for w in wraps) == 1)
 
 
 def _unlimited(m: int) -> np.ndarray:
@@ -642,7 +713,8 @@ def _warnings(model, names) -> list:
                    "inside the ranges)")
     if model.ntendon and model.tendon_limited.any():
         out.append("tendon limits: constraint forces no law models")
-    colliding = np.flatnonzero((model.geom_contype != 0) | (model.geom_conaffinity != 0))
+    colliding = np.flatnonzero(((model.geom_contype != 0) | (model.geom_conaffinity != 0))
+                               & (model.geom_bodyid != 0))  # (the world's geoms, a floor, are not attached)
     if colliding.size:
         out.append(f"{colliding.size} geom(s) can collide (contype/conaffinity): only with sim.contacts = true "
                    "(off by default), and then contacts between links, agents and the floor are forces no law models")
@@ -657,8 +729,8 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     types = _check_joints(model, problems, renamed)
     m = model.nv
     if model.neq:
-        problems.append("equality constraints couple the agent's DOFs; an agent must be fully actuated "
-                        "and unconstrained (lock the coupled joints with agents.lock_joints)")
+        problems.append(f"equality constraints couple the agent's DOFs ({'; '.join(_equalities(model))}); an agent "
+                        "must be fully actuated and unconstrained (lock the coupled joints with agents.lock_joints)")
     act_dof, ctrl_gain, good = _check_actuators(model, problems)
     if model.njnt and model.nu != m and not (underactuated and 1 <= model.nu < m):
         bare = _joints_without_actuator(model)
@@ -695,6 +767,7 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
         joint_names=tuple(_name(model, _JOINT, j) for j in range(model.njnt)),
         joint_types=tuple(types),
         actuator_names=tuple(_name(model, _ACTUATOR, a) for a in good),
+        actuator_ids=tuple(int(a) for a in good),
         act_dof=act_dof,
         ctrl_gain=ctrl_gain,
         body_names=tuple(_name(model, _BODY, b) for b in bodies),
@@ -718,6 +791,49 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
 _JOINT, _ACTUATOR, _BODY = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY
 
 
+_EQ_KINDS = {int(mujoco.mjtEq.mjEQ_CONNECT): "connect", int(mujoco.mjtEq.mjEQ_WELD): "weld",
+             int(mujoco.mjtEq.mjEQ_JOINT): "joint", int(mujoco.mjtEq.mjEQ_TENDON): "tendon"}
+
+
+def _equalities(model: mujoco.MjModel) -> list[str]:
+    """Each equality constraint in words, with the joints it couples: a connect or weld by its
+    bodies and the joints between them in the tree (the ones to lock, all of them, for it to go)."""
+    out = []
+    for e in range(model.neq):
+        kind = _EQ_KINDS.get(int(model.eq_type[e]), "flex or distance")
+        name = _name(model, mujoco.mjtObj.mjOBJ_EQUALITY, e)
+        label = f"'{name}': " if name else ""
+        ids, objtype = (int(model.eq_obj1id[e]), int(model.eq_obj2id[e])), int(model.eq_objtype[e])
+        if kind in ("joint", "tendon"):
+            of = _JOINT if kind == "joint" else mujoco.mjtObj.mjOBJ_TENDON
+            names = [_name(model, of, i) for i in ids if i >= 0]
+            out.append(f"{label}{kind}s {' and '.join(names)}" if len(names) == 2 else f"{label}{kind} {names[0]} fixed")
+        elif kind in ("connect", "weld"):
+            bodies = [max(i, 0) if objtype != int(mujoco.mjtObj.mjOBJ_SITE) else int(model.site_bodyid[i])
+                      for i in ids]
+            ends = " and ".join(f"'{_name(model, _BODY, b) or 'world'}'" for b in bodies)
+            through = _joints_between(model, *bodies)
+            out.append(f"{label}{kind} of bodies {ends}" + (f" (a loop through {', '.join(through)})" if through else ""))
+        else:
+            out.append(f"{label}{kind}")
+    return out
+
+
+def _joints_between(model: mujoco.MjModel, a: int, b: int) -> list[str]:
+    """The joints on the body-tree path between bodies a and b, in the order the path meets them."""
+    def chain(body):
+        up = [body]
+        while body:
+            body = int(model.body_parentid[body])
+            up.append(body)
+        return up
+    ca, cb = chain(a), chain(b)
+    common = next(x for x in ca if x in cb)
+    path = ca[:ca.index(common)] + cb[:cb.index(common)]
+    return [_name(model, _JOINT, j) for body in path
+            for j in range(model.body_jntadr[body], model.body_jntadr[body] + model.body_jntnum[body])]
+
+
 def _count(n: int, noun: str) -> str:
     """"1 actuator", "2 actuators"."""
     return f"{n} {noun}{'' if n == 1 else 's'}"
@@ -730,6 +846,20 @@ def _joints_without_actuator(model: mujoco.MjModel) -> list[str]:
               if int(model.actuator_trntype[a]) in _JOINT_TRN}
     return [f"'{_name(model, _JOINT, j)}'" if _name(model, _JOINT, j) else f"#{j} (unnamed)"
             for j in range(model.njnt) if _JOINT_KINDS[int(model.jnt_type[j])].scalar and j not in driven]
+
+
+def _actuator_target(model: mujoco.MjModel, a: int) -> str:
+    """'NAME -> what it drives' (a joint by name, else the transmission's kind and target)."""
+    label = _name(model, _ACTUATOR, a) or f"#{a}"
+    trn, target = int(model.actuator_trntype[a]), int(model.actuator_trnid[a, 0])
+    if trn in _JOINT_TRN:
+        return f"{label} -> {_name(model, _JOINT, target)}"
+    kind = {int(mujoco.mjtTrn.mjTRN_TENDON): (mujoco.mjtObj.mjOBJ_TENDON, "tendon"),
+            int(mujoco.mjtTrn.mjTRN_SITE): (mujoco.mjtObj.mjOBJ_SITE, "site"),
+            int(mujoco.mjtTrn.mjTRN_BODY): (mujoco.mjtObj.mjOBJ_BODY, "body")}.get(trn)
+    if kind is None or target < 0:
+        return f"{label} -> {transmission_name(trn)}"
+    return f"{label} -> {kind[1]} '{_name(model, kind[0], target)}'"
 
 
 def _name(model: mujoco.MjModel, kind, i) -> str:

@@ -41,6 +41,11 @@ INTEGRATORS = {
     "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
 }
 
+#: The geom group of the world's floor: hidden under MuJoCo's default visual options, and not
+#: group 3, where published robot files (Menagerie, the bundled diff_drive) keep their
+#: collision-only geoms, which the video must not draw for showing the floor.
+FLOOR_GROUP = 5
+
 
 def agent_prefix(i: int) -> str:
     """The name prefix of agent ``i`` in the composed model."""
@@ -203,7 +208,7 @@ def _build(agent_path: Path, count: int, *, masses, world: World, underactuated:
     floor.rgba = [0.85, 0.87, 0.9, 1]
     floor.contype = 1 if world.floor else 0
     floor.conaffinity = 1 if world.floor else 0
-    floor.group = 3
+    floor.group = FLOOR_GROUP
     light = spec.worldbody.add_light()
     light.name = "sun"
     light.pos = [0, 0, 50]
@@ -448,12 +453,14 @@ def _attach_group(spec: mujoco.MjSpec, group: mujoco.MjSpec) -> None:
 
 def _limit_forces(actuators: list, info: AgentInfo, limits: np.ndarray) -> None:
     """Actuator ctrlrange (one agent's actuators, file order) such that the joint force of each
-    DOF stays within +-limits (m,)."""
+    DOF stays within +-limits (m,), and within the file's own ctrlrange where that is tighter (a
+    published robot's torque limits, e.g. the Panda's 12 N m on joints 5-7, are never raised)."""
     for k, act in enumerate(actuators):
         dof = info.act_dof[k]
         bound = float(limits[dof]) / abs(float(info.ctrl_gain[dof]))
+        own = info.ctrlrange[k] if info.ctrlrange is not None else (-np.inf, np.inf)
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = [-bound, bound]
+        act.ctrlrange = [max(-bound, float(own[0])), min(bound, float(own[1]))]
 
 
 def _explicit_inertials(root: mujoco.MjsBody, compiled: mujoco.MjModel) -> tuple:
