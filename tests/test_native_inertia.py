@@ -207,23 +207,38 @@ def cheetah_scenario(duration: float, controller: dict, **extra) -> dict:
 
 
 @pytest.mark.parametrize("law", ["ct", "smc"])
-def test_a_published_robot_runs_compiled_where_it_can_and_says_why_not(law, monkeypatch):
+def test_a_published_robot_with_joint_limits_runs_compiled_steps_and_all(law, monkeypatch):
     """dm_control's cheetah (a file nobody here wrote), its planar root locked: six limited
-    hinge joints. Computed torque with the exact model reads M(q) from the plant's own data and
-    runs compiled (the steps through the bindings, since limits may need varying memory);
-    sliding mode needs the plant model evaluated apart, whose forward pass with joint limits is
-    not bounded, so it takes the Python callback and says so. Either way the numbers are the
-    Python callback's."""
+    hinge joints. A limit adds constraint rows only near its range's ends, but never more than
+    a row per side, and those fit its arena (step_loop.limit_rows_fit): so the steps run in the
+    compiled loop (all but the first, through the bindings), and sliding mode's plant model,
+    evaluated apart, in the compiled callback too. The numbers are the Python callback's."""
     d = cheetah_scenario(0.5, {"kind": "computed_torque", "kp": 100.0, "kv": 20.0} if law == "ct" else dict(SMC))
     sc = formation_mj.scenario_from_dict(d)
     a, b, steps = _both(sc, monkeypatch)
-    assert steps == 0  # the compiled step loop needs bounded memory: limits rule it out
-    if law == "ct":
-        assert a.control_path == "compiled", a.control_path_reason
-    else:
-        assert a.control_path == "python"
-        assert "evaluated in Python" in a.control_path_reason and "limits" in a.control_path_reason
+    assert steps == round(sc.duration / sc.sim.timestep) - 1
+    assert a.control_path == "compiled", a.control_path_reason
     assert a.diverged is None and np.abs(a.qvel).max() > 0.1
+    _assert_identical(a, b)
+
+
+@pytest.mark.parametrize("law", ["ct", "smc"])
+def test_runs_that_press_on_their_joint_limits_run_compiled_like_the_python_callback(law, monkeypatch):
+    """The cheetahs' average ramps at 1.5 rad/s for 1 s, far past every joint's range (ffoot's
+    is +-28 degrees): their limits hold them, so the constraint rows come and go during the
+    compiled steps (the arena use varies with them), and the runs still equal the Python
+    callback's bit for bit."""
+    d = cheetah_scenario(1.0, {"kind": "computed_torque", "kp": 100.0, "kv": 20.0} if law == "ct" else dict(SMC))
+    d["average"]["coefficients"] = [[0.0, 1.5]] * 6
+    sc = formation_mj.scenario_from_dict(d)
+    plant = formation_mj.build_plant(sc)
+    a, b, steps = _both(sc, monkeypatch)
+    assert steps == round(sc.duration / sc.sim.timestep) - 1 and a.control_path == "compiled", a.control_path_reason
+    joint = {int(adr): j for j, adr in enumerate(plant.model.jnt_qposadr)}
+    lo, hi = plant.model.jnt_range[[joint[int(adr)] for adr in plant.layout.qpos_adr.ravel()]].T
+    q = a.q.reshape(len(a.t), -1)
+    at_limit = (q > hi - 1e-2) | (q < lo + 1e-2)
+    assert at_limit[-1].any() and 0 < at_limit.any(axis=1).mean() < 1  # on and off their limits
     _assert_identical(a, b)
 
 
@@ -384,3 +399,28 @@ def test_integrated_arm_stages_allocate_nothing_in_compiled_code():
     for name, ((short, path, why), (long_, path2, why2)) in got["runs"].items():
         assert path == path2 == "compiled" and why is None and why2 is None, (name, why, why2)
         assert long_ == short, f"{name}: {(long_ - short) / 50} numba heap allocations per step"
+
+
+def _limited_chain(n: int, memory: str) -> str:
+    bodies = "".join('<body pos="0 0 .1"><joint type="hinge" axis="1 0 0" range="-0.5 0.5" limited="true"/>'
+                     '<geom size=".05" mass="1"/>' for _ in range(n))
+    return (f'<mujoco><size memory="{memory}"/><option><flag contact="disable"/></option>'
+            f'<worldbody>{bodies}{"</body>" * n}</worldbody></mujoco>')
+
+
+def test_limits_whose_rows_do_not_fit_the_arena_keep_the_steps_in_python():
+    """A chain of 50 limited hinges: with every side of every limit active its forward pass
+    uses ~30 kB. In a 1 MB arena that fits (the steps may run compiled); in 100 kB it does not
+    (more than a quarter), although the chain at rest uses ~10 kB: a state that presses on its
+    limits could exhaust the arena inside compiled code, where a MuJoCo error ends the process,
+    so the steps stay in Python."""
+    from formation_mj.simulation.step_loop import LIMIT_ARENA_SHARE, bounded_memory, limit_rows_fit
+
+    big = mujoco.MjModel.from_xml_string(_limited_chain(50, "1M"))
+    small = mujoco.MjModel.from_xml_string(_limited_chain(50, "100K"))
+    assert limit_rows_fit(big) and bounded_memory(big)
+    assert not limit_rows_fit(small) and not bounded_memory(small)
+    d = mujoco.MjData(small)
+    mujoco.mj_forward(small, d)  # at rest (no limit active) it would have looked bounded
+    assert d.nefc == 0 and d.maxuse_arena + d.maxuse_stack < LIMIT_ARENA_SHARE * small.narena
+    assert big.jnt_margin.max() == 0  # (the model itself is untouched: the check works on a copy)

@@ -315,20 +315,16 @@ def test_sensed_arms_keep_their_fallbacks_with_a_reason():
         assert "\n" not in r.control_path_reason
 
 
-def test_a_published_robot_with_sensing_says_why_it_keeps_the_python_callback():
+def test_a_published_robot_with_sensing_runs_compiled_like_the_python_callback():
     """dm_control's cheetah (a file nobody here wrote; six limited hinges): the law needs its
-    model at the estimates, evaluated apart, and a forward pass with joint limits may need
-    unbounded memory, so the numpy sensor, estimator and law run; the old path's compiled qdot_L
-    does not sum in numpy's order at m = 6, so the run takes the Python callback. The one-line
-    reason names both; the numbers are the Python callback's."""
+    model at the estimates, evaluated apart; a forward pass with joint limits needs memory
+    bounded by the rows its limits can make, which fit its arena (step_loop.limit_rows_fit), so
+    the sensed stages run compiled, and give the Python callback's numbers bit for bit."""
     from test_native_inertia import cheetah_scenario
 
     d = cheetah_scenario(0.1, {"kind": "computed_torque", "kp": 100.0, "kv": 20.0},
                          sensing={"rate": 250.0, "position_noise": [0.001] * 6, "velocity": "kalman"})
     sc = formation_mj.scenario_from_dict(d)
     a, b = _both(sc)
-    assert a.control_path == "python" and "\n" not in a.control_path_reason
-    assert "numpy's order" in a.control_path_reason and "limits" in a.control_path_reason
-    assert a.diverged is None and np.abs(a.q_hat - a.q).max() > 1e-4
-    for k, v in a.arrays().items():
-        np.testing.assert_array_equal(v, b.arrays()[k], err_msg=k)
+    _assert_identical(a, b)
+    assert np.abs(a.q_hat - a.q).max() > 1e-4

@@ -985,7 +985,7 @@ def _control(m_ptr, d_ptr):
     need_ta = (apply and hold > 0) or boundary  # (and T stored, T_a formed at every boundary: the step sums)
     F = carray(_ptr(C[_F]), (2,), np.float64)  # (boundary layer, disturbance belief)
     if C[_ED] != 0:  # an estimate model: its terms at this stage's state, as ModelTerms.evaluate
-        # (no contacts, limits or equality constraints: see sim.simulate)
+        # (no contacts or equality constraints, limits within the arena: step_loop.bounded_memory)
         src_q, src_v = carray(_ptr(C[_QPOS]), (nv,), np.float64), carray(_ptr(C[_QVEL]), (nv,), np.float64)
         dst_q, dst_v = carray(_ptr(C[_EQPOS]), (nv,), np.float64), carray(_ptr(C[_EQVEL]), (nv,), np.float64)
         for i in range(nv):

@@ -55,7 +55,7 @@ def gap(plant, fast, terms) -> str | None:
     plain = type(terms).evaluate is ModelTerms.evaluate and "evaluate" not in vars(terms)
     if not (plain and terms.model.nq == terms.model.nv == nv and bounded_memory(terms.model)):
         return ("the model at the estimates evaluated in Python: its forward pass may need unbounded memory "
-                "(contacts, limits, equality constraints) or its evaluate is overridden")
+                "(contacts, equality constraints, limits beyond its arena) or its evaluate is overridden")
     if None in (_native.function_address("mj_fwdPosition"), _native.function_address("mj_fwdVelocity")):
         return "mj_fwdPosition / mj_fwdVelocity not found in MuJoCo's library"
     if not plant.constant_M and (fast[0] == _kernels.SMC or not plant.holonomic):  # Mdot(q^, qdot^) by RNE

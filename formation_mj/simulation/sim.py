@@ -368,7 +368,8 @@ def _compiled_gap(*, native, fast, direct=True, est_fns=None, sensing=None, unde
         return f"the {law} law has no compiled kernel"
     if not direct and est_fns is None:
         return reason or ("the controller's model is evaluated in Python (its forward pass may need unbounded "
-                          "memory: contacts, limits or equality constraints; or its evaluate is overridden)")
+                          "memory: contacts or equality constraints, or limits whose rows do not fit its arena; "
+                          "or its evaluate is overridden)")
     return None
 
 

@@ -7,8 +7,8 @@ With the compiled callback the steps themselves run in compiled code too
 (:func:`formation_mj.simulation._kernels.step_loop`), a reference chunk at a time, where a MuJoCo error
 (arena or stack exhausted) is not turned into an exception but ends the process: so only for
 models whose memory use is bounded by their structure (:func:`bounded_memory`: no contacts,
-no limits, no equality constraints; a fixed set of constraint rows at most, e.g. friction
-loss), after a first step through the bindings.
+no equality constraints, limits whose rows all fit at once; a fixed set of constraint rows at
+most, e.g. friction loss and limits), after a first step through the bindings.
 """
 
 from __future__ import annotations
@@ -188,13 +188,44 @@ def count_collisions(d: mujoco.MjData, geom_agent: np.ndarray, collided: dict, t
 
 def bounded_memory(model: mujoco.MjModel) -> bool:
     """True when the memory a forward pass of ``model`` uses is bounded by the model's
-    structure, whatever the state: contacts disabled, no equality constraints, no joint or
-    tendon limits. The constraint rows are then a fixed set (friction loss, if any) and the
+    structure, whatever the state: contacts disabled, no equality constraints, and joint or
+    tendon limits only where their rows fit (:func:`limit_rows_fit`). The constraint rows are
+    then at most a fixed set (friction loss, if any, and a row per side of each limit) and the
     arena use varies only slightly with the state (measured for four agents with tendons and
     friction loss: 2328 bytes at rest, at most 2424 over 2000 random states, in a 13.6 MB
     arena), so no arena or stack error can arise."""
-    return bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT) and model.neq == 0 and not (
-        model.jnt_limited.any() or model.tendon_limited.any())
+    if not (model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT) or model.neq:
+        return False
+    return not (model.jnt_limited.any() or model.tendon_limited.any()) or limit_rows_fit(model)
+
+
+#: The share of MuJoCo's arena (``narena``: its stack and its arena together) that a forward
+#: pass with every limit row active may use, for :func:`limit_rows_fit`.
+LIMIT_ARENA_SHARE = 0.25
+
+
+def limit_rows_fit(model: mujoco.MjModel) -> bool:
+    """Whether a forward pass with every limit of ``model`` active at once fits in a quarter of
+    its arena (:data:`LIMIT_ARENA_SHARE`). A joint or tendon limit adds a row per side (a ball
+    joint's one) only while the state is within its margin of that side: with the model's limit
+    margins wider than any range (for the check only: they are restored), every row its limits
+    can make is active in any state, the most they can ever make (the arena use grows with the
+    rows). Its forward pass at qpos0 is measured (``maxuse_arena`` + ``maxuse_stack``, bytes)."""
+    jnt, ten = model.jnt_limited.astype(bool), model.tendon_limited.astype(bool)
+    margins = model.jnt_margin.copy(), model.tendon_margin.copy()
+    # (on the model itself, restored below: a copy of an MjModel costs the bindings ~40 ms)
+    try:
+        model.jnt_margin[jnt] = 1e9  # (wider than any range: every side active)
+        model.tendon_margin[ten] = 1e9
+        d = mujoco.MjData(model)
+        with captured():  # (a full arena would be a warning, and then no fit)
+            mujoco.mj_forward(model, d)
+    finally:
+        model.jnt_margin[...], model.tendon_margin[...] = margins
+    rows = int(jnt.sum() + ten.sum())  # (at least a row each: a ball joint's limit has one)
+    used = int(d.maxuse_arena) + int(d.maxuse_stack)
+    return int(d.nefc) >= rows and used <= LIMIT_ARENA_SHARE * model.narena and not d.warning[
+        mujoco.mjtWarning.mjWARN_CNSTRFULL].number
 
 
 def check(d: mujoco.MjData, warn0: dict) -> str | None:
