@@ -43,7 +43,7 @@ from ._kernels import _call_mj
 # the file whose hash is recorded here (then a change of this line invalidates them); else they
 # are compiled afresh in each process (correct, but ~25 s more at the first sensed run of a
 # process). tests/test_sensed_kernels.py fails, with the new value, until it is updated.
-KERNELS_SHA = "a54131a22072c437"
+KERNELS_SHA = "a6e61aa277005bfd"
 KERNELS_CURRENT = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16] == KERNELS_SHA
 calls_kernels = njit(cache=KERNELS_CURRENT)
 
