@@ -124,10 +124,10 @@ def test_an_agent_short_of_actuators_is_told_which_joints_have_none(tmp_path):
     from formation_mj.model.agents import examine_agent  # (inspect_agent raises on a problem: examine lists them)
 
     problems = examine_agent(path).problems
-    assert "not fully actuated: 3 DOFs but 2 actuators (need one per DOF; no actuator on joint 'b')" in problems
+    assert "not fully actuated: 3 DOFs but 2 actuators (need one per DOF; no actuator on joint 'b'; or lock it: agents.lock_joints = [\"b\"])" in problems
     path.write_text(path.read_text().replace('<position joint="c" kp="1"/>', ""))
     problems = examine_agent(path).problems
     assert problems == ("not fully actuated: 3 DOFs but 1 actuator (need one per DOF; no actuator on joints 'b', "
-                        "'c')",), problems
+                        "'c'; or lock them: agents.lock_joints = [\"b\", \"c\"])",), problems
     under = inspect_agent(path, underactuated=True).describe()
     assert "usable: under-actuated (1 actuator, 3 DOFs)" in under, under

@@ -264,7 +264,7 @@ def test_info_rejects_unusable_agent(tmp_path, capsys):
     assert main(["info", str(p)]) == 2
     err = capsys.readouterr().err
     assert err.strip() == (f"error: {p}: not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator "
-                           "on joint 'y')")
+                           "on joint 'y'; or lock it: agents.lock_joints = [\"y\"])")
 
 
 def test_python_dash_m_and_console_script_agree():

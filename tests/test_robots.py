@@ -479,7 +479,13 @@ def test_dm_control_models_are_told_apart(capsys):
     assert any("joint limits on wrist" in w for w in reacher.warnings)
     for name, bare in (("acrobot", "shoulder"), ("cartpole", "hinge_1")):  # (the joint with no motor named)
         assert examine_agent(suite / f"{name}.xml").problems == (
-            f"not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator on joint '{bare}')",)
+            f"not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator on joint '{bare}'; or lock "
+            f"it: agents.lock_joints = [\"{bare}\"])",)
+    # dm_control's hopper: its planar root has no actuators; locking it leaves the actuated leg
+    hopper = examine_agent(suite / "hopper.xml").problems
+    assert hopper == ("not fully actuated: 7 DOFs but 4 actuators (need one per DOF; no actuator on joints 'rootx', "
+                      "'rootz', 'rooty'; or lock them: agents.lock_joints = [\"rootx\", \"rootz\", \"rooty\"])",), hopper
+    assert examine_agent(suite / "hopper.xml", adaptation=Adaptation(lock_joints=("root*",))).fully_actuated
     finger = examine_agent(suite / "finger.xml").problems
     assert finger[0] == "an agent file needs exactly one root body under <worldbody>, found 2"
     assert "not fully actuated: 3 DOFs but 2 actuators" in finger[1]

@@ -172,7 +172,7 @@ def _write(tmp_path, joints, actuators, name="agent.xml"):
 
 @pytest.mark.parametrize("joints,actuators,message", [
     ('<joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>',
-     '<motor joint="x"/>', "not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator on joint 'y')"),
+     '<motor joint="x"/>', "not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator on joint 'y'; or lock it: agents.lock_joints = [\"y\"])"),
     ('<joint name="x" type="slide" axis="1 0 0"/><joint name="y" type="slide" axis="0 1 0"/>',
      '<motor joint="x"/><motor joint="x"/>', "drive the same joint 'x'"),
     ('<freejoint name="f"/>', '<motor joint="f"/>' * 6, "is a free joint"),

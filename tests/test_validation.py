@@ -315,7 +315,7 @@ def test_model_file_problems(tmp_path, capsys):
         '<joint name="y" type="slide" axis="0 1 0"/><geom size=".1" mass="1"/></body></worldbody>'
         '<actuator><motor joint="x"/></actuator></mujoco>')
     _expect(capsys, _write(tmp_path, seed(agents={"model": "under.xml"})), "agents.model",
-            "not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator on joint 'y')")
+            "not fully actuated: 2 DOFs but 1 actuator (need one per DOF; no actuator on joint 'y'; or lock it: agents.lock_joints = [\"y\"])")
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root can read a chmod 000 file")

@@ -735,6 +735,10 @@ def _check_model(model: mujoco.MjModel, path: Path, underactuated: bool = False,
     if model.njnt and model.nu != m and not (underactuated and 1 <= model.nu < m):
         bare = _joints_without_actuator(model)
         which = f"; no actuator on joint{'s' if len(bare) > 1 else ''} {', '.join(bare)}" if bare else ""
+        named = [b[1:-1] for b in bare if b.startswith("'")]
+        if named and len(named) < m:  # (e.g. dm_control's hopper: its planar root 'rootx', 'rootz', 'rooty')
+            which += f"; or lock {'them' if len(named) > 1 else 'it'}: agents.lock_joints = " \
+                     f"[{', '.join(chr(34) + b + chr(34) for b in named)}]"
         problems.append(f"not fully actuated: {_count(m, 'DOF')} but {_count(model.nu, 'actuator')} "
                         f"(need one per DOF{which})")
     wrench = [p for p in problems if p.startswith("this robot is driven by site or body wrenches")]
