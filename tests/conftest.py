@@ -205,3 +205,16 @@ SETTOTALMASS = """<mujoco>
   <actuator><motor joint="x"/><motor joint="y"/></actuator>
 </mujoco>
 """
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_mujoco_log_in_the_working_directory():
+    """MuJoCo appends a warning no handler took to MUJOCO_LOG.TXT in the working directory: the
+    package's calls all run inside ``mujoco_warnings.captured``, and the tests' own MuJoCo calls
+    must too (a test's model that warned left one in the repository's root). Checked once, at
+    the end of the session: the file is not created or grown by the tests."""
+    log = Path.cwd() / "MUJOCO_LOG.TXT"
+    before = log.stat().st_size if log.exists() else None
+    yield
+    after = log.stat().st_size if log.exists() else None
+    assert after == before, f"MuJoCo wrote {log} during the tests: a MuJoCo call outside mujoco_warnings.captured"

@@ -103,7 +103,10 @@ def test_an_actuator_on_a_tendon_of_one_joint_is_moved_onto_the_joint_with_the_s
                  '<actuator><motor name="ma" tendon="ta" gear="3" ctrlrange="-1 1"/>'
                  '<position name="pb" tendon="tb" kp="50" forcerange="-4 4"/><motor name="mc" joint="c"/></actuator>'
                  '</mujoco>')
-    original = mujoco.MjModel.from_xml_path(str(p))
+    from formation_mj.mujoco_warnings import captured
+
+    with captured():  # (MuJoCo warns of this test model's singular inertia: kept off MUJOCO_LOG.TXT)
+        original = mujoco.MjModel.from_xml_path(str(p))
     info = inspect_agent(p, adaptation=Adaptation(actuators="torque"))
     assert info.actuator_names == ("ma", "pb", "mc") and list(info.act_dof) == [0, 1, 2]
     np.testing.assert_array_equal(info.force_range[:2], [[-6, 6], [-2, 2]])  # ctrlrange x 3 x 2; forcerange x 0.5
@@ -111,8 +114,9 @@ def test_an_actuator_on_a_tendon_of_one_joint_is_moved_onto_the_joint_with_the_s
                             "'a'") for n in info.notes)
     d0, d = mujoco.MjData(original), mujoco.MjData(info.model)
     d0.ctrl[0] = d.ctrl[0] = 0.5
-    for data, model in ((d0, original), (d, info.model)):
-        mujoco.mj_forward(model, data)
+    with captured():
+        for data, model in ((d0, original), (d, info.model)):
+            mujoco.mj_forward(model, data)
     assert d.qfrc_actuator[0] == d0.qfrc_actuator[0] == 3.0  # 0.5 x gear 3 x coefficient 2
     p.write_text(p.read_text().replace('tendon="ta"', 'tendon="tab"'))
     assert any("actuator 'ma' does not act on a joint (it drives a tendon)" in x
