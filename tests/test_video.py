@@ -316,3 +316,34 @@ def test_frames_draw_the_floor_and_a_robots_visual_geoms_not_its_collision_geoms
     drawn = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, scene.geoms[k].objid) for k in range(scene.ngeom)
              if scene.geoms[k].objtype == mujoco.mjtObj.mjOBJ_GEOM}
     assert drawn == {"floor", "agent0/visual", "agent1/visual"}
+
+
+def test_the_video_reports_its_frames_as_the_simulation_reports_its_steps(tmp_path):
+    """`run --video` said nothing for the ~70 s it rendered after `simulating ... (100 %)`: now a stage
+    line (frames, size, fps) and a line at each tenth of the frames on stderr, as the simulation's
+    progress; none with --quiet."""
+    from conftest import cli
+
+    args = ("run", SEED_FILE, "--set", "duration=1", "--set", "output.fps=10", "--set", "output.width=160",
+            "--set", "output.height=120", "--video", "--no-rerun", "--no-plot")
+    p = cli(*args, "--out", tmp_path / "loud")
+    assert p.returncode == 0, p.stderr
+    assert "seed_ch6_ct: rendering video, 10 frames at 160x120, 10 fps" in p.stderr, p.stderr
+    assert "seed_ch6_ct: rendering video, 1/10 frames (10 %)" in p.stderr, p.stderr
+    assert "seed_ch6_ct: rendering video, 10/10 frames (100 %)" in p.stderr, p.stderr
+    # the stage line comes after the simulation's last progress line and before the frames' lines
+    assert p.stderr.rindex("simulating, 100/100 steps (100 %)") < p.stderr.index("rendering video, 10 frames")
+    q = cli(*args, "--quiet", "--out", tmp_path / "quiet")
+    assert q.returncode == 0, q.stderr
+    assert "rendering video" not in q.stderr + q.stdout, q.stderr
+
+
+def test_the_progress_callback_sees_every_frame_and_changes_no_byte(short_video, tmp_path):
+    scenario, path, frames = short_video
+    plant = formation_mj.build_plant(scenario)
+    result = formation_mj.run(scenario, plant=plant)
+    calls = []
+    again = tmp_path / "again.mp4"
+    assert write_video(again, scenario, plant, result, progress=lambda k, n: calls.append((k, n))) == frames
+    assert calls == [(k, frames) for k in range(1, frames + 1)]
+    assert again.read_bytes() == path.read_bytes()

@@ -309,7 +309,13 @@ def _run_into(sc, outs: OutputSet, *, video: bool, rerun: bool, quiet: bool, plo
     if video:
         from ..sinks.video import write_video
 
-        outs.write(".mp4", lambda p: write_video(p, sc, plant, result))
+        frames = _render_progress(sc, quiet)  # (rendering takes longer than simulating: seconds per 100 frames)
+        try:
+            outs.write(".mp4", lambda p: write_video(p, sc, plant, result,
+                                                     progress=frames.update if frames else None))
+        finally:
+            if frames:
+                frames.close()
     doc = {"formation_mj": __version__, "run_id": outs.run_id, "source": str(sc.source),
            "overrides": list(sc.overrides), "scenario": sc.resolved,  # (the file and what --set changed in it)
            "metrics": _json_safe(m),
@@ -375,16 +381,47 @@ def _progress(sc, quiet: bool):
     return _Bar()
 
 
+def _render_progress(sc, quiet: bool):
+    """The video sink's progress, as the simulation's (:func:`_progress`): first a stage line saying
+    how many frames at what size, then a bar on a terminal or a line at each tenth of the frames."""
+    if quiet:
+        return None
+    from ..sinks.video import frame_times, video_size
+
+    frames = len(frame_times(sc.duration, int(sc.output.fps)))
+    width, height = video_size(sc.output.width, sc.output.height)
+    print(f"{sc.name}: rendering video, {frames} frames at {width}x{height}, {int(sc.output.fps)} fps",
+          file=sys.stderr, flush=True)
+    if not sys.stderr.isatty():
+        return _LogProgress(sc.name, frames, doing="rendering video", unit="frames")
+    from tqdm import tqdm
+
+    class _Bar:
+        def __init__(self):
+            self.bar = tqdm(total=frames, desc=f"{sc.name} video", unit="frame", delay=2.0, file=sys.stderr,
+                            dynamic_ncols=True, leave=False)
+
+        def update(self, k, n):
+            self.bar.update(k - self.bar.n)
+
+        def close(self):
+            self.bar.close()
+
+    return _Bar()
+
+
 class _LogProgress:
     """Progress for a stderr that is not a terminal (a log, a pipe): one line at each tenth of
-    the steps, so a long run shows that it is simulating without filling the log."""
+    the steps (or frames), the last one included, so a long run shows that it is simulating (or
+    rendering) without filling the log, and the log says when a stage ended."""
 
-    def __init__(self, name: str, steps: int):
+    def __init__(self, name: str, steps: int, *, doing: str = "simulating", unit: str = "steps"):
         self.name, self.steps, self.next = name, steps, 1
+        self.doing, self.unit = doing, unit
 
     def update(self, k, n):
-        if self.next < 10 and k * 10 >= self.next * n:
-            print(f"{self.name}: simulating, {k}/{n} steps ({k * 100 // n} %)", file=sys.stderr, flush=True)
+        if self.next <= 10 and k * 10 >= self.next * n:
+            print(f"{self.name}: {self.doing}, {k}/{n} {self.unit} ({k * 100 // n} %)", file=sys.stderr, flush=True)
             self.next = k * 10 // n + 1
 
     def close(self):

@@ -103,7 +103,7 @@ def sample_positions(t: np.ndarray, q: np.ndarray, times: np.ndarray) -> np.ndar
     return out.reshape((len(times),) + q.shape[1:])
 
 
-def write_video(path, scenario, plant, result) -> int:
+def write_video(path, scenario, plant, result, *, progress=None) -> int:
     """Renders ``result`` to an H.264 MP4 at ``path`` (written exactly there).
 
     Args:
@@ -111,6 +111,8 @@ def write_video(path, scenario, plant, result) -> int:
         scenario: the run's scenario; uses ``duration`` and ``output.fps/width/height``.
         plant: the :class:`~formation_mj.simulation.runner.Plant` the run used.
         result: the run's :class:`~formation_mj.simulation.sim.Result`.
+        progress: None, or ``progress(k, n)`` called after each of the n frames is written (k = 1..n),
+            as the simulation's progress callback is called with steps; it does not change the frames.
 
     Returns:
         The number of frames written, ``round(scenario.duration * scenario.output.fps)``.
@@ -197,6 +199,8 @@ def write_video(path, scenario, plant, result) -> int:
                 writer.append_data(frame)
             except (OSError, RuntimeError) as exc:
                 raise VideoError(f"cannot write video {path}: ffmpeg failed: {_line(exc)}") from None
+            if progress is not None:
+                progress(j + 1, nframes)
         w, writer = writer, None
         try:
             w.close()
