@@ -446,7 +446,7 @@ def test_a_common_steady_window_of_one_row_is_warned(tmp_path):
     assert doc["warnings"] == [warned[0].strip()]
     for r in doc["runs"]:
         assert r["metrics"]["steady_window_size"] | {"last_20_percent_from": 4} == {
-            "rows": 1, "of": 501, "short": True, "last_20_percent_from": 4}
+            "rows": 1, "of": 501, "short": True, "last_20_percent_from": 4, "last_20_percent_short": False}
     assert warned[0].strip() in (tmp_path / "seed_ch6.compare.md").read_text()
     p = _cli("compare", COMPARE, "--controllers", "ct,smc_sat", "--set", "duration=5", "--set", "metrics.after=4",
              "--out", tmp_path / "after", "--no-rerun", "--quiet")

@@ -54,7 +54,7 @@ def test_a_window_of_few_rows_is_short():
     is a few samples, or the run's last moments, not a steady level)."""
     t = np.arange(201) * 0.01  # 2 s: 1 % is 2 rows, so 10 rows is the limit
     assert metrics.window_size(t >= t[-9], t) | {"last_20_percent_from": 0} == {
-        "rows": 9, "of": 201, "short": True, "last_20_percent_from": 0}
+        "rows": 9, "of": 201, "short": True, "last_20_percent_from": 0, "last_20_percent_short": False}
     assert not metrics.window_size(t >= t[-10], t)["short"]
     t = np.arange(2001) * 0.01  # 20 s: 1 % is 20.01 rows
     assert metrics.window_size(t >= t[-20], t)["short"] and not metrics.window_size(t >= t[-21], t)["short"]
@@ -105,3 +105,26 @@ def test_a_short_e_q_band_window_is_warned_too():
     late = metrics.compute(run, threshold=1e-3, after=float(run.t[-2]))  # 2 rows: the steady window's line only
     lines = [ln for ln in metrics.table(late, "x").splitlines() if "warning" in ln]
     assert len(lines) == 1 and "the steady window" in lines[0]
+
+
+def test_a_run_of_too_few_rows_is_told_to_record_more_not_to_move_the_window(tmp_path):
+    """duration = 2 with output.log_every = 100 records 3 rows: the warning advised --set
+    metrics.after=1.6, the last 20 %, and following it gave the same warning (that window holds
+    1 row too). When even the last 20 % is short, the advice is more rows or a longer run; a run of
+    enough rows still gets the [metrics] after advice (test above)."""
+    from conftest import cli
+
+    args = ("run", ROOT / "scenarios" / "seed_ch6_ct.toml", "--set", "duration=2", "--set", "output.log_every=100",
+            "--no-rerun", "--no-plot")
+    for extra in ((), ("--set", "metrics.after=1.6")):  # as run, then following the old advice
+        p = cli(*args, *extra, "--out", tmp_path)
+        assert p.returncode == 0, p.stderr
+        warned = [ln for ln in p.stdout.splitlines() if "warning: the steady window" in ln]
+        assert len(warned) == 1, p.stdout
+        assert "of 3:" in warned[0] and "metrics.after=" not in warned[0], warned[0]
+        assert "records only 3 rows" in warned[0] and "a smaller output.log_every" in warned[0], warned[0]
+    t = np.arange(3) * 1.0
+    size = metrics.window_size(t >= 2.0, t)
+    assert size["short"] and size["last_20_percent_short"]
+    t = np.arange(51) * 0.04  # 51 rows: the last 20 % holds 11, not short, so moving the window helps
+    assert not metrics.window_size(t >= 1.6, t)["last_20_percent_short"]

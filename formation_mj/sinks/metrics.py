@@ -57,12 +57,27 @@ SHORT_WINDOW_FRACTION = 0.01
 
 def window_size(w: np.ndarray, t: np.ndarray) -> dict:
     """How many rows the steady window ``w`` ((N,) bool over the run's times ``t``, (N,)) holds:
-    ``{"rows", "of", "short", "last_20_percent_from"}``; ``short`` below :data:`SHORT_WINDOW_ROWS`
-    rows or :data:`SHORT_WINDOW_FRACTION` of the run's, ``last_20_percent_from`` the start of the
-    default window (the one to suggest instead)."""
+    ``{"rows", "of", "short", "last_20_percent_from", "last_20_percent_short"}``; ``short`` below
+    :data:`SHORT_WINDOW_ROWS` rows or :data:`SHORT_WINDOW_FRACTION` of the run's,
+    ``last_20_percent_from`` the start of the default window (the one to suggest instead) and
+    ``last_20_percent_short`` whether that one is short too (the run records too few rows for any
+    [metrics] after to help: the advice is then to record more rows)."""
     rows, total = int(np.count_nonzero(w)), int(len(t))
-    return {"rows": rows, "of": total, "short": rows < max(SHORT_WINDOW_ROWS, SHORT_WINDOW_FRACTION * total),
-            "last_20_percent_from": float(t[0] + 0.8 * (t[-1] - t[0])) if total else 0.0}
+    limit = max(SHORT_WINDOW_ROWS, SHORT_WINDOW_FRACTION * total)
+    last = float(t[0] + 0.8 * (t[-1] - t[0])) if total else 0.0
+    last_rows = int(np.count_nonzero(from_time(t, last))) if total else 0
+    return {"rows": rows, "of": total, "short": rows < limit, "last_20_percent_from": last,
+            "last_20_percent_short": last_rows < limit}
+
+
+def _short_window_fix(size: dict, move: str) -> str:
+    """What to do about a short window ``size`` (:func:`window_size`): a [metrics] after (``move``:
+    how to name it) at the last 20 %, unless that window is short too, when only more rows help."""
+    if size.get("last_20_percent_short"):
+        return (f"the run records only {size['of']} rows, so even the last 20 % is short: "
+                "record more rows (a smaller output.log_every) or a longer duration")
+    return (f"set {move} (e.g. --set metrics.after={size['last_20_percent_from']:.3g}, the last 20 %) "
+            "or a longer duration")
 
 
 def short_window_text(metrics: dict, *, window: str | None = None, runs: str = "") -> str | None:
@@ -78,8 +93,7 @@ def short_window_text(metrics: dict, *, window: str | None = None, runs: str = "
     of = ("that one sample" if size["rows"] == 1 else "no sample" if not size["rows"] else "those rows only")
     move = "an earlier [metrics] after" if rule == "metrics.after" else "[metrics] after"
     return (f"warning: the steady window {what} holds {held} of {size['of']}{' in ' + runs if runs else ''}: the "
-            f"steady-state band and the 'after' rows are of {of}; set {move} (e.g. --set metrics.after="
-            f"{size['last_20_percent_from']:.3g}, the last 20 %) or a longer duration")
+            f"steady-state band and the 'after' rows are of {of}; {_short_window_fix(size, move)}")
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
@@ -523,8 +537,7 @@ def short_band_e_q_text(metrics: dict, *, runs: str = "") -> str | None:
     held = "no row" if not w["rows"] else "1 row" if w["rows"] == 1 else f"{w['rows']} rows"
     return (f"warning: the e_q band's window t >= {w['start']:.4g} s ({_BAND_E_Q_RULES[w['rule']]}) holds {held} "
             f"of {w['of']}{' in ' + runs if runs else ''}: the steady band e_q is of "
-            f"{'that one sample' if w['rows'] == 1 else 'those rows only'}; set [metrics] after (e.g. --set "
-            f"metrics.after={w['last_20_percent_from']:.3g}, the last 20 %) or a longer duration")
+            f"{'that one sample' if w['rows'] == 1 else 'those rows only'}; {_short_window_fix(w, '[metrics] after')}")
 
 
 def _extra_rows(metrics: dict) -> list[str]:
