@@ -95,6 +95,32 @@ def compile_note_lines(scenario) -> list[str]:
     return list(dict.fromkeys(lines))
 
 
+def late_event_note_lines(scenario) -> list[str]:
+    """Events timed at or after the run's end (``duration``), one line each, ``note: FIELD = T s
+    is after the run's end (D s): ...``: a disturbance's start or a kick's time (it never acts), a
+    formation transition's start (it never begins) or end (it is cut short). Not errors: a user
+    may shorten the duration on purpose; ``run`` and ``validate`` print them on stderr."""
+    end = float(scenario.duration)
+
+    def line(field, t, what):
+        when = "at" if t == end else "after"
+        return f"note: {field} = {t:g} s is {when} the run's end ({end:g} s): {what}"
+
+    lines = []
+    for k, d in enumerate(scenario.disturbances.entries if scenario.disturbances else ()):
+        if d.start >= end:
+            lines.append(line(f"disturbances[{k}].start", d.start, "it never acts"))
+        elif d.kind == "kick" and d.time >= end:
+            lines.append(line(f"disturbances[{k}].time", d.time, "it never acts"))
+    for k, tr in enumerate(scenario.reference.formation.transitions):
+        if tr.start >= end:
+            lines.append(line(f"formation.transitions[{k}].start", tr.start, "it never begins"))
+        elif tr.end > end:
+            lines.append(line(f"formation.transitions[{k}].end", tr.end,
+                              "the transition is cut short, the formation never reaches its 'to'"))
+    return lines
+
+
 def json_safe(value):
     """Non-finite floats (a diverged run's effort, say) become JSON null."""
     if isinstance(value, dict):

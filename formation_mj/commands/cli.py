@@ -246,10 +246,10 @@ def cmd_run(args) -> int:
 
 def _agent_notes(sc) -> None:
     """What MuJoCo's compiler warned of in the agent file and the estimate.model file (a
-    deprecated attribute), as notes."""
-    from ..outputs import compile_note_lines
+    deprecated attribute), and the events timed after the run's end, as notes."""
+    from ..outputs import compile_note_lines, late_event_note_lines
 
-    for line in compile_note_lines(sc):
+    for line in compile_note_lines(sc) + late_event_note_lines(sc):
         print(line, file=sys.stderr)
 
 
