@@ -167,7 +167,7 @@ def test_tune_prints_the_agent_files_compile_notes_as_run_does(tmp_path):
     agent.write_text(SETTOTALMASS)
     scen = tmp_path / "s.toml"
     scen.write_text(CT.read_text().replace('model = "point_mass"', 'model = "stm.xml"'))
-    args = ("tune", scen, "--params", "controller.kp", "--objective", "ise", "--budget", "2", "--set",
+    args = ("tune", scen, "--params", "controller.kp", "--objective", "ise", "--budget", "7", "--set",
             "duration=0.2")
     p = _cli(*args, "--out", tmp_path / "a")
     assert p.returncode == 0, p.stderr
@@ -180,8 +180,10 @@ def test_tune_prints_the_agent_files_compile_notes_as_run_does(tmp_path):
 
 
 @pytest.mark.parametrize("extra, said", [
-    (["--budget", "0"], "--budget 0: out of range: must be from 2 to 100000 simulations"),
-    (["--budget", "100001"], "--budget 100001: out of range: must be from 2 to 100000"),
+    (["--budget", "0"], "--budget 0: out of range: must be from 7 to 100000 simulations"),
+    (["--budget", "3"], "--budget 3: out of range: must be from 7 to 100000 simulations (the starting gains and "
+                        "one whole CMA-ES generation, 6 for 1 parameter)"),
+    (["--budget", "100001"], "--budget 100001: out of range: must be at most 100000"),
     (["--workers", "0"], "--workers 0: out of range: must be at least 1"),
     (["--seed", "-1"], "--seed -1: out of range: must be 0 or more"),
     (["--sigma0", "1.5"], "--sigma0 1.5: out of range: must be above 0 and at most 1"),
@@ -292,3 +294,11 @@ def test_the_figure_counts_evaluations_from_1_and_draws_every_legend_entry(start
     assert list(lines["penalised (invalid / diverged / force)"].get_xdata()) == [3]
     assert ax.get_xlabel() == "evaluation (1 = the starting gains)"
     plt.close(fig)
+
+
+def test_the_smallest_budget_is_the_start_and_one_generation():
+    """--budget 3 ran the start alone ("0 whole generations of 6") and exited 0 having tuned
+    nothing; the smallest budget accepted is 1 + the generation size tune() runs with."""
+    assert [tune.min_budget(k) for k in (1, 2, 3, 4)] == [7, 7, 8, 9]
+    res = tune.tune(CT, "controller.kp", "ise", budget=tune.min_budget(1), seed=1, overrides=["duration=0.5"])
+    assert res["planned"] == len(res["history"]) == 7 and res["popsize"] == 6

@@ -386,6 +386,20 @@ def _start_pool(workers: int):
     return _pool_context().Pool(processes=workers, initializer=_pool_worker_init)
 
 
+def generation_size(n_params: int) -> int:
+    """CMA-ES's generation size (its default popsize, 4 + 3 ln N, int) for ``n_params`` tuned
+    parameters, as :func:`tune` runs it (one parameter is searched in 2-D with a dummy)."""
+    import cma
+
+    es = cma.CMAEvolutionStrategy([0.0] * max(2, int(n_params)), 1.0, {"verbose": -9, "verb_log": 0, "verb_disp": 0})
+    return int(es.popsize)
+
+
+def min_budget(n_params: int) -> int:
+    """The smallest ``--budget`` that tunes anything: the start and one whole generation."""
+    return 1 + generation_size(n_params)
+
+
 def budget_note(budget: int, planned: int, popsize: int) -> str:
     """Why fewer evaluations than the budget run: CMA-ES evaluates whole generations."""
     gens = (planned - 1) // popsize
@@ -549,7 +563,8 @@ def add_arguments(p) -> None:
     p.add_argument("--max-force", type=float, default=None, metavar="F",
                    help="saturation limit: runs with max |T| > F (N or N m) are penalised")
     p.add_argument("--budget", type=int, default=60, metavar="N",
-                   help="maximum number of simulations, the starting gains included (default 60); CMA-ES "
+                   help="maximum number of simulations, the starting gains included (default 60; at least "
+                        "1 + one CMA-ES generation: 7 for one or two parameters, 8 for three, ...); CMA-ES "
                         "runs whole generations, so up to one generation fewer may run")
     p.add_argument("--seed", type=int, default=0, help="optimiser seed (default 0)")
     p.add_argument("--bounds", action="append", default=[], metavar="KEY=LOW:HIGH",
@@ -570,8 +585,7 @@ def cmd(args) -> int:
     from ..simulation.memory import check_memory
 
     for flag, v, ok, rng in (
-            ("--budget", args.budget, 2 <= args.budget <= 100000,
-             "must be from 2 to 100000 simulations (the starting gains and at least one more)"),
+            ("--budget", args.budget, args.budget <= 100000, "must be at most 100000 simulations"),
             ("--workers", args.workers, args.workers >= 1, "must be at least 1"),
             ("--seed", args.seed, args.seed >= 0, "must be 0 or more"),
             ("--sigma0", args.sigma0, 0 < args.sigma0 <= 1 and math.isfinite(args.sigma0),
@@ -586,7 +600,14 @@ def cmd(args) -> int:
         parse_objective(args.objective)  # fail before any run
     except ScenarioError as exc:
         raise ScenarioError(args.scenario, exc.key, exc.problem) from None
-    *_, base = prepare(args.scenario, args.params, args.objective, bounds=args.bounds, overrides=args.overrides)
+    *_, plist, base = prepare(args.scenario, args.params, args.objective, bounds=args.bounds,
+                              overrides=args.overrides)
+    low = min_budget(len(plist))
+    if args.budget < low:  # (fewer would run the start alone and tune nothing)
+        _error(f"{args.scenario}: --budget {args.budget}: out of range: must be from {low} to 100000 simulations "
+               f"(the starting gains and one whole CMA-ES generation, {low - 1} for {len(plist)} "
+               f"parameter{'s' if len(plist) != 1 else ''})")
+        return EXIT_INVALID
     check_memory(base, concurrent=args.workers)  # --workers runs at once
     log = None if args.quiet else (lambda msg: print(msg, file=sys.stderr))
     if log is not None:  # what MuJoCo's compiler warned of in the agent / estimate.model file, as run says it
