@@ -7,6 +7,12 @@ runs load them in about a second. The code
 that may compile marks the block with :func:`compiling`; it prints nothing itself. A front end
 that wants the user told (the CLI) adds a listener, e.g. :func:`console`, which says so only
 when a block takes long.
+
+Compiled or loaded. A slow machine can take over 2 s just to load cached kernels, so the
+in-progress line says "compiling or loading". At the block's end, a numba compile event
+(``numba:compile``, fired by a dispatcher on a cache miss) during it means something compiled;
+none means nothing seen compiled, but a ``cfunc`` compiles without that event, so the end line
+is then neutral ("ready") rather than claiming the cache.
 """
 
 from __future__ import annotations
@@ -27,22 +33,42 @@ def listen(listener) -> callable:
 
 @contextlib.contextmanager
 def compiling(what: str):
-    """Marks a block that may compile kernels (``what``: e.g. "the control kernels")."""
+    """Marks a block that may compile kernels (``what``: e.g. "the control kernels"). Each
+    listener's end is called with the seconds it took and ``compiled``: True when numba
+    compiled (a ``numba:compile`` event in the block), None when that is not known."""
     start = time.perf_counter()
     ends = [listener(what) for listener in list(_LISTENERS)]
+    seen: list = []
     try:
-        yield
+        with _compile_events(seen) if ends else contextlib.nullcontext():
+            yield
     finally:
         took = time.perf_counter() - start
         for end in ends:
-            end(took)
+            end(took, compiled=True if seen else None)
+
+
+def _compile_events(seen: list):
+    """A context in which each numba compile (a dispatcher's cache miss) appends to ``seen``."""
+    from numba.core import event
+
+    class _Seen(event.Listener):
+        def on_start(self, ev):
+            seen.append(ev)
+
+        def on_end(self, ev):
+            pass
+
+    return event.install_listener("numba:compile", _Seen())
 
 
 def console(stream, *, after: float = 2.0):
     """A listener that writes to ``stream`` when a block has lasted ``after`` seconds (a line
     then, from a timer thread: numba holds the interpreter in Python code only part of the
     time), and the seconds it took at its end; a faster block (the kernels loaded from the
-    cache) writes nothing."""
+    cache) writes nothing. The line while it runs says "compiling or loading" (a slow
+    machine can take that long to load cached kernels); the end line says "compiled" only when
+    numba reported a compile, else "ready" (compiled or loaded)."""
 
     def start(what: str):
         done, said = threading.Event(), []
@@ -50,17 +76,19 @@ def console(stream, *, after: float = 2.0):
         def note():
             if not done.wait(after):
                 said.append(True)
-                print(f"compiling {what} (once on this machine: numba caches the code for later runs) ...",
-                      file=stream, flush=True)
+                print(f"compiling or loading {what} (compiled once on this machine, then loaded from "
+                      "numba's cache) ...", file=stream, flush=True)
 
         timer = threading.Thread(target=note, name="compile-notice", daemon=True)
         timer.start()
 
-        def end(took: float) -> None:
+        def end(took: float, compiled: bool | None = None) -> None:
             done.set()
             timer.join()
             if said:
-                print(f"compiled {what} in {took:.0f} s", file=stream, flush=True)
+                done_line = (f"compiled {what} in {took:.0f} s" if compiled else
+                             f"{what} ready in {took:.0f} s (compiled or loaded from numba's cache)")
+                print(done_line, file=stream, flush=True)
 
         return end
 

@@ -31,8 +31,33 @@ def test_a_long_block_is_announced_while_it_runs_and_timed_at_its_end():
     finally:
         remove()
     lines = stream.getvalue().splitlines()
-    assert during.startswith("compiling the test kernels (once on this machine")
-    assert len(lines) == 2 and lines[1].startswith("compiled the test kernels in ") and lines[1].endswith(" s")
+    # (a slow machine takes over 2 s to load cached kernels too: the line is true of both)
+    assert during == ("compiling or loading the test kernels (compiled once on this machine, then loaded from "
+                      "numba's cache) ...\n")
+    # nothing compiled in the block: the end line does not say "compiled"
+    assert len(lines) == 2 and lines[1].startswith("the test kernels ready in ") and lines[1].endswith(
+        " s (compiled or loaded from numba's cache)"), lines
+
+
+def test_the_end_line_says_compiled_when_numba_compiled_in_the_block():
+    """A numba compile (a dispatcher's cache miss: a fresh, uncached njit function) in the block
+    is reported as 'compiled'."""
+    import numba
+
+    @numba.njit(cache=False)
+    def fresh(x):
+        return x + 1
+
+    stream = _Stream()
+    remove = compile_notice.listen(compile_notice.console(stream, after=0.0))
+    try:
+        with compile_notice.compiling("the fresh kernel"):
+            assert stream.written.wait(60)
+            assert fresh(1) == 2
+    finally:
+        remove()
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 2 and lines[1].startswith("compiled the fresh kernel in "), lines
 
 
 def test_a_quick_block_says_nothing_and_without_a_listener_nothing_is_written():
@@ -60,8 +85,8 @@ def test_the_run_command_announces_a_long_compile_on_stderr(tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     code = main(["run", "seed_ch6_ct", "--set", "duration=0.1", "--out", "out", "--no-rerun", "--no-plot"])
     err = capsys.readouterr().err
-    assert code == 0 and "compiling the step-loop and result kernels" in err
-    assert "compiled the step-loop and result kernels in" in err
+    assert code == 0 and "compiling or loading the step-loop and result kernels (compiled once" in err
+    assert "the step-loop and result kernels ready in" in err  # (warm_up is the gate here: nothing compiled)
     assert compile_notice._LISTENERS == []
 
 
@@ -79,12 +104,14 @@ def test_a_run_announces_the_compile_of_its_control_callback_by_law_family(tmp_p
         return real(family)
 
     monkeypatch.setattr(_kernels, "_compile_control", slow)
-    monkeypatch.setattr(compile_notice, "console", _console_opening(gate, "compiling the control kernels"))
+    monkeypatch.setattr(compile_notice, "console", _console_opening(gate, "compiling or loading the control kernels"))
     monkeypatch.chdir(tmp_path)
     code = main(["run", "seed_ch6_ct", "--set", "duration=0.1", "--out", "out", "--no-rerun", "--no-plot"])
     err = capsys.readouterr().err
-    assert code == 0 and "compiling the control kernels (point-mass computed torque) (once" in err
-    assert "compiled the control kernels (point-mass computed torque) in" in err
+    assert code == 0 and "compiling or loading the control kernels (point-mass computed torque) (compiled once" in err
+    # (loaded from the cache here, or compiled if the cache was stale: either way the end is said)
+    assert ("the control kernels (point-mass computed torque) ready in" in err
+            or "compiled the control kernels (point-mass computed torque) in" in err), err
     assert compile_notice._LISTENERS == []
 
 
