@@ -153,3 +153,17 @@ def test_run_refuses_a_plant_of_another_kind_and_keeps_its_options_keyword_only(
     with pytest.raises(TypeError, match="positional argument"):
         formation_mj.run(sc, formation_mj.build_plant(sc))
     assert formation_mj.run(sc, plant=formation_mj.build_plant(sc)).t.shape == (6,)
+
+
+@pytest.mark.parametrize("progress", [False, True, 0, "yes"])
+def test_run_refuses_a_progress_that_is_not_callable_before_simulating(progress):
+    """`run(sc, progress=False)` was "'bool' object is not callable" deep in the step loop, after
+    part of the run had been simulated."""
+    sc = formation_mj.load_scenario("seed_ch6_ct", overrides=["duration=0.05"])
+    with pytest.raises(TypeError) as info:
+        formation_mj.run(sc, progress=progress)
+    assert str(info.value) == (f"progress: expected None or a callable(step, nsteps), "
+                               f"got {type(progress).__name__} {progress!r}")
+    seen = []
+    formation_mj.run(sc, progress=lambda step, n: seen.append((step, n)))
+    assert seen and seen[-1][1] >= seen[-1][0]

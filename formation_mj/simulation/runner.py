@@ -74,6 +74,21 @@ def _check_scenario(scenario) -> None:
                     f"formation_mj.scenario_from_dict(data)")
 
 
+def _check_plant(plant) -> None:
+    """``plant`` is None or a :class:`Plant` (TypeError naming the argument)."""
+    if plant is not None and not isinstance(plant, Plant):
+        raise TypeError(f"plant: expected a Plant (formation_mj.build_plant(scenario)) or None, "
+                        f"got {type(plant).__name__}")
+
+
+def _check_progress(progress) -> None:
+    """``progress`` is None or a callable(step, nsteps), checked before anything is simulated
+    (``progress=False`` was a TypeError deep in the step loop after part of the run)."""
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress: expected None or a callable(step, nsteps), got {type(progress).__name__} "
+                        f"{progress!r}")
+
+
 def build_plant(scenario: Scenario) -> Plant:
     """Composes the scenario's agents into the plant model."""
     _check_scenario(scenario)
@@ -115,9 +130,8 @@ def run(scenario: Scenario, *, plant: Plant | None = None, progress=None, catch_
         catch_interrupt: return the completed part of the run on Ctrl-C (the CLI does).
     """
     _check_scenario(scenario)
-    if plant is not None and not isinstance(plant, Plant):
-        raise TypeError(f"plant: expected a Plant (formation_mj.build_plant(scenario)) or None, "
-                        f"got {type(plant).__name__}")
+    _check_plant(plant)
+    _check_progress(progress)
     plant = plant or build_plant(scenario)
     try:
         return _simulate(scenario, plant, progress=progress, catch_interrupt=catch_interrupt)
