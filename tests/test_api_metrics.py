@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 import formation_mj
 from conftest import ROOT, cli
@@ -41,3 +42,18 @@ def test_the_readme_example_reads_e_q_where_the_agents_are():
     # the offset is common to the agents: the formation is held to the law's few mm
     off = result.e_q[-1]
     assert np.abs(off - off.mean(axis=0)).max() < 0.01 < np.abs(off).max()
+
+
+def test_metrics_of_names_an_argument_of_the_wrong_kind():
+    """`metrics_of(sc, sc)` (a Scenario where the Result belongs) was AttributeError "'Scenario'
+    object has no attribute 't'"; each argument is now checked with a line naming it."""
+    sc = formation_mj.load_scenario("seed_ch6_ct", overrides=["duration=0.05"])
+    result = formation_mj.run(sc)
+    with pytest.raises(TypeError) as info:
+        formation_mj.metrics_of(sc, sc)
+    assert str(info.value) == "result: expected a Result (formation_mj.run(scenario)), got Scenario"
+    with pytest.raises(TypeError, match=r"^scenario: expected a Scenario, got Result;"):
+        formation_mj.metrics_of(result, result)
+    with pytest.raises(TypeError, match=r"^plant: expected a Plant .* got str$"):
+        formation_mj.metrics_of(result, sc, plant="plant")
+    assert formation_mj.metrics_of(result, sc)["steps"] == result.t.size - 1  # (the right call still works)

@@ -625,14 +625,24 @@ def table(metrics: dict, title: str, *, joint_types=None) -> str:
     return "\n".join(lines)
 
 
+def _check_result(result) -> None:
+    """``result`` is a :class:`Result` (``metrics_of(scenario, scenario)`` was AttributeError
+    "'Scenario' object has no attribute 't'")."""
+    if not isinstance(result, Result):
+        raise TypeError(f"result: expected a Result (formation_mj.run(scenario)), got {type(result).__name__}")
+
+
 def metrics_of(result: Result, scenario, *, plant=None) -> dict:
     """The metrics ``formation-mj run`` writes into ``NAME.json`` (its "metrics"), for a run of
     ``scenario``: :func:`compute` with the scenario's ``[metrics]`` threshold and window, its
     duration, and the actuators' ctrl ranges of ``plant`` (built from the scenario when None:
     the saturation fractions need them). Public: ``formation_mj.metrics_of``."""
-    if plant is None:
-        from ..simulation.runner import build_plant
+    from ..simulation.runner import _check_plant, _check_scenario, build_plant
 
+    _check_result(result)
+    _check_scenario(scenario)
+    _check_plant(plant)
+    if plant is None:
         plant = build_plant(scenario)
     out = compute(result, threshold=scenario.metrics.threshold, after=scenario.metrics.after,
                   duration=scenario.duration, scenario=scenario, ctrl_range=plant.ctrl_range())
