@@ -18,7 +18,7 @@ import formation_mj
 from formation_mj.commands.cli import main
 from formation_mj.errors import ScenarioError
 from formation_mj.commands.sweep import toml_value
-from conftest import ROOT, SEED, seed
+from conftest import ROOT, SEED, cli, seed
 
 SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
 
@@ -566,3 +566,32 @@ def test_validate_reports_each_argument_in_the_order_given(tmp_path, capsys):
     assert [ln.split(" ")[1] for ln in lines] == [args[0], args[2], args[3]], lines
     assert f"runs of {ROOT / 'scenarios' / 'seed_ch6_smc_sat.toml'}, each valid" in lines[1]
     assert err.count("\n") == 1 and "duration" in err, err
+
+
+@pytest.mark.parametrize("field, scenario, setting", [
+    ("agents.masses", "seed_ch6_ct", "[1e-300, 1, 1, 1]"),
+    ("agents.masses", "seed_ch6_ct", "[1, 1, 9e-15, 1]"),  # (point_mass's inertia 0.1 kg m^2 per kg: 9e-16)
+    ("estimate.masses", "planar_wrong_model", "[1e-300, 1, 1]"),
+])
+def test_masses_that_scale_a_body_below_mujocos_smallest_are_refused(tmp_path, field, scenario, setting):
+    """`validate --set agents.masses=[1e-300,1,1,1]` said ok and `run` then failed in the build with
+    "point_mass.xml: the composed model does not compile: ... larger than mjMINVAL", naming the
+    asset: the masses scale each body's mass and inertia (builder._scale_masses), and MuJoCo
+    refuses one below mujoco.mjMINVAL (1e-15). Refused at validation, naming the field."""
+    path = ROOT / "scenarios" / f"{scenario}.toml"
+    for command in (["validate", path], ["run", path, "--out", tmp_path / "o", "--quiet", "--no-plot"]):
+        r = cli(*command, "--set", f"{field}={setting}")
+        assert r.returncode == 2, r.stderr
+        assert "Traceback" not in r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"{field}: agent " in lines[0] and "mjMINVAL" not in lines[0], r.stderr
+        assert "below MuJoCo's smallest (1e-15)" in lines[0], r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_tiny_masses_that_mujoco_compiles_still_run():
+    """1e-12 kg (and point_mass's boundary, 1e-14 kg: inertia 1e-15) compiles: not refused."""
+    for mass in ("1e-12", "1e-14"):
+        sc = formation_mj.load_scenario("seed_ch6_ct", overrides=[f"agents.masses=[{mass}, 1, 1, 1]",
+                                                                  "duration=0.02"])
+        assert formation_mj.run(sc).t.shape == (3,)

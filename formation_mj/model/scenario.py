@@ -613,6 +613,29 @@ def _check_total_mass(check: Checker, name: str, masses: np.ndarray | None) -> N
                          "they are not the masses of any agents")
 
 
+def _check_body_scale(check: Checker, name: str, masses: np.ndarray | None, info: AgentInfo) -> None:
+    """``masses`` (n,) scale each agent's body masses and diagonal inertias by
+    ``masses[i] / info.total_mass`` (builder._scale_masses); MuJoCo refuses to compile a moving
+    body whose mass or inertia falls below ``mujoco.mjMINVAL`` (1e-15), an error that named the
+    asset and not this field. The file's zero masses and inertias stay zero and are not checked."""
+    model = info.model
+    if masses is None or model is None or check.misfitted(name):
+        return
+    import mujoco
+
+    own = np.concatenate([model.body_mass[1:], model.body_inertia[1:].ravel()])
+    own = own[own > 0]
+    if own.size == 0:
+        return
+    for i, mass in enumerate(masses):
+        factor = float(mass) / info.total_mass
+        if (own * factor).min() < mujoco.mjMINVAL:
+            least = mujoco.mjMINVAL / own.min() * info.total_mass
+            check.fail(name, f"agent {i}'s {_fmt(float(mass))} kg scales the bodies of {info.path.name} to a mass or "
+                             f"inertia below MuJoCo's smallest ({_fmt(mujoco.mjMINVAL)}), which does not compile: "
+                             f"give at least about {least:.3g} kg")
+
+
 def _given_for_number(v) -> str:
     """What was given instead of a number, for a one-line error: a string, boolean, list or date
     as written and what it is (``'fifty' (a string)``, ``true (a boolean)``); a table by its kind."""
@@ -838,6 +861,7 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
         ca.fail("count", "a formation needs at least 2 agents")
     masses = ca.array(at, "masses", (n,), what="one per agent", positive=True, by_agents=True)
     _check_total_mass(ca, "masses", masses)
+    _check_body_scale(ca, "masses", masses, info)
     if masses is not None and np.all(masses == info.total_mass):
         masses = None  # (the file's own: nothing to scale; the run's JSON writes unset masses so)
     q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}",
@@ -941,6 +965,7 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
             ce.misfit("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "
                                f"{list(info.joint_types)}", None)
         est_notes = est_info.compile_notes
+    _check_body_scale(ce, "masses", est_masses, est_info if est_model is not None else info)
     from ..maths import disturbances as dist_mod
 
     estimate = EstimateConfig(masses=est_masses, model=est_model,
