@@ -137,8 +137,14 @@ def _short(v) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+#: the folders :func:`prepare_out_dir` created in this process, outermost first (a failed command
+#: removes the ones still empty: :func:`remove_created_empty_dirs`)
+_CREATED: list[Path] = []
+
+
 def prepare_out_dir(out: Path, flag: str = "--out") -> Path:
-    """Creates ``out`` (with parents) and checks it is a writable directory; returns it.
+    """Creates ``out`` (with parents) and checks it is a writable directory; returns it. The
+    folders it creates are remembered (:func:`remove_created_empty_dirs`).
 
     Raises:
         FormationError: one line naming ``flag`` (exit 2).
@@ -146,10 +152,12 @@ def prepare_out_dir(out: Path, flag: str = "--out") -> Path:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise FormationError(f"{flag} {out}: exists and is not a directory")
+    missing = _missing_dirs(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise FormationError(f"{flag} {out}: cannot create it ({exc.strerror})") from None
+    _CREATED.extend(p for p in missing if p not in _CREATED)
     try:  # writable for real (root ignores the permission bits, a read-only mount does not)
         fd, probe = tempfile.mkstemp(prefix=f".{_STAGING}probe-", dir=out)
         os.close(fd)
@@ -157,6 +165,30 @@ def prepare_out_dir(out: Path, flag: str = "--out") -> Path:
     except OSError as exc:
         raise FormationError(f"{flag} {out}: not writable ({exc.strerror})") from None
     return out
+
+
+def _missing_dirs(out: Path) -> list[Path]:
+    """``out`` and those of its parents that do not exist yet, outermost first (absolute)."""
+    missing, p = [], Path(os.path.abspath(out))
+    while not os.path.lexists(p) and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    return missing[::-1]
+
+
+def remove_created_empty_dirs() -> list[Path]:
+    """Removes the folders :func:`prepare_out_dir` created in this process that are still empty
+    (innermost first: a run that failed before writing anything leaves no empty ``--out``; a
+    folder that was there before, or holds anything, stays). Returns the removed ones."""
+    removed = []
+    for p in reversed(_CREATED):
+        try:
+            os.rmdir(p)  # (only an empty directory: never anything in it)
+        except OSError:
+            continue
+        removed.append(p)
+    _CREATED.clear()
+    return removed
 
 
 def _name_max(out: Path) -> int:

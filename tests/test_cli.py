@@ -712,3 +712,20 @@ def test_the_wall_time_row_says_it_is_the_simulations():
     md = compare.markdown_table([run])
     assert "| simulation wall [s] | 0.25 |" in md and "wall time" not in md
     assert "simulation wall" not in reproduce.compare_table([run]) and "| max abs e_L | 1 |" in reproduce.compare_table([run])
+
+
+def test_a_run_that_fails_before_writing_leaves_no_out_folder_of_its_own(tmp_path):
+    """`run --out o` that failed before writing anything (here: --video without an OpenGL
+    context, refused after --out was checked) left an empty `o/`. The folders this invocation
+    created and left empty are removed; a folder that was there before stays."""
+    bad_env = {"MUJOCO_GL": "definitely-not-a-backend"}
+    out = tmp_path / "new" / "runs"
+    p = _cli("run", SEED_FILE, "--out", out, "--set", "duration=0.1", "--video", "--quiet", env=bad_env)
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+    assert not (tmp_path / "new").exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    p = _cli("run", SEED_FILE, "--out", kept, "--set", "duration=0.1", "--video", "--quiet", env=bad_env)
+    assert p.returncode == 2, p.stderr
+    assert kept.is_dir() and not any(kept.iterdir())

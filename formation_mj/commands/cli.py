@@ -20,6 +20,7 @@ from .. import __version__, compile_notice
 from ..errors import FormationError
 from ..outputs import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, EXIT_WRITE_FAILED  # noqa: F401
 from ..outputs import OutputSet, error as _error, json_safe as _json_safe, partial_removed_note  # noqa: F401
+from ..outputs import remove_created_empty_dirs
 from ..model.bundled import SCENARIOS_DIR, scenario_path
 
 #: The members of a `run` output set.
@@ -125,6 +126,8 @@ def main(argv=None) -> int:
         return EXIT_INVALID
     except BrokenPipeError:
         return _closed_stdout()
+    finally:  # (a run that failed before writing: no empty --out of its own making is left)
+        remove_created_empty_dirs()
 
 
 def _closed_stdout() -> int:
