@@ -132,6 +132,15 @@ def check_name(name, *, source=None, key: str = "name") -> str:
     return name
 
 
+def counted(n: int, noun: str) -> str:
+    """``n`` and ``noun``, plural unless ``n`` is 1: "1 evaluation", "3 evaluations" (a noun of
+    several words pluralises its first: "1 worker process", "2 worker processes" reads
+    ``noun="worker process"``; its plural adds "es" after s, x, sh, ch)."""
+    if n == 1:
+        return f"1 {noun}"
+    return f"{n} {noun}{'es' if noun.endswith(('s', 'x', 'sh', 'ch')) else 's'}"
+
+
 def _short(v) -> str:
     text = repr(v)
     return text if len(text) <= 60 else text[:57] + "..."

@@ -77,10 +77,10 @@ def test_metrics_table_shows_what_the_scenario_has():
         "estimation_rms_q": 1e-3, "estimation_rms_qvel": 2e-2, "estimation_rms_qvel_after": 1e-2,
         "collisions": {"steps": 7, "pairs": [[0, 1]]}, "min_agent_distance": 0.4,
         "saturated_fraction": [0.0, 0.25, 0.1], "saturated_fraction_any": 0.3}, "x")
-    for fragment in ("kick at 26 s", "peak |e_q| 0.5, back below the threshold 1.25 s later (agents 1)",
-                     "kick at 47 s", "threshold never later (agents 0, 3)", "RMS e_q while disturbed  0.02",
+    for fragment in ("kick at 26 s", "peak |e_q| 0.5, back below the threshold 1.25 s later (agent 1)",
+                     "kick at 47 s", "peak |e_q| 0.7, never back below the threshold (agents 0, 3)", "RMS e_q while disturbed  0.02",
                      "estimate RMS q           0.001", "estimate RMS qvel after  0.01",
-                     "contact steps            7 (1 agent pairs touched)", "min agent distance       0.4",
+                     "contact steps            7 (1 agent pair touched)", "min agent distance       0.4",
                      "saturated (any agent)    30.0%", "saturated, worst agent   agent1: 25.0% of the steps"):
         assert fragment in text, (fragment, text)
     assert "kick" not in table(base, "x") and "saturated" not in table(base, "x")
@@ -729,3 +729,19 @@ def test_a_run_that_fails_before_writing_leaves_no_out_folder_of_its_own(tmp_pat
     p = _cli("run", SEED_FILE, "--out", kept, "--set", "duration=0.1", "--video", "--quiet", env=bad_env)
     assert p.returncode == 2, p.stderr
     assert kept.is_dir() and not any(kept.iterdir())
+
+
+def test_counts_in_console_lines_agree_with_their_number():
+    """ "1 evaluations" (tune), "1 worker processes" (sweep), "1 variants" (compare) and a kick's
+    "back below the threshold never later" / "(agents 1)" read as English now."""
+    from formation_mj.outputs import counted
+    from formation_mj.sinks.metrics import _extra_rows
+
+    assert [counted(n, "evaluation") for n in (0, 1, 2)] == ["0 evaluations", "1 evaluation", "2 evaluations"]
+    assert [counted(n, "worker process") for n in (1, 2)] == ["1 worker process", "2 worker processes"]
+    assert counted(1, "variant") == "1 variant" and counted(3, "variant") == "3 variants"
+    kick = {"time": 5.0, "agents": [2], "peak_error_q": 0.5, "recovery_time_q": None, "peak_error": 1.0,
+            "recovery_time": None}
+    rows = _extra_rows({"disturbance": {"kicks": [kick]}, "collisions": {"steps": 3, "pairs": [[0, 1]]}})
+    assert rows[0].endswith("peak |e_q| 0.5, never back below the threshold (agent 2)"), rows
+    assert rows[1].endswith("3 (1 agent pair touched)"), rows

@@ -453,3 +453,11 @@ def test_a_common_steady_window_of_one_row_is_warned(tmp_path):
     doc = json.loads((tmp_path / "after" / "seed_ch6.compare.json").read_text())
     assert p.returncode == 0 and doc["warnings"] == [], p.stderr
     assert [r["metrics"]["steady_window_size"]["rows"] for r in doc["runs"]] == [101, 101]
+
+
+def test_one_variant_is_counted_in_the_singular(tmp_path, capsys):
+    """The console said "seed_ch6_ct: 1 variants -> ..." for a compare of one variant."""
+    ct = ROOT / "scenarios" / "seed_ch6_ct.toml"
+    assert main(["compare", str(ct), "--out", str(tmp_path / "o"), "--no-rerun", "--set", "duration=0.2",
+                 "--controllers", str(ct)]) == 0
+    assert f"seed_ch6_ct: 1 variant -> {tmp_path / 'o'}/seed_ch6_ct.compare.*" in capsys.readouterr().out

@@ -674,7 +674,7 @@ def add_arguments(p) -> None:
 
 
 def cmd(args) -> int:
-    from ..outputs import EXIT_DIVERGED, EXIT_INVALID, EXIT_OK, OutputSet, check_name, error
+    from ..outputs import EXIT_DIVERGED, EXIT_INVALID, EXIT_OK, OutputSet, check_name, counted, error
     from ..simulation.memory import check_memory
 
     names = None
@@ -702,7 +702,7 @@ def cmd(args) -> int:
         runs = run_variants(variants, log=log)
         write_outputs(outs, args.scenario, runs, rerun=not args.no_rerun)
     if not args.quiet:
-        print(console_table(runs, f"{stem}: {len(runs)} variants -> {out}/{stem}.compare.*"))
+        print(console_table(runs, f"{stem}: {counted(len(runs), 'variant')} -> {out}/{stem}.compare.*"))
     status = EXIT_OK
     for r in runs:
         if r.result.diverged is not None:

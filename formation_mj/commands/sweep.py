@@ -1535,15 +1535,15 @@ def superseded_note(name: str, out: Path, gone, keep_runs: bool) -> str:
 def _run_sweep(spec, outs, job_list, *, workers, ray_address, keep_runs, log, ray_timeout, ray_ship,
                ray_retries) -> dict:
     from .. import __version__
-    from ..outputs import json_safe
+    from ..outputs import counted, json_safe
 
     keep_dir = outs.add_dir(".runs") if keep_runs else None
     if keep_dir is not None:  # (the jobs were validated before the output set had a staging folder)
         job_list = [dataclasses.replace(j, keep_dir=str(keep_dir)) for j in job_list]
     grid_keys = [a.key for a in spec.grid_axes]
     if log:
-        where = f"Ray ({ray_address})" if ray_address else f"{min(workers, len(job_list))} worker processes"
-        log(f"{spec.name}: {len(job_list)} runs on {where}")
+        where = f"Ray ({ray_address})" if ray_address else counted(min(workers, len(job_list)), "worker process")
+        log(f"{spec.name}: {counted(len(job_list), 'run')} on {where}")
     store = SeriesStore(outs.staging_path(".sweep.csv").parent / ".series")
 
     def sink(k, r):

@@ -432,9 +432,11 @@ def tuned_document(res: dict, out_dir: Path) -> tuple[dict, str]:
     doc = _rebase_paths(doc, path.parent, out_dir)
     if isinstance(doc.get("description"), str):
         doc["description"] = (doc["description"] + " [tuned]").strip()
+    from ..outputs import counted
+
     head = [f"# tuned by formation-mj tune from {path}",
             f"# objective: {res['objective']}" + (f", max |T| <= {res['max_force']:g} N" if res["max_force"] else ""),
-            f"# seed {res['seed']}, budget {res['budget']} evaluations; J: start "
+            f"# seed {res['seed']}, budget {counted(res['budget'], 'evaluation')}; J: start "
             f"{_fmt(res['start']['objective']) if res['start']['feasible'] else 'infeasible'}"
             f" -> best {best['objective']:.6g}"]
     if res["set"]:
@@ -566,7 +568,7 @@ def add_arguments(p) -> None:
 
 def cmd(args) -> int:
     from ..outputs import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, OutputSet, error as _error
-    from ..outputs import partial_removed_note
+    from ..outputs import counted, partial_removed_note
     from ..simulation.memory import check_memory
 
     for flag, v, ok, rng in (
@@ -607,13 +609,13 @@ def cmd(args) -> int:
         log(partial_note)
     if res["interrupted"]:
         best = res["best"]
-        _error(f"{args.scenario}: interrupted after {len(res['history'])} evaluations; they are in {files['json']} "
+        _error(f"{args.scenario}: interrupted after {counted(len(res['history']), 'evaluation')}; they are in {files['json']} "
                f"(marked \"interrupted\": true; any earlier {base.name}.tune.* set is unchanged)"
                + (f", best J = {best['objective']:.6g} (eval {best['eval'] + 1}); no tuned scenario written"
                   if best else ", none feasible"))
         return EXIT_INTERRUPTED
     if res["best"] is None:
-        _error(f"{args.scenario}: no feasible point in {len(res['history'])} evaluations "
+        _error(f"{args.scenario}: no feasible point in {counted(len(res['history']), 'evaluation')} "
                f"(see {files['json']}); no tuned scenario written")
         return EXIT_DIVERGED
     if not args.quiet:

@@ -534,14 +534,15 @@ def _extra_rows(metrics: dict) -> list[str]:
     if dist:
         for k in dist["kicks"]:
             rec, peak = k.get("recovery_time_q", k["recovery_time"]), k.get("peak_error_q", k["peak_error"])
-            line = (f"  {'kick at ' + format(k['time'], 'g') + ' s':<24} peak |e_q| {peak:.3g}, back below the "
-                    f"threshold {'never' if rec is None else format(rec, '.3g') + ' s'} later")
+            back_below = "never back below the threshold" if rec is None else \
+                f"back below the threshold {rec:.3g} s later"
+            line = f"  {'kick at ' + format(k['time'], 'g') + ' s':<24} peak |e_q| {peak:.3g}, {back_below}"
             level = k.get("level_before_q")
             if level is not None and rec is None:  # (off target before the kick already: back to that level?)
                 back = k["recovery_time_q_to_level"]
                 line += (f"; to its pre-kick level {level:.3g} (+ threshold) "
                          f"{'never' if back is None else format(back, '.3g') + ' s later'}")
-            out.append(f"{line} (agents {', '.join(map(str, k['agents']))})")
+            out.append(f"{line} (agent{'s' if len(k['agents']) != 1 else ''} {', '.join(map(str, k['agents']))})")
         if dist.get("rms_e_q_while_disturbed") is not None:
             out.append(f"  {'RMS e_q while disturbed':<24} {dist['rms_e_q_while_disturbed']:.3g}")
         elif dist.get("rms_e_while_disturbed") is not None:
@@ -552,7 +553,7 @@ def _extra_rows(metrics: dict) -> list[str]:
         out.append(overlap_line(metrics["agent_overlap"]))
     col = metrics.get("collisions")
     if col is not None:
-        out.append(f"  {'contact steps':<24} {col['steps']} ({len(col['pairs'])} agent pairs touched)")
+        out.append(f"  {'contact steps':<24} {col['steps']} ({len(col['pairs'])} agent pair{'s' if len(col['pairs']) != 1 else ''} touched)")
     for w in metrics.get("mujoco_warnings", ()):  # e.g. contacts dropped: the physics is not the model's
         hint = ": raise sim.memory" if "arena" in w.lower() else ""
         out.append(f"  {'MuJoCo warned':<24} {w}{hint}")
