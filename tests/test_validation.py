@@ -595,3 +595,28 @@ def test_tiny_masses_that_mujoco_compiles_still_run():
         sc = formation_mj.load_scenario("seed_ch6_ct", overrides=[f"agents.masses=[{mass}, 1, 1, 1]",
                                                                   "duration=0.02"])
         assert formation_mj.run(sc).t.shape == (3,)
+
+
+@pytest.mark.parametrize("section", ["agents", "estimate"])
+def test_a_relative_model_found_only_from_the_current_folder_says_so(tmp_path, monkeypatch, section):
+    """`--set agents.model=.venv/.../reacher.xml` from the repository's root said
+    "scenarios/.venv/.../reacher.xml: file not found": a relative path is the scenario folder's.
+    When it exists from the current folder, the same line says so and how to give it."""
+    (tmp_path / "models").mkdir()
+    agent = tmp_path / "models" / "agent.xml"
+    agent.write_bytes((ROOT / "assets" / "point_mass.xml").read_bytes())
+    (tmp_path / "scen").mkdir()
+    monkeypatch.chdir(tmp_path)
+    data = seed(**{section: {"model": "models/agent.xml"}})
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.scenario_from_dict(data, source="x.toml", base_dir=tmp_path / "scen")
+    text = str(info.value)
+    assert "\n" not in text and text.startswith(f"x.toml: {section}.model: "), text
+    assert text.endswith(f"; relative paths are relative to the scenario's folder {tmp_path / 'scen'}; "
+                         f"models/agent.xml exists from the current folder: give it as an absolute path ({agent})"), text
+    # found from the scenario's folder: it loads; found from neither folder: no such words
+    assert formation_mj.scenario_from_dict(data, source="x.toml", base_dir=tmp_path) is not None
+    monkeypatch.chdir(tmp_path / "scen")
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.scenario_from_dict(data, source="x.toml", base_dir=tmp_path / "scen")
+    assert "file not found" in str(info.value) and "current folder" not in str(info.value)

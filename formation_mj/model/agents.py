@@ -317,15 +317,26 @@ def resolve_agent_path(model: str, base_dir: Path | None = None) -> Path:
     return candidate
 
 
-def not_found_hint(model: str) -> str:
+def not_found_hint(model: str, base_dir: Path | None = None) -> str:
     """What to append to "file not found" for the agent ``model`` as written: the bundled names,
-    with the closest one first when ``model`` is a bare name (or a file name) close to one."""
+    with the closest one first when ``model`` is a bare name (or a file name) close to one; and,
+    when ``model`` is a relative path not found from the scenario's folder ``base_dir`` but there
+    from the current folder (a path typed from the shell), that it is taken from ``base_dir``."""
     import difflib
 
     names = bundled_agents()
     close = difflib.get_close_matches(Path(model).stem, names, n=1) if Path(model).parent == Path() else []
     listing = f"(bare names are looked up in assets/: {', '.join(names)})"
-    return f"; did you mean '{close[0]}'? {listing}" if close else f" {listing}"
+    return (f"; did you mean '{close[0]}'? {listing}" if close else f" {listing}") + _cwd_hint(model, base_dir)
+
+
+def _cwd_hint(model: str, base_dir: Path | None) -> str:
+    """"; relative paths are relative to ..." when ``model`` exists from the current folder only."""
+    path = Path(model).expanduser()
+    if base_dir is None or path.is_absolute() or (Path(base_dir) / path).exists() or not path.is_file():
+        return ""
+    return (f"; relative paths are relative to the scenario's folder {base_dir}; {model} exists from the current "
+            f"folder: give it as an absolute path ({path.resolve()})")
 
 
 def bundled_agents() -> list[str]:

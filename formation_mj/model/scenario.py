@@ -853,7 +853,7 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
             else:
                 ca.fail("model", f"{exc}; controller '{raw_kind}' does not handle under-actuated agents")
         if not model_path.exists():
-            ca.fail("model", f"{exc}{not_found_hint(model_name)}")
+            ca.fail("model", f"{exc}{not_found_hint(model_name, base_dir)}")
         ca.fail("model", str(exc))
     n = ca.integer(at, "count", required=True, minimum=1, maximum=100000)
     m = info.dof
@@ -959,7 +959,7 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
             est_info = inspect_agent(est_model, underactuated=underactuated, adaptation=adaptation.for_estimate())
         except ModelError as exc:
             if not est_model.exists():
-                ce.fail("model", f"{exc}{not_found_hint(est_name)}")
+                ce.fail("model", f"{exc}{not_found_hint(est_name, base_dir)}")
             ce.fail("model", str(exc))
         if est_info.dof != m or est_info.joint_types != info.joint_types:
             ce.misfit("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "
