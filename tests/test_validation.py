@@ -620,3 +620,23 @@ def test_a_relative_model_found_only_from_the_current_folder_says_so(tmp_path, m
     with pytest.raises(ScenarioError) as info:
         formation_mj.scenario_from_dict(data, source="x.toml", base_dir=tmp_path / "scen")
     assert "file not found" in str(info.value) and "current folder" not in str(info.value)
+
+
+def test_a_kind_changed_by_an_override_says_how_to_replace_the_table():
+    """`--set controller.kind=sliding_mode --set controller.lambda=2 ...` on a computed-torque file
+    said "controller.kp: unknown key; known keys: ..." (--set merges into the file's table, whose
+    gains are the old law's); the same line now says how to replace the whole table, and that
+    replacement validates."""
+    sets = ["controller.kind=sliding_mode", "controller.lambda=2", "controller.gamma=200"]
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.load_scenario("seed_ch6_ct", overrides=sets)
+    text = str(info.value)
+    assert "\n" not in text and "controller.kp: unknown key; known keys: " in text, text
+    hint = "--set 'controller={kind=\"sliding_mode\", lambda=2, gamma=200}'"
+    assert text.endswith(f"replace the whole table: {hint})"), text
+    table = hint.split("'")[1]
+    assert formation_mj.load_scenario("seed_ch6_ct", overrides=[table]).controller == "sliding_mode"
+    # a misspelt key of the law the file has (no kind change): no such hint
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.load_scenario("seed_ch6_ct", overrides=["controller.kpp=2"])
+    assert "replace the whole table" not in str(info.value)

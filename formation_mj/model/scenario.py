@@ -14,6 +14,7 @@ import dataclasses
 import datetime
 import difflib
 import functools
+import json
 import math
 import re
 import tomllib
@@ -200,8 +201,47 @@ def attributed(exc: ScenarioError, overrides, original: dict) -> ScenarioError:
         return exc
     item = override_of(exc.key, overrides, original)
     if item is None:
-        return _with_overrides(exc, overrides)
+        hint = _kind_change_hint(exc, overrides, original)
+        return _with_overrides(ScenarioError(exc.source, exc.key, exc.problem + hint) if hint else exc, overrides)
     return ScenarioError(exc.source, f"--set {item}: {exc.key}", exc.problem)
+
+
+def _kind_change_hint(exc: ScenarioError, overrides, original: dict) -> str:
+    """For "controller.KEY: unknown key" where an override changed ``controller.kind`` and KEY
+    is the file's (a gain of the old law, kept because ``--set`` merges into the table): how to
+    replace the whole table, with the override's kind and its other ``controller.*`` values."""
+    key = exc.key or ""
+    old = original.get("controller") if isinstance(original, dict) else None
+    leaf = key[len("controller."):]
+    if not (key.startswith("controller.") and exc.problem.startswith("unknown key") and isinstance(old, dict)
+            and leaf in old):
+        return ""
+    values: dict[str, str] = {}
+    for item in overrides:
+        name, _, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if name.startswith("controller.") and "." not in name[len("controller."):]:
+            values[name[len("controller."):]] = text
+    kind = values.get("kind")
+    if kind is None:
+        return ""
+    kind_value = parse_override_value(kind, exc.source, "controller.kind")
+    if kind_value == old.get("kind"):
+        return ""
+    parts = [f"kind={json.dumps(str(kind_value))}"]
+    for k, text in values.items():
+        if k != "kind":
+            parts.append(f"{k}={text if _is_toml_value(text) else json.dumps(text)}")
+    return (f" (controller.kind was changed from {old.get('kind')!r} by --set and {leaf} is the file's, of its law; "
+            f"replace the whole table: --set 'controller={{{', '.join(parts)}}}')")
+
+
+def _is_toml_value(text: str) -> bool:
+    try:
+        tomllib.loads(f"v = {text}")
+    except tomllib.TOMLDecodeError:
+        return False
+    return True
 
 
 def _check_path(path) -> None:
