@@ -640,3 +640,25 @@ def test_a_kind_changed_by_an_override_says_how_to_replace_the_table():
     with pytest.raises(ScenarioError) as info:
         formation_mj.load_scenario("seed_ch6_ct", overrides=["controller.kpp=2"])
     assert "replace the whole table" not in str(info.value)
+
+
+def test_a_path_named_as_a_bundled_scenario_says_a_str_names_it(tmp_path, monkeypatch):
+    """`load_scenario(Path('seed_ch6_ct'))` said "file not found (nor a bundled scenario; did you
+    mean 'seed_ch6_smc_sat'? ...)" of a bundled scenario. A Path stays a path (the command line
+    passes load_scenario the Path its lookup found, and `run ./seed_ch6_ct` means a file here):
+    the line now says so, and that the name as a str is the bundled one."""
+    from pathlib import Path
+
+    monkeypatch.chdir(tmp_path)
+    for given in (Path("seed_ch6_ct"), Path("seed_ch6_ct.toml")):
+        with pytest.raises(ScenarioError) as info:
+            formation_mj.load_scenario(given)
+        text = str(info.value)
+        assert text == (f"{given}: file not found (taken as a path: './{given}' and a pathlib.Path name a file; "
+                        "the bundled scenario seed_ch6_ct is named by the bare name as a str: formation-mj run "
+                        "seed_ch6_ct, formation_mj.load_scenario('seed_ch6_ct'))"), text
+        assert "did you mean" not in text
+    assert formation_mj.load_scenario(str(Path("seed_ch6_ct"))).name == "seed_ch6_ct"
+    r = cli("validate", "./seed_ch6_ct")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "formation-mj run seed_ch6_ct" in r.stderr and "did you mean" not in r.stderr, r.stderr

@@ -46,6 +46,11 @@ def bundled_hint(path: Path) -> str:
     path = Path(path)
     if len(path.parts) != 1:
         return ""
+    if path.name in [x for n in bundled_names() for x in (n, f"{n}.toml")]:  # (./NAME, Path("NAME"): a file)
+        name = path.name.removesuffix(".toml")
+        return (f" (taken as a path: './{path.name}' and a pathlib.Path name a file; the bundled scenario {name} "
+                f"is named by the bare name as a str: formation-mj run {name}, "
+                f"formation_mj.load_scenario({name!r}))")
     names = [n for n in bundled_names() if path.name not in (n, f"{n}.toml")]  # (never the name given)
     close = difflib.get_close_matches(path.stem, names, n=1, cutoff=0.6)
     if close:

@@ -159,7 +159,8 @@ def load_scenario(path, overrides=None) -> Scenario:
         path: the file; a str is looked up as a SCENARIO argument is (a bare name: ``NAME``,
             ``NAME.toml`` in the current folder, else the bundled scenario), a ``pathlib.Path``
             is taken as it is (the command line passes the file its lookup found: ``./NAME``
-            given there stays that file).
+            given there stays that file); a missing one named as a bundled scenario says to
+            give the name as a str.
         overrides: optional ``KEY=VALUE`` strings (dotted key paths, TOML values) applied
             before validation, as ``formation-mj run --set`` does.
 
