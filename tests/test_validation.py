@@ -434,8 +434,9 @@ def test_load_scenario_takes_bundled_names_as_the_cli_does(tmp_path, monkeypatch
     assert str(info.value) == "nothing_like_any: file not found (nor a bundled scenario: see formation-mj list)"
     from formation_mj.model.bundled import bundled_hint, bundled_names
 
-    for name in bundled_names():  # (the hint of a name is never that name, whatever was given)
-        assert f"'{name}'" not in bundled_hint(tmp_path.joinpath(name).relative_to(tmp_path))
+    for name in bundled_names():  # (the hint of a name never suggests that name; it says a str names it)
+        hint = bundled_hint(tmp_path.joinpath(name).relative_to(tmp_path))
+        assert f"did you mean '{name}'" not in hint and f"formation_mj.load_scenario('{name}')" in hint, hint
 
 
 def test_load_scenario_accepts_the_same_overrides():
