@@ -18,7 +18,7 @@ import formation_mj
 from formation_mj.commands.cli import main
 from formation_mj.errors import ScenarioError
 from formation_mj.commands.sweep import toml_value
-from conftest import ROOT, SEED, seed
+from conftest import ROOT, SEED, cli, seed
 
 SEED_FILE = ROOT / "scenarios" / "seed_ch6_ct.toml"
 
@@ -434,8 +434,9 @@ def test_load_scenario_takes_bundled_names_as_the_cli_does(tmp_path, monkeypatch
     assert str(info.value) == "nothing_like_any: file not found (nor a bundled scenario: see formation-mj list)"
     from formation_mj.model.bundled import bundled_hint, bundled_names
 
-    for name in bundled_names():  # (the hint of a name is never that name, whatever was given)
-        assert f"'{name}'" not in bundled_hint(tmp_path.joinpath(name).relative_to(tmp_path))
+    for name in bundled_names():  # (the hint of a name never suggests that name; it says a str names it)
+        hint = bundled_hint(tmp_path.joinpath(name).relative_to(tmp_path))
+        assert f"did you mean '{name}'" not in hint and f"formation_mj.load_scenario('{name}')" in hint, hint
 
 
 def test_load_scenario_accepts_the_same_overrides():
@@ -566,3 +567,99 @@ def test_validate_reports_each_argument_in_the_order_given(tmp_path, capsys):
     assert [ln.split(" ")[1] for ln in lines] == [args[0], args[2], args[3]], lines
     assert f"runs of {ROOT / 'scenarios' / 'seed_ch6_smc_sat.toml'}, each valid" in lines[1]
     assert err.count("\n") == 1 and "duration" in err, err
+
+
+@pytest.mark.parametrize("field, scenario, setting", [
+    ("agents.masses", "seed_ch6_ct", "[1e-300, 1, 1, 1]"),
+    ("agents.masses", "seed_ch6_ct", "[1, 1, 9e-15, 1]"),  # (point_mass's inertia 0.1 kg m^2 per kg: 9e-16)
+    ("estimate.masses", "planar_wrong_model", "[1e-300, 1, 1]"),
+])
+def test_masses_that_scale_a_body_below_mujocos_smallest_are_refused(tmp_path, field, scenario, setting):
+    """`validate --set agents.masses=[1e-300,1,1,1]` said ok and `run` then failed in the build with
+    "point_mass.xml: the composed model does not compile: ... larger than mjMINVAL", naming the
+    asset: the masses scale each body's mass and inertia (builder._scale_masses), and MuJoCo
+    refuses one below mujoco.mjMINVAL (1e-15). Refused at validation, naming the field."""
+    path = ROOT / "scenarios" / f"{scenario}.toml"
+    for command in (["validate", path], ["run", path, "--out", tmp_path / "o", "--quiet", "--no-plot"]):
+        r = cli(*command, "--set", f"{field}={setting}")
+        assert r.returncode == 2, r.stderr
+        assert "Traceback" not in r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"{field}: agent " in lines[0] and "mjMINVAL" not in lines[0], r.stderr
+        assert "below MuJoCo's smallest (1e-15)" in lines[0], r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_tiny_masses_that_mujoco_compiles_still_run():
+    """1e-12 kg (and point_mass's boundary, 1e-14 kg: inertia 1e-15) compiles: not refused."""
+    for mass in ("1e-12", "1e-14"):
+        sc = formation_mj.load_scenario("seed_ch6_ct", overrides=[f"agents.masses=[{mass}, 1, 1, 1]",
+                                                                  "duration=0.02"])
+        assert formation_mj.run(sc).t.shape == (3,)
+
+
+@pytest.mark.parametrize("section", ["agents", "estimate"])
+def test_a_relative_model_found_only_from_the_current_folder_says_so(tmp_path, monkeypatch, section):
+    """`--set agents.model=.venv/.../reacher.xml` from the repository's root said
+    "scenarios/.venv/.../reacher.xml: file not found": a relative path is the scenario folder's.
+    When it exists from the current folder, the same line says so and how to give it."""
+    (tmp_path / "models").mkdir()
+    agent = tmp_path / "models" / "agent.xml"
+    agent.write_bytes((ROOT / "assets" / "point_mass.xml").read_bytes())
+    (tmp_path / "scen").mkdir()
+    monkeypatch.chdir(tmp_path)
+    data = seed(**{section: {"model": "models/agent.xml"}})
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.scenario_from_dict(data, source="x.toml", base_dir=tmp_path / "scen")
+    text = str(info.value)
+    assert "\n" not in text and text.startswith(f"x.toml: {section}.model: "), text
+    assert text.endswith(f"; relative paths are relative to the scenario's folder {tmp_path / 'scen'}; "
+                         f"models/agent.xml exists from the current folder: give it as an absolute path ({agent})"), text
+    # found from the scenario's folder: it loads; found from neither folder: no such words
+    assert formation_mj.scenario_from_dict(data, source="x.toml", base_dir=tmp_path) is not None
+    monkeypatch.chdir(tmp_path / "scen")
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.scenario_from_dict(data, source="x.toml", base_dir=tmp_path / "scen")
+    assert "file not found" in str(info.value) and "current folder" not in str(info.value)
+
+
+def test_a_kind_changed_by_an_override_says_how_to_replace_the_table():
+    """`--set controller.kind=sliding_mode --set controller.lambda=2 ...` on a computed-torque file
+    said "controller.kp: unknown key; known keys: ..." (--set merges into the file's table, whose
+    gains are the old law's); the same line now says how to replace the whole table, and that
+    replacement validates."""
+    sets = ["controller.kind=sliding_mode", "controller.lambda=2", "controller.gamma=200"]
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.load_scenario("seed_ch6_ct", overrides=sets)
+    text = str(info.value)
+    assert "\n" not in text and "controller.kp: unknown key; known keys: " in text, text
+    hint = "--set 'controller={kind=\"sliding_mode\", lambda=2, gamma=200}'"
+    assert text.endswith(f"replace the whole table: {hint})"), text
+    table = hint.split("'")[1]
+    assert formation_mj.load_scenario("seed_ch6_ct", overrides=[table]).controller == "sliding_mode"
+    # a misspelt key of the law the file has (no kind change): no such hint
+    with pytest.raises(ScenarioError) as info:
+        formation_mj.load_scenario("seed_ch6_ct", overrides=["controller.kpp=2"])
+    assert "replace the whole table" not in str(info.value)
+
+
+def test_a_path_named_as_a_bundled_scenario_says_a_str_names_it(tmp_path, monkeypatch):
+    """`load_scenario(Path('seed_ch6_ct'))` said "file not found (nor a bundled scenario; did you
+    mean 'seed_ch6_smc_sat'? ...)" of a bundled scenario. A Path stays a path (the command line
+    passes load_scenario the Path its lookup found, and `run ./seed_ch6_ct` means a file here):
+    the line now says so, and that the name as a str is the bundled one."""
+    from pathlib import Path
+
+    monkeypatch.chdir(tmp_path)
+    for given in (Path("seed_ch6_ct"), Path("seed_ch6_ct.toml")):
+        with pytest.raises(ScenarioError) as info:
+            formation_mj.load_scenario(given)
+        text = str(info.value)
+        assert text == (f"{given}: file not found (taken as a path: './{given}' and a pathlib.Path name a file; "
+                        "the bundled scenario seed_ch6_ct is named by the bare name as a str: formation-mj run "
+                        "seed_ch6_ct, formation_mj.load_scenario('seed_ch6_ct'))"), text
+        assert "did you mean" not in text
+    assert formation_mj.load_scenario(str(Path("seed_ch6_ct"))).name == "seed_ch6_ct"
+    r = cli("validate", "./seed_ch6_ct")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "formation-mj run seed_ch6_ct" in r.stderr and "did you mean" not in r.stderr, r.stderr

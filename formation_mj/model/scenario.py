@@ -14,6 +14,7 @@ import dataclasses
 import datetime
 import difflib
 import functools
+import json
 import math
 import re
 import tomllib
@@ -158,7 +159,8 @@ def load_scenario(path, overrides=None) -> Scenario:
         path: the file; a str is looked up as a SCENARIO argument is (a bare name: ``NAME``,
             ``NAME.toml`` in the current folder, else the bundled scenario), a ``pathlib.Path``
             is taken as it is (the command line passes the file its lookup found: ``./NAME``
-            given there stays that file).
+            given there stays that file); a missing one named as a bundled scenario says to
+            give the name as a str.
         overrides: optional ``KEY=VALUE`` strings (dotted key paths, TOML values) applied
             before validation, as ``formation-mj run --set`` does.
 
@@ -200,8 +202,47 @@ def attributed(exc: ScenarioError, overrides, original: dict) -> ScenarioError:
         return exc
     item = override_of(exc.key, overrides, original)
     if item is None:
-        return _with_overrides(exc, overrides)
+        hint = _kind_change_hint(exc, overrides, original)
+        return _with_overrides(ScenarioError(exc.source, exc.key, exc.problem + hint) if hint else exc, overrides)
     return ScenarioError(exc.source, f"--set {item}: {exc.key}", exc.problem)
+
+
+def _kind_change_hint(exc: ScenarioError, overrides, original: dict) -> str:
+    """For "controller.KEY: unknown key" where an override changed ``controller.kind`` and KEY
+    is the file's (a gain of the old law, kept because ``--set`` merges into the table): how to
+    replace the whole table, with the override's kind and its other ``controller.*`` values."""
+    key = exc.key or ""
+    old = original.get("controller") if isinstance(original, dict) else None
+    leaf = key[len("controller."):]
+    if not (key.startswith("controller.") and exc.problem.startswith("unknown key") and isinstance(old, dict)
+            and leaf in old):
+        return ""
+    values: dict[str, str] = {}
+    for item in overrides:
+        name, _, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if name.startswith("controller.") and "." not in name[len("controller."):]:
+            values[name[len("controller."):]] = text
+    kind = values.get("kind")
+    if kind is None:
+        return ""
+    kind_value = parse_override_value(kind, exc.source, "controller.kind")
+    if kind_value == old.get("kind"):
+        return ""
+    parts = [f"kind={json.dumps(str(kind_value))}"]
+    for k, text in values.items():
+        if k != "kind":
+            parts.append(f"{k}={text if _is_toml_value(text) else json.dumps(text)}")
+    return (f" (controller.kind was changed from {old.get('kind')!r} by --set and {leaf} is the file's, of its law; "
+            f"replace the whole table: --set 'controller={{{', '.join(parts)}}}')")
+
+
+def _is_toml_value(text: str) -> bool:
+    try:
+        tomllib.loads(f"v = {text}")
+    except tomllib.TOMLDecodeError:
+        return False
+    return True
 
 
 def _check_path(path) -> None:
@@ -613,6 +654,29 @@ def _check_total_mass(check: Checker, name: str, masses: np.ndarray | None) -> N
                          "they are not the masses of any agents")
 
 
+def _check_body_scale(check: Checker, name: str, masses: np.ndarray | None, info: AgentInfo) -> None:
+    """``masses`` (n,) scale each agent's body masses and diagonal inertias by
+    ``masses[i] / info.total_mass`` (builder._scale_masses); MuJoCo refuses to compile a moving
+    body whose mass or inertia falls below ``mujoco.mjMINVAL`` (1e-15), an error that named the
+    asset and not this field. The file's zero masses and inertias stay zero and are not checked."""
+    model = info.model
+    if masses is None or model is None or check.misfitted(name):
+        return
+    import mujoco
+
+    own = np.concatenate([model.body_mass[1:], model.body_inertia[1:].ravel()])
+    own = own[own > 0]
+    if own.size == 0:
+        return
+    for i, mass in enumerate(masses):
+        factor = float(mass) / info.total_mass
+        if (own * factor).min() < mujoco.mjMINVAL:
+            least = mujoco.mjMINVAL / own.min() * info.total_mass
+            check.fail(name, f"agent {i}'s {_fmt(float(mass))} kg scales the bodies of {info.path.name} to a mass or "
+                             f"inertia below MuJoCo's smallest ({_fmt(mujoco.mjMINVAL)}), which does not compile: "
+                             f"give at least about {least:.3g} kg")
+
+
 def _given_for_number(v) -> str:
     """What was given instead of a number, for a one-line error: a string, boolean, list or date
     as written and what it is (``'fifty' (a string)``, ``true (a boolean)``); a table by its kind."""
@@ -830,7 +894,7 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
             else:
                 ca.fail("model", f"{exc}; controller '{raw_kind}' does not handle under-actuated agents")
         if not model_path.exists():
-            ca.fail("model", f"{exc}{not_found_hint(model_name)}")
+            ca.fail("model", f"{exc}{not_found_hint(model_name, base_dir)}")
         ca.fail("model", str(exc))
     n = ca.integer(at, "count", required=True, minimum=1, maximum=100000)
     m = info.dof
@@ -838,6 +902,7 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
         ca.fail("count", "a formation needs at least 2 agents")
     masses = ca.array(at, "masses", (n,), what="one per agent", positive=True, by_agents=True)
     _check_total_mass(ca, "masses", masses)
+    _check_body_scale(ca, "masses", masses, info)
     if masses is not None and np.all(masses == info.total_mass):
         masses = None  # (the file's own: nothing to scale; the run's JSON writes unset masses so)
     q0 = ca.array(at, "initial_positions", (n, m), required=True, what=f"count rows x {m} DOFs of {model_path.name}",
@@ -935,12 +1000,13 @@ def _validated(data, *, source, base_dir, misfits: list) -> Scenario:
             est_info = inspect_agent(est_model, underactuated=underactuated, adaptation=adaptation.for_estimate())
         except ModelError as exc:
             if not est_model.exists():
-                ce.fail("model", f"{exc}{not_found_hint(est_name)}")
+                ce.fail("model", f"{exc}{not_found_hint(est_name, base_dir)}")
             ce.fail("model", str(exc))
         if est_info.dof != m or est_info.joint_types != info.joint_types:
             ce.misfit("model", f"{est_model}: its joints {list(est_info.joint_types)} do not match the agent's "
                                f"{list(info.joint_types)}", None)
         est_notes = est_info.compile_notes
+    _check_body_scale(ce, "masses", est_masses, est_info if est_model is not None else info)
     from ..maths import disturbances as dist_mod
 
     estimate = EstimateConfig(masses=est_masses, model=est_model,
