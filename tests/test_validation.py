@@ -379,8 +379,10 @@ def test_an_error_an_override_caused_elsewhere_names_the_overrides(tmp_path, cap
         with pytest.raises(ScenarioError) as info:  # the API says the same
             formation_mj.load_scenario(path, overrides=sets)
         assert str(info.value) == "\n".join(line.removeprefix("error: ") for line in lines)
-    # without overrides the same file is valid; an error without overrides has no "(with ...)"
-    assert _validate(capsys, path) == (0, "")
+    # without overrides the same file is valid (notes only: its transitions outlast the 20 s run);
+    # an error without overrides has no "(with ...)"
+    code, err = _validate(capsys, path)
+    assert code == 0 and all(line.startswith("note: formation.transitions[") for line in err.splitlines()), err
     d["agents"]["count"] = 5
     d["agents"]["initial_positions"] += [[5.0, 5.0]]
     d["formation"] = {"initial": [[0, 10]] * 4}
