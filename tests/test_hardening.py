@@ -57,7 +57,7 @@ def test_1_tune_with_a_path_as_name_writes_nothing_anywhere(tmp_path, monkeypatc
     monkeypatch.chdir(work)
     before = _tree(tmp_path)
     out = "o5" if relative else str(work / "o5")
-    code = main(["tune", "evil.toml", "--params", "foo", "--objective", "ise", "--budget", "4", "--out", out])
+    code = main(["tune", "evil.toml", "--params", "foo", "--objective", "ise", "--budget", "7", "--out", out])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert _tree(tmp_path) == before
@@ -67,7 +67,7 @@ def test_1_tune_with_a_path_as_name_writes_nothing_anywhere(tmp_path, monkeypatc
 def test_1_tune_validates_the_name_even_when_the_tuned_key_is_unstable(tmp_path, capsys):
     # kp = 1e6 is unstable at this timestep (the tuned key fails): the bad name must still be caught
     path = _write(tmp_path, "x.toml", seed(name="../up", controller={"kp": 1e6, "kv": 5.0}))
-    code = main(["tune", str(path), "--params", "controller.kp", "--objective", "ise", "--budget", "3",
+    code = main(["tune", str(path), "--params", "controller.kp", "--objective", "ise", "--budget", "7",
                  "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert code == 2 and "name:" in err and "file stem" in err, err
@@ -79,7 +79,7 @@ def test_1_tune_without_name_or_duration_is_a_one_line_error(tmp_path, capsys, m
     data = seed()
     del data[missing]
     path = _write(tmp_path, "x.toml", data)
-    code = main(["tune", str(path), "--params", "controller.kp", "--objective", "ise", "--budget", "3",
+    code = main(["tune", str(path), "--params", "controller.kp", "--objective", "ise", "--budget", "7",
                  "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert code == 2 and f"{missing}: missing" in err and "Traceback" not in err, err
@@ -356,7 +356,7 @@ def test_7_tune_memory_check_counts_the_workers(monkeypatch, tmp_path, capsys):
 
     need = memory.memory_estimate(load_scenario(SEED_FILE, ["duration=100"]))
     monkeypatch.setattr(memory, "available_memory", lambda: int(need * 1.5))
-    argv = ["tune", str(SEED_FILE), "--params", "controller.kp", "--objective", "ise", "--budget", "2",
+    argv = ["tune", str(SEED_FILE), "--params", "controller.kp", "--objective", "ise", "--budget", "7",
             "--set", "duration=100", "--quiet"]
     assert main(argv + ["--workers", "2", "--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err
@@ -604,7 +604,7 @@ def test_10_a_complete_set_that_removes_a_partial_one_says_so(command, tmp_path,
         args = ["sweep", str(spec), "--out", str(out), "--workers", "1"]
     else:
         stem, suffixes, sizes, what = "seed_ch6_ct", tune.SUFFIXES, {".tune.json": 2_000_000}, "tune"
-        args = ["tune", str(SEED_FILE), "--params", "controller.kp", "--objective", "ise", "--budget", "2",
+        args = ["tune", str(SEED_FILE), "--params", "controller.kp", "--objective", "ise", "--budget", "7",
                 "--set", "duration=0.2", "--out", str(out)]  # (at 0.1 s the .tune.png's layout warns: left alone)
     names = [f"{stem}.partial{s}" + ("/" if s == ".runs" else "") for s in suffixes if s in sizes]
     _partial_set(out, stem, suffixes, sizes)
