@@ -368,20 +368,23 @@ def _progress(sc, quiet: bool):
     steps = int(round(sc.duration / sc.sim.timestep))
     if not sys.stderr.isatty():
         return _LogProgress(sc.name, steps)
-    from tqdm import tqdm
+    return _Bar(steps, sc.name, "step")
 
-    class _Bar:
-        def __init__(self):
-            self.bar = tqdm(total=steps, desc=sc.name, unit="step", delay=2.0, file=sys.stderr,
-                            dynamic_ncols=True, leave=False)
 
-        def update(self, k, n):
-            self.bar.update(k - self.bar.n)
+class _Bar:
+    """Progress on a terminal: a tqdm bar on stderr of ``total`` units, shown after 2 s."""
 
-        def close(self):
-            self.bar.close()
+    def __init__(self, total: int, desc: str, unit: str):
+        from tqdm import tqdm
 
-    return _Bar()
+        self.bar = tqdm(total=total, desc=desc, unit=unit, delay=2.0, file=sys.stderr, dynamic_ncols=True,
+                        leave=False)
+
+    def update(self, k, n):
+        self.bar.update(k - self.bar.n)
+
+    def close(self):
+        self.bar.close()
 
 
 def _render_progress(sc, quiet: bool):
@@ -397,20 +400,7 @@ def _render_progress(sc, quiet: bool):
           file=sys.stderr, flush=True)
     if not sys.stderr.isatty():
         return _LogProgress(sc.name, frames, doing="rendering video", unit="frames")
-    from tqdm import tqdm
-
-    class _Bar:
-        def __init__(self):
-            self.bar = tqdm(total=frames, desc=f"{sc.name} video", unit="frame", delay=2.0, file=sys.stderr,
-                            dynamic_ncols=True, leave=False)
-
-        def update(self, k, n):
-            self.bar.update(k - self.bar.n)
-
-        def close(self):
-            self.bar.close()
-
-    return _Bar()
+    return _Bar(frames, f"{sc.name} video", "frame")
 
 
 class _LogProgress:
