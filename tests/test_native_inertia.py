@@ -409,14 +409,15 @@ def _limited_chain(n: int, memory: str) -> str:
 
 
 def test_limits_whose_rows_do_not_fit_the_arena_keep_the_steps_in_python():
-    """A chain of 50 limited hinges: with every side of every limit active its forward pass
-    uses ~30 kB. In a 1 MB arena that fits (the steps may run compiled); in 100 kB it does not
-    (more than a quarter), although the chain at rest uses ~10 kB: a state that presses on its
-    limits could exhaust the arena inside compiled code, where a MuJoCo error ends the process,
-    so the steps stay in Python."""
+    """A chain of 50 limited hinges: with every side of every limit active (100 rows) its
+    forward pass uses ~30 kB on mujoco 4.1 and ~270 kB on 4.0 (whose solver keeps more per row).
+    In a 4 MB arena that fits (the steps may run compiled); in 100 kB it does not (more than a
+    quarter; on 4.0 the check's own forward pass runs out of stack, which is no fit either), although the chain at rest uses ~10 kB: a state that presses on its limits could
+    exhaust the arena inside compiled code, where a MuJoCo error ends the process, so the steps
+    stay in Python."""
     from formation_mj.simulation.step_loop import LIMIT_ARENA_SHARE, bounded_memory, limit_rows_fit
 
-    big = mujoco.MjModel.from_xml_string(_limited_chain(50, "1M"))
+    big = mujoco.MjModel.from_xml_string(_limited_chain(50, "4M"))
     small = mujoco.MjModel.from_xml_string(_limited_chain(50, "100K"))
     assert limit_rows_fit(big) and bounded_memory(big)
     assert not limit_rows_fit(small) and not bounded_memory(small)

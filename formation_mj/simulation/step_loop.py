@@ -210,7 +210,8 @@ def limit_rows_fit(model: mujoco.MjModel) -> bool:
     joint's one) only while the state is within its margin of that side: with the model's limit
     margins wider than any range (for the check only: they are restored), every row its limits
     can make is active in any state, the most they can ever make (the arena use grows with the
-    rows). Its forward pass at qpos0 is measured (``maxuse_arena`` + ``maxuse_stack``, bytes)."""
+    rows). Its forward pass at qpos0 is measured (``maxuse_arena`` + ``maxuse_stack``, bytes); a
+    pass that runs out of memory (MuJoCo's FatalError through the bindings) does not fit."""
     jnt, ten = model.jnt_limited.astype(bool), model.tendon_limited.astype(bool)
     margins = model.jnt_margin.copy(), model.tendon_margin.copy()
     # (on the model itself, restored below: a copy of an MjModel costs the bindings ~40 ms)
@@ -220,6 +221,8 @@ def limit_rows_fit(model: mujoco.MjModel) -> bool:
         d = mujoco.MjData(model)
         with captured():  # (a full arena would be a warning, and then no fit)
             mujoco.mj_forward(model, d)
+    except mujoco.FatalError:  # (the stack overflowed: mujoco 4.0's solver takes more per row)
+        return False
     finally:
         model.jnt_margin[...], model.tendon_margin[...] = margins
     rows = int(jnt.sum() + ten.sum())  # (at least a row each: a ball joint's limit has one)
